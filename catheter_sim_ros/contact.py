@@ -1,0 +1,110 @@
+"""Penalty contact with a blobby wall (thesis §5.2.2) and regularised Coulomb friction.
+
+Normal force on a contact node at r (5.15): ``n_n = lambda a(phi) w`` with the Taubin distance phi
+(5.14), the normal w (4.31) and the SiLU activation ``a(phi) = phi / (1 + exp(-z phi))`` (5.16).
+
+Friction (beyond the thesis, which leaves it as future work, §5.7). The quasi-static model has no
+velocity, so slip is measured as the tangential displacement of the node's material point since the
+previous equilibrium ``a`` (its *anchor*): ``u = P_t (r - a)`` with ``P_t = I - w w^T``, and
+
+    n_f = -mu lambda a(phi) u / sqrt(|u|^2 + eps^2),
+
+a smooth Coulomb law whose magnitude tends to ``mu |n_n|`` once the slip exceeds the slip length eps
+(the regularisation that keeps the analytic Jacobian valid; sticking is approximated by a stiff
+elastic response ``mu |n_n| / eps`` for slips below eps). With ``mu = 0`` every friction term is an
+exact zero, so the frictionless result is reproduced bit for bit.
+
+All functions are vectorised over the M contact nodes and return the force and its exact derivative
+with respect to the node position, ``D = dn/dr`` (M, 3, 3).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import expit
+
+from .surfaces import BlobSurface
+
+__all__ = ["ContactParams", "silu", "contact_forces"]
+
+
+@dataclass(frozen=True)
+class ContactParams:
+    """Contact and friction settings.
+
+    Attributes:
+        nodes: number of equidistant contact nodes m_c on the inserted part (5.36), >= 2.
+        stiffness: penalty stiffness lambda (N/m per node), > 0.
+        activation: SiLU sharpness z (1/m), > 0; the attraction it allows is at most 0.28 lambda / z.
+        friction: Coulomb coefficient mu, >= 0.
+        slip_length: friction regularisation eps (m), > 0.
+    """
+
+    nodes: int = 100
+    stiffness: float = 1000.0
+    activation: float = 1e6
+    friction: float = 0.0
+    slip_length: float = 1e-5
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.nodes, int) and 2 <= self.nodes <= 2000):
+            raise ValueError(f"contact.nodes: must be an integer in [2, 2000] (got {self.nodes!r})")
+        for key, low in (("stiffness", 0.0), ("activation", 0.0), ("slip_length", 0.0)):
+            v = getattr(self, key)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > low):
+                raise ValueError(f"contact.{key}: must be a finite number > 0 (got {v!r})")
+        if not (isinstance(self.friction, (int, float)) and math.isfinite(self.friction)
+                and 0.0 <= self.friction <= 10.0):
+            raise ValueError(f"contact.friction: must be in [0, 10] (got {self.friction!r})")
+
+
+def silu(phi: np.ndarray, z: float):
+    """SiLU activation (5.16) and its derivative."""
+    sig = expit(z * phi)
+    a = phi * sig
+    da = sig + z * phi * sig * (1.0 - sig)
+    return a, da
+
+
+def contact_forces(r: np.ndarray, wall: BlobSurface, params: ContactParams,
+                   anchors: np.ndarray | None = None, derivatives: bool = True):
+    """Wall force on each node and its derivative.
+
+    Args:
+        r: node positions (M, 3).
+        anchors: friction anchors (M, 3) (node positions at the previous equilibrium), or None.
+    Returns:
+        force (M, 3), D (M, 3, 3) or None, phi (M,) (Taubin distance, > 0 is penetration),
+        dphi/dr (M, 3) or None.
+    """
+    sample = wall.evaluate(r, hessian=derivatives)
+    gnorm = np.maximum(sample.grad_norm, 1e-300)
+    w = -sample.gradient / gnorm[:, None]
+    phi = sample.zeta / gnorm
+    lam = params.stiffness
+    a, da = silu(phi, params.activation)
+    force = lam * a[:, None] * w
+    mu = params.friction
+    use_friction = mu > 0.0 and anchors is not None
+    if use_friction:
+        delta = r - anchors
+        wd = np.einsum("mi,mi->m", w, delta)
+        u = delta - wd[:, None] * w
+        rho = np.sqrt(np.einsum("mi,mi->m", u, u) + params.slip_length ** 2)
+        t = u / rho[:, None]
+        force -= (mu * lam) * a[:, None] * t
+    if not derivatives:
+        return force, None, phi, None
+    Hn = sample.hessian / gnorm[:, None, None]                        # Hessian / |grad|
+    eye = np.eye(3)
+    dphi = np.einsum("mij,mj->mi", phi[:, None, None] * Hn, w) - w   # (5.30)
+    ww = w[:, :, None] * w[:, None, :]
+    dw = (ww - eye) @ Hn                                              # (5.31), row i = d w_i / dr
+    D = lam * (da[:, None, None] * w[:, :, None] * dphi[:, None, :] + a[:, None, None] * dw)
+    if use_friction:
+        du = eye - ww - wd[:, None, None] * dw - w[:, :, None] * np.einsum("mji,mj->mi", dw, delta)[:, None, :]
+        dt = (eye / rho[:, None, None] - (u[:, :, None] * u[:, None, :]) / (rho ** 3)[:, None, None]) @ du
+        D -= (mu * lam) * (da[:, None, None] * t[:, :, None] * dphi[:, None, :] + a[:, None, None] * dt)
+    return force, D, phi, dphi

@@ -1,0 +1,192 @@
+"""Forward kinematics of a strain-parameterised rod and its exact derivatives (thesis §5.1, §5.4).
+
+Shared by every Lagrangian solver. The inserted part ``[s, l]`` is cut into segments at the contact
+nodes (5.36) and at every breakpoint of the rod (section ends, start of a pre-shaped tip), so the
+reference strain and stiffness are constant on each segment.
+
+Discrete kinematics (exact in SE(3), 4th order in the segment length ``h``): on segment i,
+``g_{i+1} = g_i exp(Omega_i)`` with the two-point Gauss-Legendre Magnus expansion for ``g' = g xi^``
+
+    Omega_i = h/2 (xi_1 + xi_2) + (sqrt(3)/12) h^2 ad_{xi_1} xi_2,   xi_k = Phi(X_k) q + xi_o(X_k),
+
+with ``X_{1,2} = X_i + (1/2 -+ sqrt(3)/6) h``. For constant strain it reduces to one exact exponential.
+
+Derivatives. The geometric Jacobian (5.10) is used in its spatial (world-frame) form
+``J^s_j = Ad_{g_j} J_j``, which for the discrete map is a cumulative sum
+``J^s_{j} = sum_{i<j} C_i`` with ``C_i = Ad_{g_i} dexp_{Omega_i} dOmega_i/dq``: no per-column
+integration of (5.35) is needed. The solvers contract the second derivatives of this map with
+wrenches directly (see :mod:`catheter_sim_ros.quasi_static`), which is what (5.24)-(5.25) compute.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .bases import StrainBasis
+from .lie import Ad, ad, dexp_series, exp_se3, hat3, series_terms
+from .rod import RodModel
+
+__all__ = ["Grid", "build_grid", "Kinematics", "forward", "stiffness_matrix", "MAGNUS_C",
+           "base_pose"]
+
+MAGNUS_C = math.sqrt(3.0) / 12.0
+_GAUSS2 = np.array([0.5 - math.sqrt(3.0) / 6.0, 0.5 + math.sqrt(3.0) / 6.0])
+
+
+def base_pose(point, frame, rotation: float) -> np.ndarray:
+    """Pose g(s) of the rod at the insertion point: the insertion frame (x axis = insertion
+    direction) turned by ``rotation`` (rad) about its x axis (§5.5, R(s))."""
+    c, s = math.cos(rotation), math.sin(rotation)
+    Rx = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    g = np.eye(4)
+    g[:3, :3] = np.asarray(frame, dtype=float) @ Rx
+    g[:3, 3] = point
+    return g
+
+
+@dataclass
+class Grid:
+    """Arc-length discretisation of the inserted part for one insertion depth.
+
+    Attributes:
+        s: material coordinate at the insertion point (m); the inserted length is ``l - s``.
+        X: node material coordinates, (n+1,), ``X[0] = s``, ``X[-1] = l``.
+        h: segment lengths, (n,).
+        contact: indices into X of the m_c contact nodes (5.36).
+        Phi_g: strain basis at the two Gauss points of every segment, (n, 2, 6, k).
+        xi_o: reference strain on every segment, (n, 6) (constant per segment).
+        pieces: (start, end) of the sub-intervals with constant H, for the stiffness quadrature.
+    """
+
+    s: float
+    X: np.ndarray
+    h: np.ndarray
+    contact: np.ndarray
+    Phi_g: np.ndarray
+    xi_o: np.ndarray
+    length: float
+
+    @property
+    def n_segments(self) -> int:
+        return self.h.shape[0]
+
+    @property
+    def inserted_length(self) -> float:
+        return self.length - self.s
+
+
+def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_contact: int) -> Grid:
+    """Nodes for ``inserted_length`` (m, > 0): the m_c uniform contact nodes plus the breakpoints."""
+    l = rod.length
+    L = float(inserted_length)
+    if not (0.0 < L <= l * (1 + 1e-12)):
+        raise ValueError(f"inserted_length must be in (0, {l}] m (got {L!r})")
+    L = min(L, l)
+    s = l - L
+    uniform = s + np.linspace(0.0, 1.0, n_contact) * L
+    uniform[-1] = l
+    bps = rod.breakpoints()
+    bps = bps[(bps > s) & (bps < l)]
+    tol = 1e-9 * L
+    if bps.size:
+        gap = np.min(np.abs(bps[:, None] - uniform[None, :]), axis=1)
+        bps = bps[gap > tol]
+    X = np.sort(np.concatenate((uniform, bps)))
+    contact = np.searchsorted(X, uniform)
+    h = np.diff(X)
+    Xg = X[:-1, None] + h[:, None] * _GAUSS2[None, :]
+    u = (Xg - s) / L
+    Phi_g = basis.matrix(u.ravel()).reshape(h.shape[0], 2, 6, basis.size)
+    xi_o = rod.reference_strain(0.5 * (X[:-1] + X[1:]))
+    return Grid(s, X, h, contact, Phi_g, xi_o, l)
+
+
+def stiffness_matrix(rod: RodModel, basis: StrainBasis, inserted_length: float) -> np.ndarray:
+    """K_eps = int_s^l Phi^T H Phi dX (5.7), exact: Gauss-Legendre with n_modes points on every
+    piece of constant H (the integrand is a polynomial of degree 2 n_modes - 2 there)."""
+    l = rod.length
+    L = min(float(inserted_length), l)
+    s = l - L
+    ends = np.concatenate(([s], [b for b in rod.section_ends[:-1] if s < b < l], [l]))
+    xg, wg = np.polynomial.legendre.leggauss(basis.n_modes)
+    K = np.zeros((basis.size, basis.size))
+    n = basis.n_modes
+    for a0, a1 in zip(ends[:-1], ends[1:]):
+        Xq = 0.5 * (a0 + a1) + 0.5 * (a1 - a0) * xg
+        wq = 0.5 * (a1 - a0) * wg
+        P = basis.legendre_values((Xq - s) / L)            # (nq, n_modes)
+        H = rod.hookean(np.array([0.5 * (a0 + a1)]))[0]      # constant on the piece
+        M = (P * wq[:, None]).T @ P
+        for j, a in enumerate(basis.active):
+            K[j * n:(j + 1) * n, j * n:(j + 1) * n] += H[a] * M
+    return K
+
+
+@dataclass
+class Kinematics:
+    """Result of :func:`forward` for one q.
+
+    g: node poses (n+1, 4, 4); Omega: segment twists (n, 6); S: dexp_{Omega} (n, 6, 6);
+    B: dOmega/dq (n, 6, k); C: spatial Jacobian increments (n, 6, k); J: spatial Jacobians at the
+    nodes (n+1, 6, k), ``delta g_j g_j^{-1} = (J_j delta q)^``; xi_g: strain at the Gauss points
+    (n, 2, 6); terms: number of series terms used for dexp.
+    """
+
+    g: np.ndarray
+    Omega: np.ndarray
+    S: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    J: np.ndarray
+    xi_g: np.ndarray
+    terms: int
+
+    @property
+    def positions(self) -> np.ndarray:
+        return self.g[:, :3, 3]
+
+    @property
+    def rotations(self) -> np.ndarray:
+        return self.g[:, :3, :3]
+
+    def position_jacobian(self, nodes=slice(None)) -> np.ndarray:
+        """dr/dq at nodes: ``delta r = v^s + omega^s x r``, (m, 3, k)."""
+        J = self.J[nodes]
+        return J[:, 3:, :] - hat3(self.g[nodes, :3, 3]) @ J[:, :3, :]
+
+
+def _cumulative_poses(g0: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """g_0, g_0 E_0, g_0 E_0 E_1, ... by a log-depth prefix product (Hillis-Steele)."""
+    n = E.shape[0]
+    P = E.copy()
+    step = 1
+    while step < n:
+        P[step:] = P[:-step] @ P[step:]
+        step *= 2
+    out = np.empty((n + 1, 4, 4))
+    out[0] = g0
+    out[1:] = g0 @ P
+    return out
+
+
+def forward(q: np.ndarray, grid: Grid, g0: np.ndarray, derivatives: bool = True) -> Kinematics:
+    """Node poses (and Jacobians) for generalised strains q with base pose ``g0`` (4, 4)."""
+    h = grid.h
+    xi_g = grid.Phi_g @ q + grid.xi_o[:, None, :]                       # (n, 2, 6)
+    x1, x2 = xi_g[:, 0], xi_g[:, 1]
+    ad1 = ad(x1)
+    Omega = 0.5 * h[:, None] * (x1 + x2) + MAGNUS_C * (h * h)[:, None] * (ad1 @ x2[..., None])[..., 0]
+    g = _cumulative_poses(g0, exp_se3(Omega))
+    if not derivatives:
+        return Kinematics(g, Omega, None, None, None, None, xi_g, 0)
+    K = series_terms(Omega)
+    S = dexp_series(Omega, K)
+    Phi1, Phi2 = grid.Phi_g[:, 0], grid.Phi_g[:, 1]
+    ad2 = ad(x2)
+    B = 0.5 * h[:, None, None] * (Phi1 + Phi2) + MAGNUS_C * (h * h)[:, None, None] * (ad1 @ Phi2 - ad2 @ Phi1)
+    C = Ad(g[:-1]) @ (S @ B)
+    J = np.zeros((g.shape[0],) + C.shape[1:])
+    np.cumsum(C, axis=0, out=J[1:])
+    return Kinematics(g, Omega, S, B, C, J, xi_g, K)

@@ -1,0 +1,399 @@
+"""Quasi-static Lagrangian rod in contact with implicit walls (thesis ch. 5) — the fast path.
+
+Balance (5.5)-(5.9), (5.20): ``G(q) = K_eps q + Q_e(q) = 0`` with the generalised external force
+
+    Q_e = -sum_j J_j^T F_j = -sum_i C_i^T W_i,   W_i = sum_{j > i} f_j,
+
+where ``f_j = (r_j x n_j + m_j, n_j)`` is the spatial wrench of the node force n_j (contact plus
+applied loads) and ``C_i`` the Jacobian increments of :mod:`kinematics`. ``W_i`` is the wrench
+transmitted through segment i, so the same pass gives the base reaction.
+
+Fictitious-time evolution (5.12), (5.13), (5.21): ``qdot = -(mu~ K_eps)^{-1} G(q)``.
+
+Analytic Jacobian (5.22)-(5.35), exact for the discrete map:
+
+    dG/dq = K_eps - sum_j J_j^T df_j/dq - (T1 + T2 + T3),
+
+    T1[a, b] = -sum_i (ad^T_{C_ia} W_i) . J_ib                 (variation of Ad_{g_i}, 5.25)
+    T2[a, b] = sum_i L_i . d(dexp)_{Omega_i}[B_ib] B_ia         (variation of dexp, L_i = Ad_{g_i}^T W_i)
+    T3[a, b] = sum_i (dexp^T L_i) . d^2 Omega_i / dq_a dq_b      (Magnus commutator term)
+
+T2 is contracted through the dexp series (the same truncation as the forward map, so it is exact to
+rounding); every term is vectorised over segments and modes.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.linalg import cho_factor, cho_solve, lu_factor, lu_solve
+
+from .bases import StrainBasis
+from .contact import ContactParams, contact_forces
+from .kinematics import MAGNUS_C, Grid, Kinematics, build_grid, forward, stiffness_matrix
+from .lie import ad, coad_matrix, cross, hat3
+from .rod import RodModel
+from .surfaces import BlobSurface
+
+__all__ = ["Loads", "QuasiStaticRod", "Evaluation", "EquilibriumResult", "SolverSettings"]
+
+
+@dataclass(frozen=True)
+class Loads:
+    """Applied loads in the world frame: gravity (m/s^2) on the rod weight, a tip force (N) and a
+    tip moment (N m)."""
+
+    gravity: tuple = (0.0, 0.0, 0.0)
+    tip_force: tuple = (0.0, 0.0, 0.0)
+    tip_moment: tuple = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        for key in ("gravity", "tip_force", "tip_moment"):
+            v = np.asarray(getattr(self, key), dtype=float)
+            if v.shape != (3,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"loads.{key}: must be a list of 3 finite numbers (got {getattr(self, key)!r})")
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Settings of the per-tick equilibrium solver (pseudo-transient Newton).
+
+    max_iterations: Newton iterations per tick (the fixed budget), >= 1.
+    tolerance: relative residual ``|G|_{K^-1} / (|K q|_{K^-1} + |Q_e|_{K^-1} + floor)`` for
+        convergence, in (0, 1e-2].
+    pseudo_step: initial pseudo-time step (in units of the K-scaled problem) of the implicit-Euler
+        continuation; large values start as pure Newton.
+    """
+
+    max_iterations: int = 12
+    tolerance: float = 1e-8
+    pseudo_step: float = 1e3
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.max_iterations, int) and 1 <= self.max_iterations <= 1000):
+            raise ValueError(f"solver.max_iterations: must be an integer in [1, 1000] (got {self.max_iterations!r})")
+        if not (isinstance(self.tolerance, (int, float)) and 0 < self.tolerance <= 1e-2):
+            raise ValueError(f"solver.tolerance: must be in (0, 1e-2] (got {self.tolerance!r})")
+        if not (isinstance(self.pseudo_step, (int, float)) and self.pseudo_step > 0):
+            raise ValueError(f"solver.pseudo_step: must be > 0 (got {self.pseudo_step!r})")
+
+
+@dataclass
+class Evaluation:
+    """G(q) and what the state needs, at one configuration."""
+
+    q: np.ndarray
+    kin: Kinematics
+    residual: np.ndarray             # G = K q + Q_e
+    Qe: np.ndarray
+    node_force: np.ndarray           # (n+1, 3) world force on every node (contact + loads)
+    contact_force: np.ndarray        # (m_c, 3) wall force on the contact nodes
+    gap: np.ndarray                  # (m_c,) Taubin distance, > 0 is penetration
+    base_wrench: np.ndarray          # (6,) force then torque of the catheter on the device
+    jacobian: np.ndarray | None = None
+    gap_jacobian: np.ndarray | None = None   # (m_c, k) d gap / dq, for the contact step limiter
+
+
+@dataclass
+class EquilibriumResult:
+    q: np.ndarray
+    evaluation: Evaluation
+    converged: bool
+    iterations: int
+    residual: float
+    message: str = ""
+
+
+class QuasiStaticRod:
+    """The quasi-static Lagrangian solver of thesis ch. 5.
+
+    Args:
+        rod: sections and tip shape.
+        basis: strain modes and active strains.
+        wall: implicit vessel wall, or None for a rod in free space.
+        contact: contact / friction settings.
+        loads: applied world-frame loads.
+    """
+
+    def __init__(self, rod: RodModel, basis: StrainBasis, wall: BlobSurface | None = None,
+                 contact: ContactParams | None = None, loads: Loads | None = None):
+        self.rod = rod
+        self.basis = basis
+        self.wall = wall
+        self.contact = contact or ContactParams()
+        self.loads = loads or Loads()
+        self._grid_cache: dict = {}
+        self.nfev = 0
+        self.njev = 0
+
+    @property
+    def size(self) -> int:
+        return self.basis.size
+
+    # -- discretisation per insertion depth -----------------------------------------------------
+    def prepare(self, inserted_length: float):
+        """Grid, K_eps and its Cholesky factor for one inserted length (cached, small LRU)."""
+        key = round(float(inserted_length), 15)
+        hit = self._grid_cache.get(key)
+        if hit is not None:
+            return hit
+        grid = build_grid(self.rod, self.basis, inserted_length, self.contact.nodes)
+        K = stiffness_matrix(self.rod, self.basis, inserted_length)
+        chol = cho_factor(K)
+        # applied nodal forces: weight by trapezoidal lumping, tip force on the last node
+        w = np.zeros(grid.X.shape[0])
+        lin = self.rod.linear_density(0.5 * (grid.X[:-1] + grid.X[1:])) * grid.h
+        w[:-1] += 0.5 * lin
+        w[1:] += 0.5 * lin
+        applied = w[:, None] * np.asarray(self.loads.gravity, dtype=float)[None, :]
+        applied[-1] += np.asarray(self.loads.tip_force, dtype=float)
+        moment = np.zeros_like(applied)
+        moment[-1] = np.asarray(self.loads.tip_moment, dtype=float)
+        entry = (grid, K, chol, applied, moment)
+        if len(self._grid_cache) > 8:
+            self._grid_cache.pop(next(iter(self._grid_cache)))
+        self._grid_cache[key] = entry
+        return entry
+
+    # -- residual and Jacobian --------------------------------------------------------------------
+    def evaluate(self, q: np.ndarray, inserted_length: float, g0: np.ndarray,
+                 anchors: np.ndarray | None = None, jacobian: bool = True) -> Evaluation:
+        """G(q) = K q + Q_e(q) and, if asked, dG/dq, for the rod inserted by ``inserted_length``
+        with base pose ``g0``; ``anchors`` (m_c, 3) are the friction anchors of the contact nodes."""
+        grid, K, _, applied, moment = self.prepare(inserted_length)
+        q = np.asarray(q, dtype=float)
+        kin = forward(q, grid, g0, derivatives=True)
+        r = kin.positions
+        n_nodes = r.shape[0]
+        force = applied.copy()
+        D = None
+        m_c = grid.contact.shape[0]
+        if self.wall is not None:
+            fc, Dc, gap, dgap = contact_forces(r[grid.contact], self.wall, self.contact, anchors,
+                                               derivatives=jacobian)
+            force[grid.contact] += fc
+        else:
+            fc, Dc, gap, dgap = np.zeros((m_c, 3)), None, np.full(m_c, -np.inf), None
+        # spatial wrenches of the node forces and the transmitted wrench W_i = sum_{j > i} f_j
+        f = np.concatenate((cross(r, force) + moment, force), axis=1)     # (n+1, 6)
+        tail = np.cumsum(f[::-1], axis=0)[::-1]                               # tail[j] = sum_{j' >= j}
+        W = tail[1:]                                                          # W_i, i = 0..n-1
+        C, Jn = kin.C, kin.J
+        Qe = -np.einsum("iak,ia->k", C, W)
+        G = K @ q + Qe
+        self.nfev += 1
+        # reaction: total external wrench about the insertion point (force, then torque)
+        r0 = g0[:3, 3]
+        total = tail[0]
+        base = np.concatenate((total[3:], total[:3] - np.cross(r0, total[3:])))
+        ev = Evaluation(q, kin, G, Qe, force, fc, gap, base)
+        if not jacobian:
+            return ev
+        self.njev += 1
+        k = q.shape[0]
+        P = kin.position_jacobian()                                            # (n+1, 3, k)
+        # -- sum_j J_j^T df_j/dq: node forces move with their nodes, contact forces change with r
+        dn = np.zeros((n_nodes, 3, k))
+        if Dc is not None:
+            dn[grid.contact] = Dc @ P[grid.contact]
+            ev.gap_jacobian = np.einsum("mi,mik->mk", dgap, P[grid.contact])
+        df = np.concatenate((hat3(r) @ dn - hat3(force) @ P, dn), axis=1)       # (n+1, 6, k)
+        A = _gram(Jn, df)
+        # -- T1: variation of Ad_{g_i}:  -sum_i (ad^T_{C_ia} W_i) . J_ib
+        C = kin.C
+        T = -_gram(coad_matrix(W) @ C, Jn[:-1])
+        # -- T2: variation of dexp_{Omega_i}, through the series with the forward map's truncation:
+        #    -sum_i (sum_r M(Lbar_ir) ad_Omega^r B_ia) . B_ib
+        Kt = kin.terms
+        L0 = _Ad_T_apply(kin.g[:-1], W)                                        # body wrench Ad^T W
+        adO = ad(kin.Omega)
+        adOT = np.swapaxes(adO, 1, 2)
+        Lp = np.empty((Kt, W.shape[0], 6))
+        Lp[0] = L0
+        for p in range(1, Kt):
+            Lp[p] = (adOT @ Lp[p - 1][..., None])[..., 0]
+        Lbar = (_hankel_coefficients(Kt) @ Lp.reshape(Kt, -1)).reshape(Kt, -1, 6)
+        Gam = coad_matrix(Lbar)                                                # (Kt, n, 6, 6)
+        Mtot = Gam[Kt - 1]
+        for rr in range(Kt - 2, -1, -1):
+            Mtot = Gam[rr] + Mtot @ adO
+        T -= _gram(Mtot @ kin.B, kin.B)
+        # -- T3: second derivative of the Magnus commutator
+        V = (np.swapaxes(kin.S, 1, 2) @ L0[..., None])[..., 0]                 # dexp^T L_i
+        Phi1, Phi2 = grid.Phi_g[:, 0], grid.Phi_g[:, 1]
+        M3 = _gram((MAGNUS_C * grid.h ** 2)[:, None, None] * (coad_matrix(V) @ Phi1), Phi2)
+        T += M3 + M3.T
+        ev.jacobian = K - A - T
+        return ev
+
+    def residual_norms(self, ev: Evaluation, inserted_length: float) -> tuple[float, float]:
+        """``|G|_{K^-1}`` and the relative residual ``|G|_{K^-1} / (|Kq|_{K^-1} + |Q_e|_{K^-1} + floor)``
+        (energy norms, so strains of every kind are weighed by their stiffness; the floor is the
+        norm of a 1e-9 strain, for a rod at rest)."""
+        _, K, chol, _, _ = self.prepare(inserted_length)
+        G = ev.residual
+        gn = math.sqrt(max(float(G @ cho_solve(chol, G)), 0.0))
+        scale = math.sqrt(max(float(ev.q @ K @ ev.q), 0.0)) + \
+            math.sqrt(max(float(ev.Qe @ cho_solve(chol, ev.Qe)), 0.0))
+        return gn, gn / (scale + 1e-9 * math.sqrt(float(np.trace(K))))
+
+    # -- fictitious-time integration (the thesis method) -----------------------------------------
+    def integrate(self, q0, t_span, boundary, damping: float, method: str = "BDF",
+                  jacobian: str = "analytic", t_eval=None, rtol: float = 1e-3, atol: float = 1e-6,
+                  anchors=None, max_wall_time: float | None = None):
+        """Integrate (5.21) ``qdot = -(mu~ K)^{-1} G(q, t)`` with scipy's solve_ivp.
+
+        Args:
+            boundary: ``t -> (inserted_length, g0)``: the insertion s(t) and base pose (§5.5).
+            damping: mu~ (5.13), > 0.
+            method: ``"BDF"``, ``"Radau"`` (implicit) or ``"RK45"`` (explicit).
+            jacobian: ``"analytic"`` (5.22)-(5.35) or ``"numerical"`` (scipy's finite differences).
+            rtol, atol: scipy's defaults, as in the thesis.
+        Returns the ``OdeResult`` of solve_ivp (with nfev / njev).
+        """
+        if not (damping > 0):
+            raise ValueError(f"solver.damping: must be > 0 (got {damping!r})")
+        if method not in ("BDF", "Radau", "RK45", "LSODA"):
+            raise ValueError(f"solver.method: must be one of BDF, Radau, RK45, LSODA (got {method!r})")
+        if jacobian not in ("analytic", "numerical"):
+            raise ValueError(f"solver.jacobian: must be 'analytic' or 'numerical' (got {jacobian!r})")
+        inv_mu = 1.0 / damping
+        start = time.perf_counter()
+
+        class _Timeout(RuntimeError):
+            pass
+
+        def rhs(t, q):
+            if max_wall_time is not None and time.perf_counter() - start > max_wall_time:
+                raise _Timeout()
+            L, g0 = boundary(t)
+            ev = self.evaluate(q, L, g0, anchors, jacobian=False)
+            _, _, chol, _, _ = self.prepare(L)
+            return -inv_mu * cho_solve(chol, ev.residual)
+
+        def jac(t, q):
+            L, g0 = boundary(t)
+            ev = self.evaluate(q, L, g0, anchors, jacobian=True)
+            self.nfev -= 1
+            _, _, chol, _, _ = self.prepare(L)
+            return -inv_mu * cho_solve(chol, ev.jacobian)
+
+        kwargs = {}
+        if method in ("BDF", "Radau", "LSODA") and jacobian == "analytic":
+            kwargs["jac"] = jac
+        try:
+            return solve_ivp(rhs, t_span, np.asarray(q0, dtype=float), method=method, t_eval=t_eval,
+                             rtol=rtol, atol=atol, **kwargs)
+        except _Timeout:
+            return None
+
+    # -- per-tick equilibrium (real-time path) ------------------------------------------------------
+    def equilibrium(self, q0: np.ndarray, inserted_length: float, g0: np.ndarray,
+                    anchors: np.ndarray | None = None,
+                    settings: SolverSettings | None = None) -> EquilibriumResult:
+        """Solve G(q) = 0 from ``q0`` by pseudo-transient continuation (implicit Euler in pseudo-time
+        with the K-scaled mass ``K/tau``, tau grown as the residual falls; tau -> inf is Newton)
+        with a backtracking line search on ``|G|_{K^-1}``. Never raises for a failed solve: the
+        result says ``converged=False``."""
+        settings = settings or SolverSettings()
+        _, K, _, _, _ = self.prepare(inserted_length)
+        q = np.array(q0, dtype=float)
+        tau = settings.pseudo_step
+        ev = self.evaluate(q, inserted_length, g0, anchors, jacobian=True)
+        norm_of = lambda e: self.residual_norms(e, inserted_length)  # noqa: E731
+        gn, rel = norm_of(ev)
+        it = 0
+        message = ""
+        while rel > settings.tolerance and it < settings.max_iterations:
+            it += 1
+            if not np.all(np.isfinite(ev.jacobian)):
+                message = "non-finite Jacobian"
+                break
+            A = ev.jacobian + K / tau
+            try:
+                dq = -lu_solve(lu_factor(A, check_finite=False), ev.residual, check_finite=False)
+            except (ValueError, np.linalg.LinAlgError):
+                message = "singular tangent"
+                break
+            step = _contact_step_limit(ev, dq, self.contact.activation)
+            accepted = False
+            for _ in range(8):
+                trial = self.evaluate(q + step * dq, inserted_length, g0, anchors, jacobian=False)
+                if np.all(np.isfinite(trial.residual)):
+                    tgn, trel = norm_of(trial)
+                    if tgn <= (1.0 - 1e-4 * step) * gn or trel <= settings.tolerance:
+                        accepted = True
+                        break
+                step *= 0.5
+            if not accepted:
+                tau *= 0.1          # more pseudo-time damping: closer to a gradient step
+                if tau < 1e-8:
+                    message = "line search failed"
+                    break
+                continue
+            q = q + step * dq
+            if tgn > 0.5 * gn and step < 0.5:
+                # stagnation (typically a fold: the branch ends as contact moves between nodes):
+                # follow the damped flow of (5.21) instead of Newton until a new branch is reached
+                tau = max(tau * 0.05, 1e-9)
+            else:                      # switched evolution relaxation: tau grows as |G| falls
+                tau = min(tau * max(gn / max(tgn, 1e-300), 1.0) * (2.0 if step == 1.0 else 1.0), 1e12)
+            ev = self.evaluate(q, inserted_length, g0, anchors, jacobian=True)
+            gn, rel = norm_of(ev)
+        converged = bool(rel <= settings.tolerance and np.all(np.isfinite(q)))
+        if not converged and not message:
+            message = f"no convergence in {settings.max_iterations} iterations (residual {rel:.3g})"
+        return EquilibriumResult(q, ev, converged, it, rel, message)
+
+
+def _contact_step_limit(ev: Evaluation, dq: np.ndarray, activation: float) -> float:
+    """Largest step fraction (<= 1) for which the linearised gap of every contact node grows to at
+    most ``max(4 gap, gap + 4/z, 4/z)``. Penalty contact is far stiffer than the rod, so a full
+    Newton step from a node just off the wall (where the tangent sees no contact) would drive it
+    deep into the wall; limiting the predicted penetration lets the next iteration see the contact
+    stiffness. Once the active set is right the limit is inactive and Newton converges
+    quadratically."""
+    if ev.gap_jacobian is None:
+        return 1.0
+    gap = ev.gap
+    rate = ev.gap_jacobian @ dq
+    allowed = np.maximum.reduce([4.0 * gap, gap + 4.0 / activation, np.full_like(gap, 4.0 / activation)])
+    grow = rate > 0
+    if not np.any(grow):
+        return 1.0
+    alpha = np.min((allowed[grow] - gap[grow]) / rate[grow])
+    return float(min(1.0, max(alpha, 1e-6)))
+
+
+def _gram(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """``sum_i X_i^T Y_i`` for stacks (n, 6, k) as one BLAS product."""
+    k = X.shape[-1]
+    return X.reshape(-1, k).T @ Y.reshape(-1, Y.shape[-1])
+
+
+_HANKEL: dict = {}
+
+
+def _hankel_coefficients(K: int) -> np.ndarray:
+    """``H[r, p] = 1/(p + r + 2)!`` for ``p + r <= K - 1`` (the dexp series coefficient c_{p+r+1})."""
+    H = _HANKEL.get(K)
+    if H is None:
+        H = np.zeros((K, K))
+        for r_ in range(K):
+            for p_ in range(K - r_):
+                H[r_, p_] = 1.0 / math.factorial(p_ + r_ + 2)
+        _HANKEL[K] = H
+    return H
+
+
+def _Ad_T_apply(g: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """``Ad_g^T W`` for spatial wrenches W (n, 6): the body-frame wrench."""
+    R = g[:, :3, :3]
+    r = g[:, :3, 3]
+    m, f = W[:, :3], W[:, 3:]
+    Rt = np.swapaxes(R, 1, 2)
+    # Ad^T = [[R^T, -R^T r^], [0, R^T]] -> (R^T (m - r x f), R^T f)
+    return np.concatenate(((Rt @ (m - cross(r, f))[..., None])[..., 0], (Rt @ f[..., None])[..., 0]), axis=1)

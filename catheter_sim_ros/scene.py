@@ -1,0 +1,378 @@
+"""Scene files: YAML (or dict) -> validated configuration dataclasses.
+
+Every value is checked at this boundary; a bad value raises ``ValueError`` whose message starts with
+the dotted key (``catheter.sections[0].youngs_modulus: must be ...``) and states the allowed range.
+Unknown keys are errors too, so a typo never silently falls back to a default. The schema is
+documented in the README ("Scene files") and by the scenes in ``config/scenes/``.
+"""
+from __future__ import annotations
+
+import inspect
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from . import surfaces
+from .bases import ACTIVE_STRAIN_SETS, StrainBasis
+from .contact import ContactParams
+from .quasi_static import Loads, SolverSettings
+from .rod import RodModel, Section, TipShape
+
+__all__ = ["Scene", "InsertionSettings", "IntegratorSettings", "load_scene", "scene_from_dict",
+           "builtin_scenes", "find_scene", "VESSEL_BUILDERS", "SOLVER_NAMES"]
+
+VESSEL_BUILDERS = {
+    "sphere": surfaces.sphere,
+    "straight_tube": surfaces.straight_tube,
+    "curved_tube": surfaces.curved_tube,
+    "helix_tube": surfaces.helix_tube,
+}
+SOLVER_NAMES = ("newton", "bdf", "radau", "rk45")
+
+
+def _fail(key: str, message: str):
+    raise ValueError(f"{key}: {message}")
+
+
+def _mapping(value, key: str) -> dict:
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        _fail(key, f"must be a mapping (got {type(value).__name__})")
+    return value
+
+
+def _check_keys(d: dict, allowed, key: str) -> None:
+    unknown = sorted(set(d) - set(allowed))
+    if unknown:
+        _fail(f"{key}.{unknown[0]}" if key else unknown[0],
+              f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def _number(d: dict, name: str, key: str, default=None, low=None, high=None, low_open=True,
+            high_open=False, integer=False):
+    full = f"{key}.{name}" if key else name
+    v = d.get(name, default)
+    if v is None:
+        if default is None and name not in d:
+            _fail(full, "is required")
+        return None
+    v = _yaml_float(v)
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        _fail(full, f"must be a number (got {v!r})")
+    if integer and int(v) != v:
+        _fail(full, f"must be an integer (got {v!r})")
+    if not math.isfinite(v):
+        _fail(full, f"must be finite (got {v!r})")
+    lo_txt = "(" if low_open else "["
+    hi_txt = ")" if high_open else "]"
+    rng = f"{lo_txt}{low if low is not None else '-inf'}, {high if high is not None else 'inf'}{hi_txt}"
+    if low is not None and (v <= low if low_open else v < low):
+        _fail(full, f"must be in {rng} (got {v!r})")
+    if high is not None and (v >= high if high_open else v > high):
+        _fail(full, f"must be in {rng} (got {v!r})")
+    return int(v) if integer else float(v)
+
+
+def _yaml_float(v):
+    """PyYAML follows YAML 1.1, which reads ``5.0e6`` (no exponent sign) as a string; accept it."""
+    if isinstance(v, str):
+        try:
+            return float(v)
+        except ValueError:
+            return v
+    return v
+
+
+def _vector(d: dict, name: str, key: str, default, unit: bool = False) -> np.ndarray:
+    full = f"{key}.{name}"
+    v = d.get(name, default)
+    if isinstance(v, (list, tuple)):
+        v = [_yaml_float(x) for x in v]
+    try:
+        arr = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        _fail(full, f"must be a list of 3 numbers (got {v!r})")
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        _fail(full, f"must be a list of 3 finite numbers (got {v!r})")
+    if unit:
+        n = np.linalg.norm(arr)
+        if n < 1e-12:
+            _fail(full, "must be a non-zero vector")
+        arr = arr / n
+    return arr
+
+
+@dataclass(frozen=True)
+class InsertionSettings:
+    """Where and how the catheter enters the vessel.
+
+    point: insertion point (m). direction: insertion direction (unit). frame: 3x3 rotation whose
+    x axis is the direction (its z axis is the direction-orthogonal part of ``up``).
+    initial_length / min_length: inserted length at start / lower clamp (m).
+    max_speed (m/s), max_rotation_speed (rad/s): command limits. initial_rotation: rad.
+    """
+
+    point: np.ndarray
+    frame: np.ndarray
+    initial_length: float
+    min_length: float
+    max_speed: float
+    max_rotation_speed: float
+    initial_rotation: float = 0.0
+
+    @property
+    def direction(self) -> np.ndarray:
+        return self.frame[:, 0]
+
+
+@dataclass(frozen=True)
+class IntegratorSettings:
+    """Which solver steps the rod: ``newton`` (per-tick equilibrium, the real-time default) or the
+    thesis' fictitious-time integration with ``bdf`` / ``radau`` (implicit) or ``rk45`` (explicit);
+    ``jacobian`` ``analytic`` or ``numerical`` for the implicit ones; ``damping`` mu~ (5.13)."""
+
+    name: str = "newton"
+    jacobian: str = "analytic"
+    damping: float = 1e-3
+    equilibrium: SolverSettings = field(default_factory=SolverSettings)
+    rtol: float = 1e-3
+    atol: float = 1e-6
+
+
+@dataclass(frozen=True)
+class Scene:
+    name: str
+    rod: RodModel
+    basis: StrainBasis
+    wall: surfaces.BlobSurface | None
+    vessel: dict
+    insertion: InsertionSettings
+    contact: ContactParams
+    loads: Loads
+    solver: IntegratorSettings
+    source: dict
+
+
+def _parse_sections(raw, key: str) -> tuple[Section, ...]:
+    if not isinstance(raw, list) or not raw:
+        _fail(key, "must be a non-empty list of sections")
+    allowed = ("length", "shape", "outer_radius", "inner_radius", "side", "youngs_modulus",
+               "poissons_ratio", "shear_modulus", "density", "name")
+    out = []
+    for i, sec in enumerate(raw):
+        k = f"{key}[{i}]"
+        sec = _mapping(sec, k)
+        _check_keys(sec, allowed, k)
+        shape = sec.get("shape", "circular")
+        if shape not in ("circular", "square"):
+            _fail(f"{k}.shape", f"must be 'circular' or 'square' (got {shape!r})")
+        kw = dict(length=_number(sec, "length", k, low=0.0),
+                  youngs_modulus=_number(sec, "youngs_modulus", k, low=0.0),
+                  density=_number(sec, "density", k, default=1000.0, low=0.0),
+                  shape=shape, name=k)
+        if shape == "circular":
+            kw["outer_radius"] = _number(sec, "outer_radius", k, low=0.0)
+            kw["inner_radius"] = _number(sec, "inner_radius", k, default=0.0, low=0.0, low_open=False,
+                                         high=kw["outer_radius"], high_open=True)
+        else:
+            kw["side"] = _number(sec, "side", k, low=0.0)
+        if "shear_modulus" in sec:
+            kw["shear_modulus"] = _number(sec, "shear_modulus", k, low=0.0)
+            kw["poissons_ratio"] = None
+        else:
+            kw["poissons_ratio"] = _number(sec, "poissons_ratio", k, default=0.5, low=-1.0, high=0.5)
+        out.append(Section(**kw))
+    return tuple(out)
+
+
+def _parse_tip(raw, key: str) -> TipShape:
+    raw = _mapping(raw, key)
+    _check_keys(raw, ("shape", "radius", "angle", "plane_angle"), key)
+    shape = raw.get("shape", "straight")
+    if shape not in ("straight", "j"):
+        _fail(f"{key}.shape", f"must be 'straight' or 'j' (got {shape!r})")
+    if shape == "straight":
+        return TipShape()
+    return TipShape("j", _number(raw, "radius", key, low=0.0),
+                    _number(raw, "angle", key, low=0.0, high=2 * math.pi),
+                    _number(raw, "plane_angle", key, default=0.0))
+
+
+def _parse_vessel(raw, key: str = "vessel"):
+    raw = _mapping(raw, key)
+    if not raw:
+        return None, {}
+    kind = raw.get("type")
+    if kind in (None, "none"):
+        _check_keys(raw, ("type",), key)
+        return None, {"type": "none"}
+    if kind not in VESSEL_BUILDERS:
+        _fail(f"{key}.type", f"must be one of {', '.join(['none', *VESSEL_BUILDERS])} (got {kind!r})")
+    builder = VESSEL_BUILDERS[kind]
+    params = inspect.signature(builder).parameters
+    allowed = [p for p, v in params.items() if v.kind == v.POSITIONAL_OR_KEYWORD]
+    _check_keys(raw, ["type", *allowed], key)
+    kwargs = {}
+    for name, value in raw.items():
+        if name == "type":
+            continue
+        if isinstance(value, list):
+            kwargs[name] = _vector(raw, name, key, None)
+        else:
+            kwargs[name] = _number(raw, name, key, low=None)
+        if name in ("radius", "tube_radius", "blob_width", "threshold", "bend_radius", "length",
+                    "helix_radius", "pitch") and kwargs[name] <= 0:
+            _fail(f"{key}.{name}", f"must be > 0 (got {value!r})")
+    try:
+        wall = builder(**kwargs)
+    except ValueError as exc:
+        _fail(key, str(exc))
+    return wall, dict(raw)
+
+
+def scene_from_dict(data: dict, name: str = "scene") -> Scene:
+    """Validate a scene mapping and build the physics objects."""
+    data = _mapping(data, "scene")
+    top = ("name", "description", "catheter", "model", "vessel", "insertion", "contact", "loads", "solver")
+    _check_keys(data, top, "")
+    name = str(data.get("name", name))
+
+    cat = _mapping(data.get("catheter"), "catheter")
+    _check_keys(cat, ("sections", "tip"), "catheter")
+    if "sections" not in cat:
+        _fail("catheter.sections", "is required")
+    sections = _parse_sections(cat["sections"], "catheter.sections")
+    tip = _parse_tip(cat.get("tip"), "catheter.tip")
+    rod = RodModel(sections, tip)
+
+    model = _mapping(data.get("model"), "model")
+    _check_keys(model, ("strains", "modes"), "model")
+    strains = model.get("strains", "cosserat")
+    if strains not in ACTIVE_STRAIN_SETS:
+        _fail("model.strains", f"must be one of {', '.join(ACTIVE_STRAIN_SETS)} (got {strains!r})")
+    modes = _number(model, "modes", "model", default=8, low=1, high=30, low_open=False, integer=True)
+    basis = StrainBasis(modes, ACTIVE_STRAIN_SETS[strains])
+
+    wall, vessel = _parse_vessel(data.get("vessel"))
+
+    ins = _mapping(data.get("insertion"), "insertion")
+    _check_keys(ins, ("point", "direction", "up", "initial_length", "min_length", "max_speed",
+                      "max_rotation_speed", "initial_rotation"), "insertion")
+    point = _vector(ins, "point", "insertion", [0.0, 0.0, 0.0])
+    direction = _vector(ins, "direction", "insertion", [1.0, 0.0, 0.0], unit=True)
+    up = _vector(ins, "up", "insertion", [0.0, 0.0, 1.0], unit=True)
+    up = up - direction * float(up @ direction)
+    if np.linalg.norm(up) < 1e-9:
+        up = np.array([0.0, 1.0, 0.0]) if abs(direction[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        up = up - direction * float(up @ direction)
+    up /= np.linalg.norm(up)
+    frame = np.stack([direction, np.cross(up, direction), up], axis=1)
+    length = rod.length
+    min_length = _number(ins, "min_length", "insertion", default=min(1e-3 * length, 1e-3), low=0.0,
+                         high=length)
+    init = _number(ins, "initial_length", "insertion", default=min_length, low=0.0, low_open=False,
+                   high=length)
+    insertion = InsertionSettings(
+        point=point, frame=frame, initial_length=max(init, min_length), min_length=min_length,
+        max_speed=_number(ins, "max_speed", "insertion", default=0.05, low=0.0, high=10.0),
+        max_rotation_speed=_number(ins, "max_rotation_speed", "insertion", default=2 * math.pi, low=0.0,
+                                   high=1000.0),
+        initial_rotation=_number(ins, "initial_rotation", "insertion", default=0.0))
+
+    con = _mapping(data.get("contact"), "contact")
+    _check_keys(con, ("nodes", "stiffness", "activation", "friction", "slip_length"), "contact")
+    contact = ContactParams(
+        nodes=_number(con, "nodes", "contact", default=50, low=2, high=2000, low_open=False, integer=True),
+        stiffness=_number(con, "stiffness", "contact", default=1000.0, low=0.0),
+        activation=_number(con, "activation", "contact", default=1e6, low=0.0),
+        friction=_number(con, "friction", "contact", default=0.0, low=0.0, low_open=False, high=10.0),
+        slip_length=_number(con, "slip_length", "contact", default=1e-5, low=0.0))
+
+    ld = _mapping(data.get("loads"), "loads")
+    _check_keys(ld, ("gravity", "tip_force", "tip_moment"), "loads")
+    loads = Loads(tuple(_vector(ld, "gravity", "loads", [0, 0, 0])),
+                  tuple(_vector(ld, "tip_force", "loads", [0, 0, 0])),
+                  tuple(_vector(ld, "tip_moment", "loads", [0, 0, 0])))
+
+    sol = _mapping(data.get("solver"), "solver")
+    _check_keys(sol, ("name", "jacobian", "damping", "max_iterations", "tolerance", "pseudo_step",
+                      "rtol", "atol"), "solver")
+    sname = sol.get("name", "newton")
+    if sname not in SOLVER_NAMES:
+        _fail("solver.name", f"must be one of {', '.join(SOLVER_NAMES)} (got {sname!r})")
+    jac = sol.get("jacobian", "analytic")
+    if jac not in ("analytic", "numerical"):
+        _fail("solver.jacobian", f"must be 'analytic' or 'numerical' (got {jac!r})")
+    eq = SolverSettings(
+        max_iterations=_number(sol, "max_iterations", "solver", default=12, low=1, high=1000,
+                               low_open=False, integer=True),
+        tolerance=_number(sol, "tolerance", "solver", default=1e-8, low=0.0, high=1e-2),
+        pseudo_step=_number(sol, "pseudo_step", "solver", default=1e3, low=0.0))
+    solver = IntegratorSettings(
+        name=sname, jacobian=jac,
+        damping=_number(sol, "damping", "solver", default=1e-3, low=0.0),
+        equilibrium=eq,
+        rtol=_number(sol, "rtol", "solver", default=1e-3, low=0.0, high=1.0),
+        atol=_number(sol, "atol", "solver", default=1e-6, low=0.0, high=1.0))
+    return Scene(name, rod, basis, wall, vessel, insertion, contact, loads, solver, data)
+
+
+# -- files ------------------------------------------------------------------------------------------
+
+def _scene_dirs() -> list[Path]:
+    dirs = []
+    env = os.environ.get("CATHETER_SIM_SCENE_PATH")
+    if env:
+        dirs += [Path(p) for p in env.split(os.pathsep) if p]
+    here = Path(__file__).resolve().parent
+    dirs.append(here.parent / "config" / "scenes")                  # source checkout / editable install
+    import sys
+    dirs.append(Path(sys.prefix) / "share" / "catheter_sim_ros" / "config" / "scenes")
+    try:                                                              # a colcon / ament install
+        from ament_index_python.packages import get_package_share_directory
+        dirs.append(Path(get_package_share_directory("catheter_sim_ros")) / "config" / "scenes")
+    except Exception:
+        pass
+    return [d for d in dirs if d.is_dir()]
+
+
+def builtin_scenes() -> dict[str, Path]:
+    """Built-in scene names -> files (first directory wins)."""
+    out: dict[str, Path] = {}
+    for d in _scene_dirs():
+        for f in sorted(d.glob("*.yaml")):
+            out.setdefault(f.stem, f)
+    return out
+
+
+def find_scene(name_or_path: str) -> Path:
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        if not p.is_file():
+            _fail("scene", f"file {str(p)!r} does not exist")
+        return p
+    scenes = builtin_scenes()
+    if name_or_path not in scenes:
+        _fail("scene", f"unknown built-in scene {name_or_path!r} (available: {', '.join(scenes) or 'none'})")
+    return scenes[name_or_path]
+
+
+def load_scene(name_or_path: str) -> Scene:
+    """Load a scene by built-in name (``helix_tube``) or path; errors name the file."""
+    path = find_scene(str(name_or_path))
+    try:
+        with open(path, "r", encoding="utf-8") as fh:
+            data = yaml.safe_load(fh)
+    except yaml.YAMLError as exc:
+        raise ValueError(f"scene {str(path)!r}: malformed YAML: {exc}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"scene {str(path)!r}: top level must be a mapping")
+    try:
+        return scene_from_dict(data, name=path.stem)
+    except ValueError as exc:
+        raise ValueError(f"scene {str(path)!r}: {exc}") from None

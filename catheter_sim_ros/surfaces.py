@@ -1,0 +1,289 @@
+"""Implicit vessel walls: the blobby model (thesis §4.3, §5.2.1).
+
+``zeta(r) = S - sum_j rho_j Psi(|r - sigma_j|^2 / rho_j^2)`` (4.29) with the squared Cauchy profile
+``Psi(x) = (1 + x/5)^-2`` (4.27). ``zeta < 0`` inside the lumen, ``> 0`` in the wall. Gradient (4.30),
+Hessian (5.32), Taubin distance ``phi = zeta / |grad zeta|`` (5.14) and normal
+``w = -grad zeta / |grad zeta|`` (4.31) are closed-form and vectorised over query points.
+
+Neighbour culling. Each blob's term decreases monotonically with distance, and beyond
+``d = rho * c`` it is at most ``rho Psi(c^2)``. A :class:`BlobSurface` built with
+``truncation_tolerance = t`` uses one cut-off radius ``r_cut`` (per width class) chosen so that
+``m_b * max_j rho_j Psi(r_cut^2 / rho_j^2) <= t * S``: the culled blobs change zeta by at most ``t * S``
+anywhere (a guaranteed bound, not an estimate). The gradient and Hessian terms decay faster
+(``~d^-5``, ``~d^-6``), so their truncation is smaller still relative to their near-field values.
+Culling only pays off for many blobs; below ``dense_below`` blobs every pair is evaluated.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = ["BlobSurface", "WallSample", "cauchy_profile", "sphere", "tube_from_centerline",
+           "straight_tube", "curved_tube", "helix_tube", "threshold_for_radius"]
+
+
+def cauchy_profile(x: np.ndarray):
+    """Psi(x), psi = dPsi/dx and dpsi/dx of the squared Cauchy profile (4.27), (4.28), (5.33)."""
+    x5 = x + 5.0
+    inv = 1.0 / x5
+    inv2 = inv * inv
+    Psi = 25.0 * inv2
+    psi = -50.0 * inv2 * inv
+    dpsi = 150.0 * inv2 * inv2
+    return Psi, psi, dpsi
+
+
+@dataclass
+class WallSample:
+    """Field values at M query points: zeta (M,), gradient (M, 3), Hessian (M, 3, 3) or None."""
+
+    zeta: np.ndarray
+    gradient: np.ndarray
+    hessian: np.ndarray | None
+
+    @property
+    def grad_norm(self) -> np.ndarray:
+        return np.sqrt(np.einsum("mi,mi->m", self.gradient, self.gradient))
+
+    @property
+    def distance(self) -> np.ndarray:
+        """Taubin signed distance (5.14); positive outside the lumen (penetration)."""
+        return self.zeta / self.grad_norm
+
+    @property
+    def normal(self) -> np.ndarray:
+        """w (4.31): unit vector pointing into the lumen."""
+        return -self.gradient / self.grad_norm[:, None]
+
+
+class BlobSurface:
+    """A blobby implicit surface.
+
+    Args:
+        centers: blob centres sigma_j, (m_b, 3) in metres.
+        widths: blob widths rho_j, (m_b,) or a scalar, metres, > 0.
+        threshold: iso-level S (metres, as zeta), > 0.
+        truncation_tolerance: guaranteed bound on |zeta_culled - zeta| relative to S (see module doc).
+        dense_below: evaluate all pairs when there are fewer blobs than this.
+        name: label used in errors and markers.
+    """
+
+    def __init__(self, centers, widths, threshold: float, truncation_tolerance: float = 1e-3,
+                 dense_below: int = 96, name: str = "vessel"):
+        centers = np.atleast_2d(np.asarray(centers, dtype=float))
+        if centers.ndim != 2 or centers.shape[1] != 3 or centers.shape[0] == 0:
+            raise ValueError(f"{name}: blob centres must have shape (m_b, 3) with m_b >= 1 "
+                             f"(got {centers.shape})")
+        widths = np.broadcast_to(np.asarray(widths, dtype=float), (centers.shape[0],)).copy()
+        if not (np.all(np.isfinite(centers)) and np.all(np.isfinite(widths)) and np.all(widths > 0)):
+            raise ValueError(f"{name}: blob centres must be finite and widths finite and > 0")
+        if not (np.isfinite(threshold) and threshold > 0):
+            raise ValueError(f"{name}: threshold S must be > 0 (got {threshold!r})")
+        if not (0 < truncation_tolerance < 1):
+            raise ValueError(f"{name}: truncation_tolerance must be in (0, 1) (got {truncation_tolerance!r})")
+        self.name = name
+        self.centers = centers
+        self.widths = widths
+        self.threshold = float(threshold)
+        self.truncation_tolerance = float(truncation_tolerance)
+        self.dense = centers.shape[0] < dense_below
+        # r_cut: rho_max Psi(r^2/rho_max^2) * m_b <= tol * S  (Psi decreasing, rho Psi(d^2/rho^2)
+        # increasing in rho at fixed d for d > rho, so the widest blob bounds every term).
+        m_b = centers.shape[0]
+        rho = float(widths.max())
+        tau = truncation_tolerance * self.threshold / m_b
+        ratio = rho / tau            # Psi(x) <= tau / rho  <=>  (1 + x/5)^2 >= rho / tau
+        x_cut = 5.0 * (np.sqrt(max(ratio, 1.0)) - 1.0)
+        self.cutoff = rho * float(np.sqrt(x_cut))
+        self.truncation_bound = truncation_tolerance * self.threshold
+        self._tree = None if self.dense else cKDTree(centers)
+        self._cache_points = None
+        self._cache_pairs = None
+        self._margin = 0.25 * self.cutoff
+
+    @property
+    def n_blobs(self) -> int:
+        return self.centers.shape[0]
+
+    # -- neighbour lists ---------------------------------------------------------------------------
+    def _pairs(self, points: np.ndarray):
+        """(point index, blob index) pairs within ``cutoff`` of each point, from a Verlet-style
+        cache that is rebuilt with a margin when any point has moved more than the margin."""
+        if self._cache_points is not None and self._cache_points.shape == points.shape:
+            moved = np.max(np.sum((points - self._cache_points) ** 2, axis=1))
+            if moved < self._margin ** 2:
+                return self._cache_pairs
+        lists = self._tree.query_ball_point(points, self.cutoff + self._margin)
+        counts = np.fromiter((len(x) for x in lists), dtype=np.intp, count=len(lists))
+        pi = np.repeat(np.arange(points.shape[0]), counts)
+        bj = np.fromiter((j for x in lists for j in x), dtype=np.intp, count=int(counts.sum()))
+        self._cache_points = points.copy()
+        self._cache_pairs = (pi, bj)
+        return self._cache_pairs
+
+    # -- evaluation ---------------------------------------------------------------------------------
+    def evaluate(self, points: np.ndarray, hessian: bool = True) -> WallSample:
+        """zeta, grad zeta and (optionally) the Hessian at ``points`` (M, 3)."""
+        points = np.asarray(points, dtype=float)
+        M = points.shape[0]
+        if self.dense:
+            d = points[:, None, :] - self.centers[None, :, :]          # (M, m_b, 3)
+            rho = self.widths[None, :]
+            x = np.einsum("mbi,mbi->mb", d, d) / (rho * rho)
+            Psi, psi, dpsi = cauchy_profile(x)
+            zeta = self.threshold - np.sum(rho * Psi, axis=1)
+            c1 = 2.0 * psi / rho                                          # (M, m_b)
+            grad = -np.einsum("mb,mbi->mi", c1, d)
+            H = None
+            if hessian:
+                c2 = 4.0 * dpsi / rho ** 3
+                H = -np.einsum("mb,mbi,mbj->mij", c2, d, d)
+                H -= np.sum(c1, axis=1)[:, None, None] * np.eye(3)
+            return WallSample(zeta, grad, H)
+        pi, bj = self._pairs(points)
+        d = points[pi] - self.centers[bj]
+        rho = self.widths[bj]
+        x = np.einsum("pi,pi->p", d, d) / (rho * rho)
+        Psi, psi, dpsi = cauchy_profile(x)
+        zeta = self.threshold - np.bincount(pi, rho * Psi, minlength=M)
+        c1 = 2.0 * psi / rho
+        grad = np.empty((M, 3))
+        for i in range(3):
+            grad[:, i] = -np.bincount(pi, c1 * d[:, i], minlength=M)
+        H = None
+        if hessian:
+            c2 = 4.0 * dpsi / rho ** 3
+            outer = (c2[:, None, None] * d[:, :, None] * d[:, None, :]).reshape(-1, 9)
+            H = np.empty((M, 9))
+            for i in range(9):
+                H[:, i] = -np.bincount(pi, outer[:, i], minlength=M)
+            H = H.reshape(M, 3, 3) - np.bincount(pi, c1, minlength=M)[:, None, None] * np.eye(3)
+        return WallSample(zeta, grad, H)
+
+    def zeta(self, points: np.ndarray) -> np.ndarray:
+        return self.evaluate(np.atleast_2d(points), hessian=False).zeta
+
+    def zeta_exact(self, points: np.ndarray) -> np.ndarray:
+        """zeta summed over every blob (no culling), in chunks; for checks of the truncation."""
+        points = np.atleast_2d(np.asarray(points, dtype=float))
+        out = np.empty(points.shape[0])
+        for start in range(0, points.shape[0], 256):
+            p = points[start:start + 256]
+            d2 = np.sum((p[:, None, :] - self.centers[None]) ** 2, axis=2)
+            out[start:start + 256] = self.threshold - np.sum(
+                self.widths * cauchy_profile(d2 / self.widths ** 2)[0], axis=1)
+        return out
+
+    def bounds(self, pad: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned box around the blob centres, padded by the largest blob reach + ``pad``."""
+        reach = float(self.widths.max()) * 8.0 + pad
+        return self.centers.min(axis=0) - reach, self.centers.max(axis=0) + reach
+
+
+# -- builders -----------------------------------------------------------------------------------------
+
+def sphere(center=(0.0, 0.0, 0.0), radius: float = 1.0) -> BlobSurface:
+    """One blob of width R with S = R Psi(1) = R / 1.44, whose zero level set is the sphere of radius
+    R exactly (thesis §5.6.1)."""
+    if not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"vessel.radius: must be > 0 (got {radius!r})")
+    return BlobSurface(np.asarray(center, dtype=float)[None, :], radius, radius / 1.44, name="sphere")
+
+
+def threshold_for_radius(radius: float, width: float, spacing: float) -> float:
+    """S that puts the zero level set of an infinite straight row of blobs (width ``width``,
+    spacing ``spacing``) at distance ``radius`` from the row, averaged over the two extreme
+    positions along the row (on a blob and midway between two)."""
+    j = np.arange(-2000, 2001) * spacing
+    vals = []
+    for offset in (0.0, 0.5 * spacing):
+        x = (radius ** 2 + (j - offset) ** 2) / width ** 2
+        vals.append(np.sum(width * cauchy_profile(x)[0]))
+    return float(np.mean(vals))
+
+
+def _resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    s = np.concatenate(([0.0], np.cumsum(seg)))
+    n = max(int(np.ceil(s[-1] / spacing)), 1) + 1
+    t = np.linspace(0.0, s[-1], n)
+    return np.stack([np.interp(t, s, points[:, i]) for i in range(3)], axis=1)
+
+
+def tube_from_centerline(centerline, radius: float, width: float | None = None,
+                         spacing: float | None = None, name: str = "tube", **kw) -> BlobSurface:
+    """Blobs along a polyline centreline (resampled at ``spacing``) with S chosen so that the wall
+    lies at ``radius`` (see :func:`threshold_for_radius`). Defaults: width = radius / 5,
+    spacing = radius / 2, which keep the wall ripple well below 1 % of the radius."""
+    centerline = np.asarray(centerline, dtype=float)
+    if centerline.ndim != 2 or centerline.shape[1] != 3 or centerline.shape[0] < 2:
+        raise ValueError(f"{name}: centreline must have shape (n >= 2, 3) (got {centerline.shape})")
+    if not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"{name}.radius: must be > 0 (got {radius!r})")
+    width = radius / 5.0 if width is None else width
+    spacing = radius / 2.0 if spacing is None else spacing
+    centers = _resample_polyline(centerline, spacing)
+    actual = np.linalg.norm(np.diff(centers, axis=0), axis=1).mean()
+    S = threshold_for_radius(radius, width, actual)
+    return BlobSurface(centers, width, S, name=name, **kw)
+
+
+def straight_tube(start=(0.0, 0.0, 0.0), direction=(1.0, 0.0, 0.0), length: float = 0.1,
+                  radius: float = 2e-3, **kw) -> BlobSurface:
+    d = np.asarray(direction, dtype=float)
+    d = d / np.linalg.norm(d)
+    start = np.asarray(start, dtype=float)
+    return tube_from_centerline(np.stack([start, start + length * d]), radius, name="straight_tube", **kw)
+
+
+def curved_tube(radius: float = 2e-3, bend_radius: float = 0.02, bend_angle: float = np.pi / 2,
+                lead_in: float = 0.02, lead_out: float = 0.06, back: float = 0.005,
+                n_arc: int = 200, **kw) -> BlobSurface:
+    """Straight lead-in along +x from ``x = -back``, a circular bend in the x-z plane (towards +z),
+    then a straight lead-out. The insertion point of the built-in scenes is the origin."""
+    if bend_radius <= radius:
+        raise ValueError(f"vessel.bend_radius: must exceed the tube radius {radius} (got {bend_radius!r})")
+    a = np.linspace(0.0, bend_angle, n_arc)
+    arc = np.stack([lead_in + bend_radius * np.sin(a), np.zeros_like(a),
+                    bend_radius * (1 - np.cos(a))], axis=1)
+    end_dir = np.array([np.cos(bend_angle), 0.0, np.sin(bend_angle)])
+    pts = np.vstack([[-back, 0.0, 0.0], arc, arc[-1] + lead_out * end_dir])
+    return tube_from_centerline(pts, radius, name="curved_tube", **kw)
+
+
+def helix_centerline(lead_in: float = 0.25, ramp: float = 0.1, helix_radius: float = 0.03,
+                     pitch: float = 0.1, length: float = 0.8, back: float = 0.03,
+                     n: int = 6000) -> np.ndarray:
+    """Centreline of the helical tube (thesis §4.7.2, §5.6.2): straight along +x from ``x = -back``
+    to ``x = lead_in``, then a helix about the x axis, ``(x, rho sin t, rho cos t)`` with
+    ``t = 2 pi (x - lead_in) / pitch``, whose radius ``rho`` grows from 0 to ``helix_radius`` over
+    ``ramp`` by a quintic smoothstep (tangent and curvature stay continuous). ``length`` is the arc
+    length measured from the origin (the insertion point of the built-in scene)."""
+    x = np.linspace(-back, lead_in + length, n)   # over-long in x; trimmed by arc length below
+    u = np.clip((x - lead_in) / ramp, 0.0, 1.0)
+    radial = helix_radius * u ** 3 * (10.0 - 15.0 * u + 6.0 * u * u)
+    theta = 2.0 * np.pi * np.maximum(x - lead_in, 0.0) / pitch
+    pts = np.stack([x, radial * np.sin(theta), radial * np.cos(theta)], axis=1)
+    s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))))
+    s0 = np.interp(0.0, x, s)
+    return pts[s - s0 <= length]
+
+
+def helix_tube(tube_radius: float = 0.016, blob_width: float = 2e-3, threshold: float = 2e-5,
+               helix_radius: float = 0.03, pitch: float = 0.1, lead_in: float = 0.25,
+               ramp: float = 0.1, length: float = 0.8, **kw) -> BlobSurface:
+    """The thesis helical tube: blobs of width 2e-3 and S = 2e-5 along the centreline of
+    :func:`helix_centerline`, spaced so that the wall lies at ``tube_radius`` (0.016 m).
+
+    The thesis gives 45 blobs but not the centreline; with its width and threshold a 0.016 m wall
+    needs a spacing of about 13.7 mm, so 45 blobs cover only 0.6 m, shorter than the fully inserted
+    0.7 m rod of §5.6.2. We keep width, threshold, tube and helix radii and use as many blobs as an
+    0.8 m centreline needs (60)."""
+    from scipy.optimize import brentq
+    spacing = brentq(lambda h: threshold_for_radius(tube_radius, blob_width, h) - threshold,
+                     0.2 * tube_radius, 3.0 * tube_radius)
+    line = helix_centerline(lead_in, ramp, helix_radius, pitch, length)
+    centers = _resample_polyline(line, spacing)
+    return BlobSurface(centers, blob_width, threshold, name="helix_tube", **kw)

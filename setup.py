@@ -1,0 +1,45 @@
+"""ament_python / pip package for catheter_sim_ros.
+
+`pip install .` gives the ROS-free physics (numpy, scipy, PyYAML); `pip install .[standalone]`
+adds the ROS 2 Jazzy wheels from PyPI for machines without a system ROS 2; a colcon build against
+a system ROS 2 uses package.xml and needs neither extra.
+"""
+from glob import glob
+
+from setuptools import setup
+
+package_name = "catheter_sim_ros"
+
+ROS_WHEELS = [
+    "ros-jazzy-rclpy[fastrtps]", "ros-jazzy-geometry-msgs", "ros-jazzy-sensor-msgs",
+    "ros-jazzy-visualization-msgs", "ros-jazzy-std-msgs", "ros-jazzy-std-srvs", "ros-jazzy-nav-msgs",
+    "ros-jazzy-diagnostic-msgs",
+]
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=[package_name, "msg_tools"],
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config/scenes", sorted(glob("config/scenes/*.yaml"))),
+    ],
+    python_requires=">=3.10",
+    install_requires=["numpy>=1.24", "scipy>=1.10", "PyYAML>=6.0", "setuptools"],
+    extras_require={
+        "standalone": ROS_WHEELS,
+        "test": ["pytest>=7"],
+    },
+    zip_safe=True,
+    maintainer="catheter_sim_ros developers",
+    maintainer_email="team@catheter-sim.invalid",
+    description="Cosserat-rod catheter navigation simulator with a ROS 2 node",
+    license="Apache-2.0",
+    entry_points={
+        # The ROS executables of DESIGN.md (sim_node, teleop_keyboard, teleop_script, catheter_log)
+        # are added here by the node issue; setup.cfg already installs console scripts into
+        # lib/catheter_sim_ros where `ros2 run` looks.
+        "console_scripts": [],
+    },
+)

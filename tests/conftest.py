@@ -1,0 +1,28 @@
+import numpy as np
+import pytest
+
+from catheter_sim_ros.bases import StrainBasis
+from catheter_sim_ros.contact import ContactParams
+from catheter_sim_ros.quasi_static import Loads, QuasiStaticRod
+from catheter_sim_ros.rod import RodModel
+from catheter_sim_ros import surfaces
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def helix_wall():
+    return surfaces.helix_tube()
+
+
+def rubber_rod(length=0.7):
+    return RodModel.uniform(length, outer_radius=5e-3, youngs_modulus=5e6, poissons_ratio=0.5, density=1100)
+
+
+def helix_solver(wall, friction=0.0, strains=(0, 1, 2, 3, 4, 5), gravity=(0.0, 0.0, 0.0)):
+    return QuasiStaticRod(rubber_rod(), StrainBasis(8, tuple(strains)), wall,
+                          ContactParams(nodes=100, stiffness=1000.0, activation=0.7e7, friction=friction,
+                                        slip_length=1e-3), Loads(gravity=gravity))

@@ -1,0 +1,88 @@
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from catheter_sim_ros import lie
+from catheter_sim_ros.bases import StrainBasis
+from catheter_sim_ros.kinematics import base_pose, build_grid, forward, stiffness_matrix
+from catheter_sim_ros.quasi_static import QuasiStaticRod, SolverSettings
+from catheter_sim_ros.rod import RodModel, Section, TipShape
+
+
+def _reference_tip(rod, basis, q, L):
+    """Tip pose by adaptive RK45 on g' = g xi^ with tight tolerances (independent integrator)."""
+    s = rod.length - L
+
+    def rhs(X, y):
+        g = y.reshape(4, 4)
+        u = (X - s) / L
+        xi = basis.matrix(np.array([u]))[0] @ q + rod.reference_strain(np.array([X]))[0]
+        return (g @ lie.hat6(xi)).ravel()
+
+    sol = solve_ivp(rhs, (s, rod.length), np.eye(4).ravel(), rtol=1e-12, atol=1e-13)
+    return sol.y[:, -1].reshape(4, 4)
+
+
+def test_magnus_kinematics_converge_at_fourth_order(rng):
+    rod = RodModel.uniform(0.5, outer_radius=1e-3, youngs_modulus=1e9)
+    basis = StrainBasis(5)
+    q = rng.normal(size=basis.size) * np.repeat([3.0, 3.0, 3.0, 0.05, 0.05, 0.05], 5)
+    ref = _reference_tip(rod, basis, q, 0.5)
+    errs = []
+    for n in (10, 20, 40):
+        kin = forward(q, build_grid(rod, basis, 0.5, n + 1), np.eye(4), derivatives=False)
+        errs.append(np.linalg.norm(kin.g[-1, :3, 3] - ref[:3, 3]))
+        R = kin.g[-1, :3, :3]
+        assert np.allclose(R.T @ R, np.eye(3), atol=1e-13)     # no SO(3) drift
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(orders > 3.5), orders
+
+
+def test_spatial_jacobian_matches_finite_differences(rng):
+    rod = RodModel.uniform(0.3, outer_radius=1e-3, youngs_modulus=1e9)
+    basis = StrainBasis(4)
+    grid = build_grid(rod, basis, 0.2, 30)
+    g0 = base_pose([0.1, 0.2, 0.3], lie.exp_so3(np.array([0.1, 0.2, 0.3])), 0.4)
+    q = rng.normal(size=basis.size)
+    kin = forward(q, grid, g0)
+    eps = 1e-7
+    for b in range(basis.size):
+        e = np.zeros(basis.size)
+        e[b] = eps
+        gp = forward(q + e, grid, g0, False).g
+        gm = forward(q - e, grid, g0, False).g
+        dg = (gp - gm) / (2 * eps)
+        twist = lie.vee6(dg @ np.linalg.inv(kin.g))
+        assert np.allclose(twist, kin.J[:, :, b], atol=1e-6)
+        assert np.allclose((gp[:, :3, 3] - gm[:, :3, 3]) / (2 * eps), kin.position_jacobian()[:, :, b], atol=1e-6)
+
+
+def test_stiffness_matrix_is_exact_for_piecewise_sections():
+    rod = RodModel((Section(0.6, 5e8, outer_radius=1e-3, poissons_ratio=0.4),
+                    Section(0.1, 5e6, outer_radius=8e-4, poissons_ratio=0.45)))
+    basis = StrainBasis(3, (1,))
+    K = stiffness_matrix(rod, basis, 0.3)
+    X = np.linspace(0.4, 0.7, 300001)
+    P = basis.legendre_values((X - 0.4) / 0.3)
+    H = rod.hookean(X)[:, 1]
+    Kn = np.trapezoid((P[:, :, None] * P[:, None, :]) * H[:, None, None], X, axis=0)
+    assert np.allclose(K, Kn, rtol=1e-4)
+
+
+@pytest.mark.parametrize("plane_angle", [0.0, 1.0])
+def test_preshaped_tip_at_rest_reproduces_its_reference_shape(plane_angle, rng):
+    tip = TipShape("j", radius=0.01, angle=2.2, plane_angle=plane_angle)
+    rod = RodModel((Section(0.05, 3e8, outer_radius=2.8e-4, poissons_ratio=0.49),
+                    Section(0.05, 1e8, outer_radius=2.8e-4, poissons_ratio=0.49)), tip)
+    basis = StrainBasis(6)
+    solver = QuasiStaticRod(rod, basis)
+    for L in (0.1, 0.03):                      # fully inserted, and only part of the tip inserted
+        res = solver.equilibrium(rng.normal(size=basis.size) * 0.1, L, np.eye(4),
+                                 settings=SolverSettings(tolerance=1e-12, max_iterations=50))
+        assert res.converged
+        grid = solver.prepare(L)[0]
+        shape = rod.reference_shape(grid.X) - rod.reference_shape(np.array([grid.s]))
+        assert np.abs(res.evaluation.kin.positions - shape).max() <= 1e-9
+        # zero internal stress: H (xi - xi_o) = H Phi q = 0
+        stress = rod.hookean(grid.X[:-1])[:, None, :] * (grid.Phi_g @ res.q)
+        assert np.abs(stress).max() <= 1e-9 * rod.sections[0].hookean_diagonal().max()

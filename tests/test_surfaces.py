@@ -1,0 +1,77 @@
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+from catheter_sim_ros import surfaces
+
+
+def _fd_check(wall, pts):
+    s = wall.evaluate(pts)
+    eps = 1e-7
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = eps
+        zp, zm = wall.evaluate(pts + e), wall.evaluate(pts - e)
+        g_fd = (zp.zeta - zm.zeta) / (2 * eps)
+        h_fd = (zp.gradient - zm.gradient) / (2 * eps)
+        assert np.allclose(s.gradient[:, i], g_fd, rtol=1e-6, atol=1e-9 * np.abs(s.gradient).max())
+        assert np.allclose(s.hessian[:, :, i], h_fd, rtol=1e-5, atol=1e-6 * np.abs(s.hessian).max())
+
+
+def test_gradient_and_hessian_match_finite_differences(helix_wall, rng):
+    pts = surfaces.helix_centerline()[::400] + rng.normal(size=(1, 3)) * 0.01
+    _fd_check(helix_wall, pts)
+    tube = surfaces.curved_tube()            # culled (many blobs)
+    assert not tube.dense
+    _fd_check(tube, np.array([[0.01, 0.0, 0.001], [0.03, 0.001, 0.004], [0.04, 0.0, 0.02]]))
+
+
+def test_sphere_zero_level_set_is_exact():
+    w = surfaces.sphere(radius=0.75)
+    d = np.array([[0.75, 0, 0], [0, 0.75, 0], [0.3, 0.4, np.sqrt(0.75 ** 2 - 0.25)]])
+    assert np.allclose(w.zeta(d), 0.0, atol=1e-15)
+    assert w.zeta(np.zeros((1, 3)))[0] < 0 and w.zeta(np.array([[1.0, 0, 0]]))[0] > 0
+    s = w.evaluate(np.array([[0.8, 0.0, 0.0]]))
+    assert np.allclose(s.normal, [[-1.0, 0.0, 0.0]])
+    assert s.distance[0] == pytest.approx(0.05, rel=0.05)     # Taubin ~ true distance near the wall
+
+
+def _wall_radius(wall, p, t, up):
+    n = np.cross(t, up)
+    n /= np.linalg.norm(n)
+    return brentq(lambda a: wall.zeta((p + a * n)[None])[0], 1e-5, 0.05)
+
+
+def test_tube_radius_and_inside_along_the_centerline(helix_wall):
+    # helix lead-in: straight, radius as built (the thesis helix swells on the inner side of its
+    # tight bends, kappa * radius = 0.42, which the blobby model does not compensate)
+    line = surfaces.helix_centerline()
+    assert np.all(helix_wall.zeta(line[line[:, 0] < 0.7]) < 0)
+    for p in line[(line[:, 0] > 0.02) & (line[:, 0] < 0.2)][::100]:
+        assert _wall_radius(helix_wall, p, np.array([1.0, 0, 0]), [0, 0, 1.0]) == pytest.approx(0.016, rel=0.05)
+    # curved tube: both sides of the bend (in-plane normal) and out of plane
+    tube = surfaces.curved_tube(radius=2e-3, bend_radius=0.02)
+    a = np.linspace(0.0, np.pi / 2, 7)
+    pts = np.stack([0.02 + 0.02 * np.sin(a), 0 * a, 0.02 * (1 - np.cos(a))], axis=1)
+    tang = np.stack([np.cos(a), 0 * a, np.sin(a)], axis=1)
+    assert np.all(tube.zeta(pts) < 0)
+    for p, t in zip(pts, tang):
+        for up in ([0, 1.0, 0], [0, 0, 1.0] if abs(t[2]) < 0.9 else [1.0, 0, 0]):
+            assert _wall_radius(tube, p, t, up) == pytest.approx(2e-3, rel=0.05)
+            assert _wall_radius(tube, p, -t, up) == pytest.approx(2e-3, rel=0.05)
+
+
+def test_culling_truncation_is_within_its_stated_bound(rng):
+    tube = surfaces.curved_tube()
+    pts = np.array([[0.03, 0.0, 0.003]]) + rng.normal(size=(200, 3)) * 0.01
+    err = np.abs(tube.zeta(pts) - tube.zeta_exact(pts))
+    assert err.max() <= tube.truncation_bound
+
+
+def test_bad_surface_input_is_rejected():
+    with pytest.raises(ValueError, match="widths"):
+        surfaces.BlobSurface([[0, 0, 0]], [-1.0], 1e-3)
+    with pytest.raises(ValueError, match="threshold"):
+        surfaces.BlobSurface([[0, 0, 0]], [1.0], 0.0)
+    with pytest.raises(ValueError, match="centre"):
+        surfaces.tube_from_centerline([[0, 0, 0]], 1e-3)
