@@ -26,7 +26,7 @@ setup(
         ("share/" + package_name + "/config/scenes", sorted(glob("config/scenes/*.yaml"))),
     ],
     python_requires=">=3.10",
-    install_requires=["numpy>=1.24", "scipy>=1.10", "PyYAML>=6.0", "setuptools"],
+    install_requires=["numpy>=1.24", "scipy>=1.10", "PyYAML>=6.0", "threadpoolctl>=3.0", "setuptools"],
     extras_require={
         "standalone": ROS_WHEELS,
         "test": ["pytest>=7"],

@@ -31,6 +31,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.linalg import cho_factor, cho_solve, lu_factor, lu_solve
 
+from ._blas import limit_blas_threads
 from .bases import StrainBasis
 from .contact import ContactParams, contact_forces
 from .kinematics import MAGNUS_C, Grid, Kinematics, build_grid, forward, stiffness_matrix
@@ -94,6 +95,7 @@ class Evaluation:
     gap: np.ndarray                  # (m_c,) Taubin distance, > 0 is penetration
     base_wrench: np.ndarray          # (6,) force then torque of the catheter on the device
     jacobian: np.ndarray | None = None
+    _context: tuple = field(default=None, repr=False)
     gap_jacobian: np.ndarray | None = None   # (m_c, k) d gap / dq, for the contact step limiter
 
 
@@ -120,6 +122,7 @@ class QuasiStaticRod:
 
     def __init__(self, rod: RodModel, basis: StrainBasis, wall: BlobSurface | None = None,
                  contact: ContactParams | None = None, loads: Loads | None = None):
+        limit_blas_threads()
         self.rod = rod
         self.basis = basis
         self.wall = wall
@@ -190,8 +193,24 @@ class QuasiStaticRod:
         total = tail[0]
         base = np.concatenate((total[3:], total[:3] - np.cross(r0, total[3:])))
         ev = Evaluation(q, kin, G, Qe, force, fc, gap, base)
-        if not jacobian:
+        ev._context = (inserted_length, anchors, W)
+        if jacobian:
+            self.add_jacobian(ev, Dc, dgap)
+        return ev
+
+    def add_jacobian(self, ev: Evaluation, Dc=None, dgap=None) -> Evaluation:
+        """Fill ``ev.jacobian`` (dG/dq) for an evaluation made without it, reusing its kinematics
+        (the contact derivatives are recomputed when not given)."""
+        if ev.jacobian is not None:
             return ev
+        inserted_length, anchors, W = ev._context
+        grid, K, _, _, _ = self.prepare(inserted_length)
+        kin, q, force = ev.kin, ev.q, ev.node_force
+        r = kin.positions
+        n_nodes = r.shape[0]
+        Jn = kin.J
+        if self.wall is not None and Dc is None:
+            _, Dc, _, dgap = contact_forces(r[grid.contact], self.wall, self.contact, anchors, derivatives=True)
         self.njev += 1
         k = q.shape[0]
         P = kin.position_jacobian()                                            # (n+1, 3, k)
@@ -270,16 +289,18 @@ class QuasiStaticRod:
             if max_wall_time is not None and time.perf_counter() - start > max_wall_time:
                 raise _Timeout()
             L, g0 = boundary(t)
-            ev = self.evaluate(q, L, g0, anchors, jacobian=False)
-            _, _, chol, _, _ = self.prepare(L)
-            return -inv_mu * cho_solve(chol, ev.residual)
+            with np.errstate(all="ignore"):   # an explicit trial stage may blow up; scipy rejects it
+                ev = self.evaluate(q, L, g0, anchors, jacobian=False)
+                _, _, chol, _, _ = self.prepare(L)
+                return -inv_mu * cho_solve(chol, ev.residual, check_finite=False)
 
         def jac(t, q):
             L, g0 = boundary(t)
-            ev = self.evaluate(q, L, g0, anchors, jacobian=True)
-            self.nfev -= 1
-            _, _, chol, _, _ = self.prepare(L)
-            return -inv_mu * cho_solve(chol, ev.jacobian)
+            with np.errstate(all="ignore"):
+                ev = self.evaluate(q, L, g0, anchors, jacobian=True)
+                self.nfev -= 1
+                _, _, chol, _, _ = self.prepare(L)
+                return -inv_mu * cho_solve(chol, ev.jacobian, check_finite=False)
 
         kwargs = {}
         if method in ("BDF", "Radau", "LSODA") and jacobian == "analytic":
@@ -334,15 +355,17 @@ class QuasiStaticRod:
                     message = "line search failed"
                     break
                 continue
-            q = q + step * dq
+            q = trial.q
             if tgn > 0.5 * gn and step < 0.5:
                 # stagnation (typically a fold: the branch ends as contact moves between nodes):
                 # follow the damped flow of (5.21) instead of Newton until a new branch is reached
                 tau = max(tau * 0.05, 1e-9)
             else:                      # switched evolution relaxation: tau grows as |G| falls
                 tau = min(tau * max(gn / max(tgn, 1e-300), 1.0) * (2.0 if step == 1.0 else 1.0), 1e12)
-            ev = self.evaluate(q, inserted_length, g0, anchors, jacobian=True)
-            gn, rel = norm_of(ev)
+            ev = trial
+            gn, rel = tgn, trel
+            if rel > settings.tolerance and it < settings.max_iterations:
+                self.add_jacobian(ev)
         converged = bool(rel <= settings.tolerance and np.all(np.isfinite(q)))
         if not converged and not message:
             message = f"no convergence in {settings.max_iterations} iterations (residual {rel:.3g})"

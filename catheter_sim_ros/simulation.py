@@ -248,10 +248,35 @@ class Simulation:
                 frac, width = f, min(2.0 * width, nominal)
                 continue
             if width <= nominal / 16.0 or used >= budget:
+                result = self._relax(Li, thi, result)
+                used += result.pop("relax_evaluations", 0)
+                if result["converged"]:
+                    self._commit(result)
+                    frac, width = f, min(2.0 * width, nominal)
+                    continue
                 break
             width *= 0.5
         result["iterations"] = used
         return result
+
+    def _relax(self, L: float, theta: float, failed: dict) -> dict:
+        """Last resort for a substep Newton cannot finish (a fold of the equilibrium path: the rod
+        snaps to another branch as contact moves between nodes): follow the damped flow (5.21)
+        from the last good equilibrium with an implicit BDF integrator over 20 relaxation times,
+        then polish with Newton."""
+        anchors = self._anchors_for(L)
+        mu = 1.0
+        sol = self.solver.integrate(self._q, (0.0, 20.0 * mu), lambda t: (L, self.pose(theta)), mu,
+                                    "BDF", "analytic", rtol=1e-6, atol=1e-9, anchors=anchors,
+                                    max_wall_time=1.0)
+        if sol is None or not sol.success or not np.all(np.isfinite(sol.y[:, -1])):
+            failed["message"] += "; relaxation failed"
+            return failed
+        res = self._solve(L, theta, sol.y[:, -1], anchors)
+        res["relax_evaluations"] = int(sol.nfev)
+        if not res["converged"]:
+            res["message"] = "relaxation did not reach equilibrium: " + res["message"]
+        return res
 
     def _predict(self, L: float, theta: float) -> np.ndarray:
         """Secant predictor: extrapolate q along the last device motion (the Newton start for the

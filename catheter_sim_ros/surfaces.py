@@ -135,11 +135,11 @@ class BlobSurface:
             Psi, psi, dpsi = cauchy_profile(x)
             zeta = self.threshold - np.sum(rho * Psi, axis=1)
             c1 = 2.0 * psi / rho                                          # (M, m_b)
-            grad = -np.einsum("mb,mbi->mi", c1, d)
+            grad = -(c1[:, None, :] @ d)[:, 0, :]
             H = None
             if hessian:
                 c2 = 4.0 * dpsi / rho ** 3
-                H = -np.einsum("mb,mbi,mbj->mij", c2, d, d)
+                H = -(np.swapaxes(c2[..., None] * d, 1, 2) @ d)
                 H -= np.sum(c1, axis=1)[:, None, None] * np.eye(3)
             return WallSample(zeta, grad, H)
         pi, bj = self._pairs(points)

@@ -1,0 +1,10 @@
+"""Registry of benchmark scenarios: name -> function(quick: bool) -> result dict."""
+from . import circle_bending, friction, helix_insertion, realtime_step, sphere_push_pull
+
+SCENARIOS = {
+    "circle_bending": circle_bending.run,
+    "sphere_push_pull": sphere_push_pull.run,
+    "helix_insertion": helix_insertion.run,
+    "realtime_step": realtime_step.run,
+    "friction_withdrawal": friction.run,
+}

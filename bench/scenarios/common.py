@@ -1,0 +1,16 @@
+"""Helpers shared by the scenarios."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def mirror_error(t: np.ndarray, y: np.ndarray, T: float) -> float:
+    """max_t |y(t) - y(T - t)| for samples y(t) (n, d) on t in [0, T], by linear interpolation."""
+    t = np.asarray(t)
+    y = np.asarray(y).reshape(len(t), -1)
+    back = np.stack([np.interp(T - t, t, y[:, i]) for i in range(y.shape[1])], axis=1)
+    return float(np.max(np.linalg.norm(y - back, axis=1)))
+
+
+def fmt_time(s: float) -> str:
+    return f"{s:.2f} s" if s < 120 else f"{s / 60:.1f} min"

@@ -1,0 +1,59 @@
+"""Real-time stepping: advance at 10 mm/s with 100 Hz ticks (the teleoperation path)."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from catheter_sim_ros import Simulation
+
+
+def _advance(name: str, start_length: float, end_length: float):
+    sim = Simulation.from_yaml(name)
+    sim.command(insertion=start_length)                      # untimed approach to the start
+    for _ in range(10000):
+        st = sim.step(0.05)
+        if abs(st.inserted_length - start_length) < 1e-12:
+            break
+    sim.command(insertion_rate=0.01)
+    dt = 0.01
+    n = int(round((end_length - start_length) / 0.01 / dt))
+    times, its, conv, tips = [], [], [], []
+    wall0 = time.perf_counter()
+    for _ in range(n):
+        st = sim.step(dt)
+        times.append(st.wall_time)
+        its.append(st.iterations)
+        conv.append(st.converged)
+        tips.append(st.tip_position.tolist())
+    wall = time.perf_counter() - wall0
+    return sim, np.array(times), np.array(its), np.array(conv), n * dt, wall, tips
+
+
+def run(quick: bool = False) -> dict:
+    """(a) rubber rod in the helical tube, (b) thesis catheter in a curved tube; per-tick wall time."""
+    cases = {"helix_rubber_rod": ("helix_tube", 0.25, 0.45 if quick else 0.69),
+             "catheter_curved_tube": ("catheter_tube", 0.005, 0.05 if quick else 0.095)}
+    metrics, samples, ok = {}, {}, True
+    print(f"{'case':22} {'ticks':>6} {'conv':>6} {'median':>8} {'p90':>8} {'p99':>8} {'max':>8} {'its':>5} {'RTF':>6}")
+    for key, (scene, a, b) in cases.items():
+        sim, t, its, conv, sim_time, wall, tips = _advance(scene, a, b)
+        ms = t * 1e3
+        med, p90, p99 = np.median(ms), np.percentile(ms, 90), np.percentile(ms, 99)
+        rtf = sim_time / wall
+        print(f"{key:22} {len(t):6d} {int(conv.sum()):6d} {med:7.2f}ms {p90:7.2f}ms {p99:7.2f}ms {ms.max():7.1f}ms "
+              f"{its.mean():5.2f} {rtf:6.2f}")
+        hist, edges = np.histogram(ms, bins=[0, 2, 4, 6, 8, 10, 15, 20, 30, 50, 1e9])
+        print(f"{'':22} distribution (ms): " + ", ".join(
+            f"[{edges[i]:g},{edges[i + 1]:g}): {hist[i]}" for i in range(len(hist)) if hist[i]))
+        metrics.update({f"{key}_ticks": len(t), f"{key}_converged": int(conv.sum()),
+                        f"{key}_median_ms": med, f"{key}_p90_ms": p90, f"{key}_p99_ms": p99,
+                        f"{key}_max_ms": float(ms.max()), f"{key}_mean_iterations": float(its.mean()),
+                        f"{key}_real_time_factor": rtf, f"{key}_strain_coordinates": sim.solver.size,
+                        f"{key}_contact_nodes": sim.scene.contact.nodes})
+        samples[key] = {"t": (np.arange(1, len(t) + 1) * 0.01).tolist(), "tip": tips, "step_ms": ms.tolist()}
+        ok = ok and bool(conv.all()) and med <= 10.0 and p99 <= 20.0
+    return {"scenario": "realtime_step", "solver": "newton", "params": {"speed_m_s": 0.01, "rate_hz": 100},
+            "sim_time_s": sum(len(s["t"]) for s in samples.values()) * 0.01,
+            "steps": sum(len(s["t"]) for s in samples.values()),
+            "samples": samples["catheter_curved_tube"], "all_samples": samples, "metrics": metrics, "passed": ok}
