@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .bases import StrainBasis
-from .lie import Ad, ad, dexp_series, exp_se3, hat3, series_terms
+from .lie import Ad, Ad_inv, ad, dexp_series, exp_se3, hat3, series_terms
 from .rod import RodModel
 
 __all__ = ["Grid", "build_grid", "Kinematics", "forward", "stiffness_matrix", "MAGNUS_C",
@@ -150,6 +150,11 @@ class Kinematics:
     @property
     def rotations(self) -> np.ndarray:
         return self.g[:, :3, :3]
+
+    def body_jacobian(self, nodes=slice(None)) -> np.ndarray:
+        """Geometric Jacobian in the cross-section frames, J(X_j) = Ad_{g_j}^{-1} J^s_j (5.10):
+        ``g_j^{-1} delta g_j = (J_j delta q)^``, (m, 6, k)."""
+        return Ad_inv(self.g[nodes]) @ self.J[nodes]
 
     def position_jacobian(self, nodes=slice(None)) -> np.ndarray:
         """dr/dq at nodes: ``delta r = v^s + omega^s x r``, (m, 3, k)."""

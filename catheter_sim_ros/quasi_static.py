@@ -262,7 +262,7 @@ class QuasiStaticRod:
     # -- fictitious-time integration (the thesis method) -----------------------------------------
     def integrate(self, q0, t_span, boundary, damping: float, method: str = "BDF",
                   jacobian: str = "analytic", t_eval=None, rtol: float = 1e-3, atol: float = 1e-6,
-                  anchors=None, max_wall_time: float | None = None):
+                  anchors=None, max_wall_time: float | None = None, breakpoints=()):
         """Integrate (5.21) ``qdot = -(mu~ K)^{-1} G(q, t)`` with scipy's solve_ivp.
 
         Args:
@@ -271,7 +271,10 @@ class QuasiStaticRod:
             method: ``"BDF"``, ``"Radau"`` (implicit) or ``"RK45"`` (explicit).
             jacobian: ``"analytic"`` (5.22)-(5.35) or ``"numerical"`` (scipy's finite differences).
             rtol, atol: scipy's defaults, as in the thesis.
-        Returns the ``OdeResult`` of solve_ivp (with nfev / njev).
+            breakpoints: times where s(t) or the base motion has a kink (e.g. T/2 where insertion
+                turns into removal); the integration restarts there so no step straddles it.
+        Returns the ``OdeResult`` of solve_ivp (with nfev / njev summed over the pieces), or None
+        when ``max_wall_time`` (s) ran out.
         """
         if not (damping > 0):
             raise ValueError(f"solver.damping: must be > 0 (got {damping!r})")
@@ -305,11 +308,36 @@ class QuasiStaticRod:
         kwargs = {}
         if method in ("BDF", "Radau", "LSODA") and jacobian == "analytic":
             kwargs["jac"] = jac
+        t0, t1 = t_span
+        cuts = [t0] + sorted(b for b in breakpoints if t0 < b < t1) + [t1]
+        y = np.asarray(q0, dtype=float)
+        pieces = []
         try:
-            return solve_ivp(rhs, t_span, np.asarray(q0, dtype=float), method=method, t_eval=t_eval,
-                             rtol=rtol, atol=atol, **kwargs)
+            for a, b in zip(cuts[:-1], cuts[1:]):
+                te = None
+                if t_eval is not None:
+                    te = np.asarray(t_eval, dtype=float)
+                    te = te[(te >= a) & ((te < b) if b < t1 else (te <= b))]
+                    te = np.append(te, b) if (te.size == 0 or te[-1] != b) else te   # to restart from
+                sol = solve_ivp(rhs, (a, b), y, method=method, t_eval=te, rtol=rtol, atol=atol, **kwargs)
+                y = sol.y[:, -1]
+                if t_eval is not None and b not in np.asarray(t_eval) and sol.t.size and sol.t[-1] == b:
+                    sol.t, sol.y = sol.t[:-1], sol.y[:, :-1]
+                pieces.append(sol)
+                if not sol.success:
+                    break
         except _Timeout:
             return None
+        if len(pieces) == 1:
+            return pieces[0]
+        out = pieces[-1]
+        out.t = np.concatenate([p.t for p in pieces])
+        out.y = np.concatenate([p.y for p in pieces], axis=1)
+        out.nfev = sum(p.nfev for p in pieces)
+        out.njev = sum(p.njev for p in pieces)
+        out.nlu = sum(p.nlu for p in pieces)
+        out.success = all(p.success for p in pieces)
+        return out
 
     # -- per-tick equilibrium (real-time path) ------------------------------------------------------
     def equilibrium(self, q0: np.ndarray, inserted_length: float, g0: np.ndarray,

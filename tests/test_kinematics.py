@@ -54,6 +54,8 @@ def test_spatial_jacobian_matches_finite_differences(rng):
         dg = (gp - gm) / (2 * eps)
         twist = lie.vee6(dg @ np.linalg.inv(kin.g))
         assert np.allclose(twist, kin.J[:, :, b], atol=1e-6)
+        body = lie.vee6(np.linalg.inv(kin.g) @ dg)                      # (5.10)
+        assert np.allclose(body, kin.body_jacobian()[:, :, b], atol=1e-6)
         assert np.allclose((gp[:, :3, 3] - gm[:, :3, 3]) / (2 * eps), kin.position_jacobian()[:, :, b], atol=1e-6)
 
 

@@ -50,13 +50,15 @@ def run(quick: bool = False) -> dict:
     print(f"{'mu':>5} {'median axial force (N)':>24} {'max (N)':>10} {'converged':>10}")
     print(f"{0.0:5.1f} {m0:24.5f} {a0.max():10.5f} {int(c0.sum()):>5}/{len(c0)}")
     print(f"{0.2:5.1f} {m2:24.5f} {a2.max():10.5f} {int(c2.sum()):>5}/{len(c2)}")
+    print(f"friction adds {m2 - m0:.5f} N of axial force on the device while withdrawing "
+          "(positive: the catheter pulls the device inwards)")
     print(f"mu = 0 vs frictionless scene: max node position difference {same:.3g} m (goal <= 1e-12)")
     return {"scenario": "friction_withdrawal", "solver": "newton",
             "params": {"depth": depth, "speed": -0.01, "seconds": seconds, "mu": [0.0, 0.2]},
             "sim_time_s": seconds, "steps": len(a0),
             "samples": {"t": (np.arange(1, len(a0) + 1) * 0.01).tolist(), "tip": [p[-1].tolist() for p in p0]},
             "metrics": {"median_axial_force_mu0_N": m0, "median_axial_force_mu0.2_N": m2,
-                        "ratio_mu0.2_over_mu0": m2 / m0 if m0 else float("inf"),
+                        "withdrawal_force_increase_N": m2 - m0,
                         "mu0_vs_frictionless_max_position_difference_m": same,
                         "converged_mu0": int(c0.sum()), "converged_mu0.2": int(c2.sum()), "ticks": len(a0)},
             "passed": bool(m2 > m0 and same <= 1e-12)}

@@ -30,7 +30,8 @@ def run(quick: bool = False) -> dict:
 
     t_eval = np.linspace(0.0, T, 601)
     start = time.perf_counter()
-    sol = solver.integrate(np.zeros(solver.size), (0.0, T), boundary, mu, "BDF", "analytic", t_eval=t_eval)
+    sol = solver.integrate(np.zeros(solver.size), (0.0, T), boundary, mu, "BDF", "analytic", t_eval=t_eval,
+                          breakpoints=(T / 2.0,))
     wall = time.perf_counter() - start
     tips, tip_force, pen, base_force = [], [], [], []
     for t, q in zip(sol.t, sol.y.T):

@@ -34,13 +34,44 @@ def _solve(solver, l, T, mu, method, jac, n_eval=201, max_wall=None):
     t_eval = np.linspace(0.0, T, n_eval)
     start = time.perf_counter()
     sol = solver.integrate(np.zeros(solver.size), (0.0, T), boundary, mu, method, jac, t_eval=t_eval,
-                           max_wall_time=max_wall)
+                           max_wall_time=max_wall, breakpoints=(T / 2.0,))
     wall = time.perf_counter() - start
     if sol is None:
         return dict(wall=wall, nfev=solver.nfev, njev=solver.njev, ok=False)
     tips = np.array([solver.evaluate(q, l, boundary(t)[1], jacobian=False).kin.positions[-1]
                      for t, q in zip(sol.t, sol.y.T)])
     return dict(wall=wall, nfev=sol.nfev, njev=sol.njev, ok=bool(sol.success), t=sol.t, tip=tips)
+
+
+def _newton_path(solver, l, n_steps=200):
+    """The same push-pull as a sequence of static equilibria (the real-time path, no damping lag),
+    bisecting a load step that does not converge."""
+    from catheter_sim_ros.quasi_static import SolverSettings
+    Rs, q = 0.75, np.zeros(solver.size)
+    settings = SolverSettings(max_iterations=40, tolerance=1e-8)
+
+    def pose(a):
+        x = 2.5 * l * a if a <= 0.5 else 2.5 * l * (1.0 - a)
+        return base_pose([x, 0.0, Rs / 2.0], np.eye(3), 0.0)
+
+    ts, tips, iters, a = [0.0], [solver.evaluate(q, l, pose(0.0), jacobian=False).kin.positions[-1]], 0, 0.0
+    start = time.perf_counter()
+    for k in range(1, n_steps + 1):
+        target = k / n_steps
+        while a < target - 1e-15:
+            width = target - a
+            while True:
+                res = solver.equilibrium(q, l, pose(a + width), settings=settings)
+                iters += res.iterations
+                if res.converged or width < 1e-6:
+                    break
+                width *= 0.5
+            if not res.converged:
+                raise RuntimeError(f"Newton path failed at t/T = {a + width:.4f}: {res.message}")
+            a, q = a + width, res.q
+        ts.append(a)
+        tips.append(res.evaluation.kin.positions[-1])
+    return dict(wall=time.perf_counter() - start, t=np.array(ts), tip=np.array(tips), iterations=iters)
 
 
 def run(quick: bool = False) -> dict:
@@ -78,6 +109,18 @@ def run(quick: bool = False) -> dict:
     diff = float(np.max(np.linalg.norm(r10["tip"] - r1["tip"], axis=1))) / l
     metrics["equal_T_over_mu_max_tip_difference_over_l"] = diff
     print(f"T = 10, mu~ = 0.1 vs T = 1, mu~ = 0.01: max tip difference {diff * 100:.3g} % of l")
+    nw = _newton_path(solver, l)
+    metrics["newton_tip_z_mirror_error_over_l"] = mirror_error(nw["t"], nw["tip"][:, 2], 1.0) / l
+    metrics["newton_wall_time_s"] = nw["wall"]
+    metrics["newton_vs_mu0.001_max_tip_difference_over_l"] = (
+        float(np.max(np.linalg.norm(nw["tip"] - np.array(samples["mu0.001"]["tip"]), axis=1))) / l
+        if "mu0.001" in samples else None)
+    print(f"quasi-static limit (per-step Newton, 200 steps, {nw['wall']:.2f} s): tip z mirror error "
+          f"{100 * metrics['newton_tip_z_mirror_error_over_l']:.3g} % of l")
+    for mu in mus:
+        key = f"mu{mu}_tip_z_mirror_error_over_l"
+        if key in metrics:
+            print(f"mu~ = {mu:g}: tip z(t) vs z(T - t): max difference {100 * metrics[key]:.3g} % of l")
     sym = metrics.get("mu0.01_tip_z_mirror_error_over_l", np.inf)
     print(f"mu~ = 0.01: tip z(t) vs z(T - t): max difference {sym * 100:.3g} % of l (goal <= 1 %)")
     passed = (sym <= 0.01 and diff <= 0.01 and metrics["mu0.01_speedup_vs_explicit"] >= 20

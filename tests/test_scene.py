@@ -1,0 +1,79 @@
+"""Scene validation: every bad value is a ValueError that names the key and the allowed range."""
+import copy
+
+import pytest
+import yaml
+
+from catheter_sim_ros import Simulation
+from catheter_sim_ros.scene import builtin_scenes, find_scene, load_scene, scene_from_dict
+
+BASE = yaml.safe_load(open(find_scene("catheter_tube")))
+
+
+def _with(path, value):
+    data = copy.deepcopy(BASE)
+    d = data
+    *head, last = path
+    for p in head:
+        d = d.setdefault(p, {}) if isinstance(p, str) else d[p]
+    if value is KeyError:
+        del d[last]
+    else:
+        d[last] = value
+    return data
+
+
+@pytest.mark.parametrize("path,value,match", [
+    (("catheter", "sections", 0, "length"), -0.1, r"catheter\.sections\[0\]\.length: must be in \(0"),
+    (("catheter", "sections", 0, "youngs_modulus"), 0.0, r"youngs_modulus: must be in \(0"),
+    (("catheter", "sections", 0, "poissons_ratio"), 0.7, r"poissons_ratio: must be in \(-1.0, 0.5\]"),
+    (("catheter", "sections", 0, "poissons_ratio"), -1.0, r"poissons_ratio: must be in \(-1.0, 0.5\]"),
+    (("catheter", "sections", 0, "outer_radius"), "thick", r"outer_radius: must be a number"),
+    (("catheter", "sections", 0, "inner_radius"), 1e-3, r"inner_radius: must be in \[0.0, 0.00028\)"),
+    (("catheter", "sections", 0, "colour"), "red", r"catheter\.sections\[0\]\.colour: unknown key"),
+    (("catheter", "tip"), {"shape": "j", "radius": 0.01, "angle": 7.0}, r"catheter\.tip\.angle: must be in"),
+    (("catheter", "tip"), {"shape": "pigtail"}, r"catheter\.tip\.shape: must be 'straight' or 'j'"),
+    (("model", "modes"), 0, r"model\.modes: must be in \[1"),
+    (("model", "strains"), "timoshenko", r"model\.strains: must be one of cosserat, kirchhoff"),
+    (("vessel", "type"), "aorta9", r"vessel\.type: must be one of"),
+    (("vessel", "radius"), -2e-3, r"vessel\.radius: must be > 0"),
+    (("vessel", "wobble"), 1.0, r"vessel\.wobble: unknown key"),
+    (("contact", "stiffness"), float("nan"), r"contact\.stiffness: must be finite"),
+    (("contact", "friction"), -0.1, r"contact\.friction: must be in \[0.0, 10.0\]"),
+    (("contact", "nodes"), 1, r"contact\.nodes: must be in \[2, 2000\]"),
+    (("solver", "name"), "magic", r"solver\.name: must be one of newton, bdf, radau, rk45"),
+    (("solver", "jacobian"), "guess", r"solver\.jacobian: must be 'analytic' or 'numerical'"),
+    (("insertion", "direction"), [0, 0, 0], r"insertion\.direction: must be a non-zero vector"),
+    (("insertion", "initial_length"), 5.0, r"insertion\.initial_length: must be in \[0.0, 0.1\]"),
+    (("loads", "gravity"), [0, 0], r"loads\.gravity: must be a list of 3 finite numbers"),
+    (("catheter", "sections"), KeyError, r"catheter\.sections: is required"),
+    (("surprise",), 1, r"surprise: unknown key"),
+])
+def test_invalid_values_name_key_and_range(path, value, match):
+    with pytest.raises(ValueError, match=match):
+        scene_from_dict(_with(path, value))
+
+
+def test_malformed_yaml_and_missing_files_are_value_errors(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("catheter: [unclosed\n")
+    with pytest.raises(ValueError, match="bad.yaml.*malformed YAML"):
+        load_scene(str(bad))
+    scalar = tmp_path / "scalar.yaml"
+    scalar.write_text("42\n")
+    with pytest.raises(ValueError, match="top level must be a mapping"):
+        load_scene(str(scalar))
+    with pytest.raises(ValueError, match="does not exist"):
+        load_scene(str(tmp_path / "nope.yaml"))
+    with pytest.raises(ValueError, match="unknown built-in scene 'nope'"):
+        load_scene("nope")
+
+
+def test_builtin_scenes_load_and_yaml11_exponents_are_numbers():
+    names = builtin_scenes()
+    assert {"sphere", "helix_tube", "catheter_tube"} <= set(names)
+    for name in names:
+        sim = Simulation.from_yaml(name)
+        assert sim.state.converged
+    s = scene_from_dict(_with(("catheter", "sections", 0, "youngs_modulus"), "3.0e8"))
+    assert s.rod.sections[0].youngs_modulus == 3e8

@@ -1,0 +1,175 @@
+import copy
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from catheter_sim_ros import Simulation
+from catheter_sim_ros.scene import find_scene
+
+BASE = yaml.safe_load(open(find_scene("catheter_tube")))
+
+
+def _sim(**solver):
+    data = copy.deepcopy(BASE)
+    data["solver"].update(solver)
+    return Simulation.from_dict(data)
+
+
+def test_velocity_commands_are_clamped_and_integrated():
+    sim = _sim()
+    L0 = sim.state.inserted_length
+    sim.command(insertion_rate=1.0)                       # above max_speed = 0.05 m/s
+    st = sim.step(0.1)
+    assert st.inserted_length == pytest.approx(L0 + 0.005)
+    assert st.insertion_rate == pytest.approx(0.05)
+    sim.command(insertion_rate=-1.0)
+    for _ in range(5):
+        st = sim.step(0.1)
+    assert st.inserted_length == pytest.approx(sim.scene.insertion.min_length)
+    assert st.converged
+
+
+def test_position_commands_reach_targets_at_the_speed_limit():
+    sim = _sim()
+    sim.command(insertion=0.02, rotation=1.0)
+    st = sim.step(0.1)
+    assert st.inserted_length == pytest.approx(sim.scene.insertion.initial_length + 0.005)
+    for _ in range(10):
+        st = sim.step(0.1)
+    assert st.inserted_length == pytest.approx(0.02)
+    assert st.base_rotation == pytest.approx(1.0)
+    sim.command(insertion=10.0)                           # clamped to the catheter length
+    assert sim._targets[0] == pytest.approx(sim.length)
+
+
+@pytest.mark.parametrize("kw", [dict(insertion_rate=math.nan), dict(rotation_rate=math.inf),
+                                dict(insertion="fast"), dict(insertion_rate=0.01, insertion=0.02)])
+def test_bad_commands_raise_and_change_nothing(kw):
+    sim = _sim()
+    sim.command(insertion_rate=0.01)
+    with pytest.raises(ValueError):
+        sim.command(**kw)
+    assert sim._rates == [0.01, 0.0] and sim._mode == "velocity"
+    with pytest.raises(ValueError, match="dt"):
+        sim.step(-1.0)
+
+
+def test_failed_tick_is_reported_and_the_next_starts_from_the_last_good_equilibrium():
+    sim = _sim()
+    good = sim.state
+    sim.command(insertion_rate=0.05)
+    # make every solve fail: the equilibrium solver raises inside step()
+    orig = sim.solver.equilibrium
+
+    def broken(*a, **k):
+        raise FloatingPointError("injected")
+
+    sim.solver.equilibrium = broken
+    st = sim.step(0.01)
+    assert not st.converged and "injected" in st.message
+    assert np.array_equal(st.positions, good.positions)      # last good equilibrium shown
+    sim.solver.equilibrium = orig
+    st2 = sim.step(0.01)
+    assert st2.converged and st2.inserted_length > good.inserted_length
+
+
+def test_budget_exhaustion_is_reported_not_raised():
+    sim = _sim(max_iterations=1, tolerance=1e-12)
+    sim.command(insertion=0.06)
+    states = [sim.step(0.05) for _ in range(10)]
+    assert all(isinstance(s.converged, bool) for s in states)
+    failed = [s for s in states if not s.converged]
+    assert failed and all(s.message for s in failed)
+
+
+def test_reset_restores_the_initial_state():
+    sim = _sim()
+    first = sim.state
+    sim.command(insertion_rate=0.02, rotation_rate=0.5)
+    for _ in range(20):
+        sim.step(0.01)
+    st = sim.reset()
+    assert st.time == 0.0 and st.inserted_length == first.inserted_length
+    assert np.allclose(st.positions, first.positions)
+
+
+def test_base_wrench_balances_contact_forces_and_loads():
+    data = copy.deepcopy(BASE)
+    data["loads"] = {"gravity": [0.0, 0.0, -9.81]}
+    sim = Simulation.from_dict(data)
+    sim.command(insertion=0.06)
+    for _ in range(40):
+        st = sim.step(0.05)
+    assert st.converged and len(st.contact_points) >= 1
+    ev = sim.solver.evaluate(st.q, st.inserted_length, sim.pose(st.base_rotation), jacobian=False)
+    total_force = ev.node_force.sum(axis=0)
+    assert np.allclose(st.base_wrench[:3], total_force, atol=1e-15)
+    r0 = sim.scene.insertion.point
+    torque = np.cross(ev.kin.positions - r0, ev.node_force).sum(axis=0)
+    assert np.allclose(st.base_wrench[3:], torque, atol=1e-15)
+    # pushing into the bend: the catheter pushes the device back (against the insertion direction)
+    assert st.base_wrench[:3] @ sim.scene.insertion.direction < 0
+
+
+def test_friction_zero_is_exactly_frictionless():
+    a = copy.deepcopy(BASE)
+    a["contact"]["friction"] = 0.0
+    b = copy.deepcopy(BASE)
+    b["contact"].pop("friction")
+    sa, sb = Simulation.from_dict(a), Simulation.from_dict(b)
+    for s in (sa, sb):
+        s.command(insertion=0.05)
+    for _ in range(30):
+        xa, xb = sa.step(0.05), sb.step(0.05)
+    assert np.array_equal(xa.positions, xb.positions)
+    # and the contact law with anchors but mu = 0 adds exactly nothing
+    from catheter_sim_ros.contact import ContactParams, contact_forces
+    r = xa.positions[-5:]
+    p0 = ContactParams(stiffness=1000.0, activation=6.5e6, friction=0.0)
+    f1, D1, _, _ = contact_forces(r, sa.scene.wall, p0, anchors=r + 1e-4)
+    f2, D2, _, _ = contact_forces(r, sa.scene.wall, p0, anchors=None)
+    assert np.array_equal(f1, f2) and np.array_equal(D1, D2)
+
+
+def test_friction_resists_withdrawal():
+    out = {}
+    for mu in (0.0, 0.3):
+        data = copy.deepcopy(BASE)
+        data["contact"]["friction"] = mu
+        sim = Simulation.from_dict(data)
+        sim.command(insertion=0.06)
+        for _ in range(40):
+            sim.step(0.05)
+        sim.command(insertion_rate=-0.01)
+        forces = [sim.step(0.01).base_wrench[:3] @ sim.scene.insertion.direction for _ in range(30)]
+        out[mu] = np.median(forces[10:])
+    assert out[0.3] > out[0.0]
+
+
+def test_ode_path_relaxes_to_the_newton_equilibrium():
+    """Second solver check: the thesis' damped flow (BDF) integrated long enough at a fixed
+    insertion reaches the equilibrium the Newton path finds."""
+    sim = _sim()
+    sim.command(insertion=0.05)
+    for _ in range(40):
+        st = sim.step(0.05)
+    L, g0 = st.inserted_length, sim.pose(st.base_rotation)
+    q_start = st.q * 0.9
+    sol = sim.solver.integrate(q_start, (0.0, 50.0), lambda t: (L, g0), 1.0, "BDF", "analytic",
+                               rtol=1e-8, atol=1e-10)
+    assert sol.success
+    ev = sim.solver.evaluate(sol.y[:, -1], L, g0, jacobian=False)
+    assert np.abs(ev.kin.positions - st.positions).max() < 1e-6
+
+
+@pytest.mark.parametrize("name", ["bdf", "radau"])
+def test_flow_solvers_step_through_the_facade(name):
+    sim = _sim(name=name, damping=1e-3)
+    sim.command(insertion_rate=0.01)
+    for _ in range(5):
+        st = sim.step(0.01)
+    assert st.converged and st.solver == name
+    assert st.inserted_length == pytest.approx(sim.scene.insertion.initial_length + 5e-4)
+    assert st.residual < 1e-3
