@@ -314,14 +314,15 @@ class QuasiStaticRod:
         pieces = []
         try:
             for a, b in zip(cuts[:-1], cuts[1:]):
-                te = None
+                te, appended = None, False
                 if t_eval is not None:
                     te = np.asarray(t_eval, dtype=float)
                     te = te[(te >= a) & ((te < b) if b < t1 else (te <= b))]
-                    te = np.append(te, b) if (te.size == 0 or te[-1] != b) else te   # to restart from
+                    if te.size == 0 or te[-1] != b:                  # the state to restart from
+                        te, appended = np.append(te, b), True
                 sol = solve_ivp(rhs, (a, b), y, method=method, t_eval=te, rtol=rtol, atol=atol, **kwargs)
                 y = sol.y[:, -1]
-                if t_eval is not None and b not in np.asarray(t_eval) and sol.t.size and sol.t[-1] == b:
+                if appended and sol.t.size and sol.t[-1] == b:
                     sol.t, sol.y = sol.t[:-1], sol.y[:, :-1]
                 pieces.append(sol)
                 if not sol.success:
@@ -351,13 +352,14 @@ class QuasiStaticRod:
         _, K, _, _, _ = self.prepare(inserted_length)
         q = np.array(q0, dtype=float)
         tau = settings.pseudo_step
-        ev = self.evaluate(q, inserted_length, g0, anchors, jacobian=True)
+        ev = self.evaluate(q, inserted_length, g0, anchors, jacobian=False)
         norm_of = lambda e: self.residual_norms(e, inserted_length)  # noqa: E731
         gn, rel = norm_of(ev)
         it = 0
         message = ""
         while rel > settings.tolerance and it < settings.max_iterations:
             it += 1
+            self.add_jacobian(ev)        # only where another iteration is needed
             if not np.all(np.isfinite(ev.jacobian)):
                 message = "non-finite Jacobian"
                 break
@@ -392,8 +394,6 @@ class QuasiStaticRod:
                 tau = min(tau * max(gn / max(tgn, 1e-300), 1.0) * (2.0 if step == 1.0 else 1.0), 1e12)
             ev = trial
             gn, rel = tgn, trel
-            if rel > settings.tolerance and it < settings.max_iterations:
-                self.add_jacobian(ev)
         converged = bool(rel <= settings.tolerance and np.all(np.isfinite(q)))
         if not converged and not message:
             message = f"no convergence in {settings.max_iterations} iterations (residual {rel:.3g})"

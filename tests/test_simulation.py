@@ -173,3 +173,33 @@ def test_flow_solvers_step_through_the_facade(name):
     assert st.converged and st.solver == name
     assert st.inserted_length == pytest.approx(sim.scene.insertion.initial_length + 5e-4)
     assert st.residual < 1e-3
+
+
+def test_frictionless_insertion_and_removal_pass_through_the_same_equilibria():
+    """Without friction the quasi-static state depends on the insertion depth only: the Newton path
+    reaches the same equilibria advancing and withdrawing."""
+    sim = _sim()
+    sim.command(insertion=0.03)
+    for _ in range(20):
+        sim.step(0.05)
+    depths = [0.035, 0.045, 0.055]
+    forward, backward = {}, {}
+    sim.command(insertion_rate=0.01)
+    for _ in range(300):
+        st = sim.step(0.01)
+        for d in depths:
+            if abs(st.inserted_length - d) < 1e-9:
+                forward[d] = st.positions
+        if st.inserted_length >= 0.06 - 1e-12:
+            break
+    sim.command(insertion_rate=-0.01)
+    for _ in range(300):
+        st = sim.step(0.01)
+        for d in depths:
+            if abs(st.inserted_length - d) < 1e-9:
+                backward[d] = st.positions
+        if st.inserted_length <= 0.03 + 1e-12:
+            break
+    assert set(forward) == set(backward) == set(depths)
+    for d in depths:
+        assert np.abs(forward[d] - backward[d]).max() < 1e-6, d

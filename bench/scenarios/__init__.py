@@ -1,5 +1,5 @@
 """Registry of benchmark scenarios: name -> function(quick: bool) -> result dict."""
-from . import circle_bending, friction, helix_insertion, realtime_step, sphere_push_pull
+from . import circle_bending, convergence, friction, helix_insertion, realtime_step, sphere_push_pull
 
 SCENARIOS = {
     "circle_bending": circle_bending.run,
@@ -7,4 +7,5 @@ SCENARIOS = {
     "helix_insertion": helix_insertion.run,
     "realtime_step": realtime_step.run,
     "friction_withdrawal": friction.run,
+    "convergence": convergence.run,
 }

@@ -85,7 +85,7 @@ def run(quick: bool = False) -> dict:
     for mu in mus:
         res = {}
         for name, (method, jac) in METHODS.items():
-            cap = 300.0 if name == "explicit" else None           # explicit at mu~ = 0.001 takes hours
+            cap = 300.0 if (name == "explicit" and mu < 0.005) else None   # explicit at mu~ = 0.001 takes hours
             r = _solve(solver, l, 1.0, mu, method, jac, max_wall=cap)
             res[name] = r
             th = THESIS[mu][name]
@@ -112,9 +112,12 @@ def run(quick: bool = False) -> dict:
     nw = _newton_path(solver, l)
     metrics["newton_tip_z_mirror_error_over_l"] = mirror_error(nw["t"], nw["tip"][:, 2], 1.0) / l
     metrics["newton_wall_time_s"] = nw["wall"]
-    metrics["newton_vs_mu0.001_max_tip_difference_over_l"] = (
-        float(np.max(np.linalg.norm(nw["tip"] - np.array(samples["mu0.001"]["tip"]), axis=1))) / l
-        if "mu0.001" in samples else None)
+    if "mu0.001" in samples:
+        ref = np.array(samples["mu0.001"]["tip"])
+        tr = np.array(samples["mu0.001"]["t"])
+        on = np.stack([np.interp(nw["t"], tr, ref[:, i]) for i in range(3)], axis=1)
+        metrics["newton_vs_mu0.001_max_tip_difference_over_l"] = float(
+            np.max(np.linalg.norm(nw["tip"] - on, axis=1))) / l
     print(f"quasi-static limit (per-step Newton, 200 steps, {nw['wall']:.2f} s): tip z mirror error "
           f"{100 * metrics['newton_tip_z_mirror_error_over_l']:.3g} % of l")
     for mu in mus:
