@@ -15,5 +15,11 @@ if [ ! -x .venv/bin/python ]; then
     rm -rf .venv && "$PY" -m venv .venv
   fi
 fi
-.venv/bin/python -m pip install -q --upgrade pip >/dev/null
-.venv/bin/python -m pip install -q -e ".[test]"
+log=$(mktemp)
+if ! { .venv/bin/python -m pip install -q --upgrade pip && .venv/bin/python -m pip install -q -e ".[test]"; } >"$log" 2>&1; then
+  cat "$log" >&2
+  echo "error: installing catheter_sim_ros into .venv failed (log above)" >&2
+  rm -f "$log"
+  exit 1
+fi
+rm -f "$log"
