@@ -11,8 +11,10 @@ previous equilibrium ``a`` (its *anchor*): ``u = P_t (r - a)`` with ``P_t = I - 
 
 a smooth Coulomb law whose magnitude tends to ``mu |n_n|`` once the slip exceeds the slip length eps
 (the regularisation that keeps the analytic Jacobian valid; sticking is approximated by a stiff
-elastic response ``mu |n_n| / eps`` for slips below eps). With ``mu = 0`` every friction term is an
-exact zero, so the frictionless result is reproduced bit for bit.
+elastic response ``mu |n_n| / eps`` for slips below eps). Between equilibria the anchor keeps the
+elastic part of the slip (a return mapping, see ``Simulation._next_anchors``), so the force does not
+depend on the tick rate. With ``mu = 0`` every friction term is an exact zero, so the frictionless
+result is reproduced bit for bit.
 
 All functions are vectorised over the M contact nodes and return the force and its exact derivative
 with respect to the node position, ``D = dn/dr`` (M, 3, 3).

@@ -158,9 +158,9 @@ class Simulation:
         return base_pose(ins.point, ins.frame, rotation)
 
     def _anchors_for(self, inserted_length: float) -> np.ndarray | None:
-        """Friction anchors of the contact nodes at ``inserted_length``: the previous equilibrium's
-        position of the same material point; material that was still behind the insertion point sat
-        on the insertion axis."""
+        """Friction anchors of the contact nodes at ``inserted_length``, interpolated in material
+        coordinate from the previous equilibrium's anchors (:meth:`_next_anchors`); material that
+        was still behind the insertion point sat on the insertion axis."""
         if self._anchor is None or self.scene.contact.friction == 0.0 or self.scene.wall is None:
             return None
         X_prev, r_prev, s_prev = self._anchor
@@ -180,7 +180,7 @@ class Simulation:
         if cfg.name == "newton" or dt is None:
             res = self.solver.equilibrium(q0, L, g1, anchors, cfg.equilibrium)
             return dict(q=res.q, ev=res.evaluation, converged=res.converged, iterations=res.iterations,
-                        residual=res.residual, message=res.message, L=L, theta=theta)
+                        residual=res.residual, message=res.message, L=L, theta=theta, anchors=anchors)
         method = {"bdf": "BDF", "radau": "Radau", "rk45": "RK45"}[cfg.name]
 
         def boundary(t):
@@ -197,7 +197,7 @@ class Simulation:
         return dict(q=q, ev=ev, converged=bool(ok), iterations=self.solver.nfev - nfev0,
                     residual=residual, message="" if ok else f"{method} integration failed: "
                     f"{getattr(sol, 'message', 'time limit')}", L=L if ok else L0,
-                    theta=theta if ok else theta0)
+                    theta=theta if ok else theta0, anchors=anchors)
 
     def step(self, dt: float) -> State:
         """Advance ``dt`` seconds (> 0) of simulated time and return the new state."""
@@ -297,9 +297,29 @@ class Simulation:
             self._prev = (self._good[0], self._good[1], self._q)
         self._q = result["q"]
         self._good = (result["L"], result["theta"])
-        grid = self.solver.prepare(result["L"])[0]
-        self._anchor = (grid.X.copy(), result["ev"].kin.positions.copy(), grid.s)
+        self._anchor = self._next_anchors(result)
         self._last_good = result
+
+    def _next_anchors(self, result: dict):
+        """Friction anchors for the next solve, at this equilibrium's contact nodes.
+
+        The anchor trails the node by the elastic part of its tangential slip, capped at three slip
+        lengths (a return mapping): a node that sticks keeps its friction force from tick to tick,
+        and a sliding one restarts near the Coulomb limit (3/sqrt(10) of it). Without this the
+        friction force would depend on how far a node slides per tick, i.e. on the tick rate."""
+        grid = self.solver.prepare(result["L"])[0]
+        Xc = grid.X[grid.contact].copy()
+        rc = result["ev"].kin.positions[grid.contact]
+        used = result.get("anchors")
+        if used is None or self.scene.wall is None or self.scene.contact.friction == 0.0:
+            return Xc, rc.copy(), grid.s
+        w = self.scene.wall.evaluate(rc, hessian=False).normal
+        u = rc - used
+        u -= np.einsum("mi,mi->m", u, w)[:, None] * w
+        norm = np.linalg.norm(u, axis=1)
+        cap = 3.0 * self.scene.contact.slip_length
+        scale = np.where(norm > cap, cap / np.maximum(norm, 1e-300), 1.0)
+        return Xc, rc - u * scale[:, None], grid.s
 
     def _make_state(self, result: dict, vL: float, vth: float, wall: float) -> State:
         if result.get("converged") and "ev" in result:

@@ -203,3 +203,24 @@ def test_frictionless_insertion_and_removal_pass_through_the_same_equilibria():
     assert set(forward) == set(backward) == set(depths)
     for d in depths:
         assert np.abs(forward[d] - backward[d]).max() < 1e-6, d
+
+
+def test_friction_force_does_not_depend_on_the_tick_rate():
+    """Withdrawing at 10 mm/s with 100 Hz and 500 Hz ticks gives the same resisting force, although
+    the slip per tick (0.1 mm vs 0.02 mm) is on either side of the slip length (0.05 mm)."""
+    out = {}
+    for dt in (0.01, 0.002):
+        data = copy.deepcopy(BASE)
+        data["contact"]["friction"] = 0.3
+        data["contact"]["slip_length"] = 5e-5
+        sim = Simulation.from_dict(data)
+        sim.command(insertion=0.06)
+        for _ in range(40):
+            sim.step(0.05)
+        sim.command(insertion_rate=-0.01)
+        forces = []
+        for _ in range(int(round(0.3 / dt))):
+            st = sim.step(dt)
+            forces.append(st.base_wrench[:3] @ sim.scene.insertion.direction)
+        out[dt] = np.mean(forces[len(forces) // 2:])
+    assert out[0.002] == pytest.approx(out[0.01], rel=0.05)
