@@ -120,6 +120,18 @@ class Simulation:
             if rotation is not None:
                 self._targets[1] = float(rotation)
 
+    def move_to(self, insertion: float | None = None, rotation: float | None = None, dt: float = 0.05,
+                max_time: float = 600.0) -> State:
+        """Drive the device to an absolute pose at the speed limits (position mode), stepping
+        ``dt``, and return the state on arrival (or after ``max_time`` s of simulated time)."""
+        self.command(insertion=insertion, rotation=rotation)
+        state = self.state
+        for _ in range(max(1, int(math.ceil(max_time / dt)))):
+            state = self.step(dt)
+            if abs(self._device[0] - self._targets[0]) < 1e-12 and abs(self._device[1] - self._targets[1]) < 1e-12:
+                break
+        return state
+
     def _advance_device(self, dt: float) -> tuple[float, float, float, float]:
         ins = self.scene.insertion
         L, th = self._device

@@ -31,12 +31,9 @@ def _scene(name, **changes):
 
 
 def _equilibrium(sim, inserted, rotation):
-    sim.command(insertion=inserted, rotation=rotation)
-    for _ in range(200):
-        st = sim.step(0.05)
-        if abs(st.inserted_length - inserted) < 1e-12 and abs(st.base_rotation - rotation) < 1e-12:
-            break
+    st = sim.move_to(insertion=inserted, rotation=rotation)
     assert st.converged
+    assert st.inserted_length == pytest.approx(inserted) and st.base_rotation == pytest.approx(rotation)
     return st
 
 

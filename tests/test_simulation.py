@@ -99,9 +99,7 @@ def test_base_wrench_balances_contact_forces_and_loads():
     data = copy.deepcopy(BASE)
     data["loads"] = {"gravity": [0.0, 0.0, -9.81]}
     sim = Simulation.from_dict(data)
-    sim.command(insertion=0.06)
-    for _ in range(40):
-        st = sim.step(0.05)
+    st = sim.move_to(insertion=0.06)
     assert st.converged and len(st.contact_points) >= 1
     ev = sim.solver.evaluate(st.q, st.inserted_length, sim.pose(st.base_rotation), jacobian=False)
     total_force = ev.node_force.sum(axis=0)
@@ -119,10 +117,7 @@ def test_friction_zero_is_exactly_frictionless():
     b = copy.deepcopy(BASE)
     b["contact"].pop("friction")
     sa, sb = Simulation.from_dict(a), Simulation.from_dict(b)
-    for s in (sa, sb):
-        s.command(insertion=0.05)
-    for _ in range(30):
-        xa, xb = sa.step(0.05), sb.step(0.05)
+    xa, xb = sa.move_to(insertion=0.05), sb.move_to(insertion=0.05)
     assert np.array_equal(xa.positions, xb.positions)
     # and the contact law with anchors but mu = 0 adds exactly nothing
     from catheter_sim_ros.contact import ContactParams, contact_forces
@@ -139,9 +134,7 @@ def test_friction_resists_withdrawal():
         data = copy.deepcopy(BASE)
         data["contact"]["friction"] = mu
         sim = Simulation.from_dict(data)
-        sim.command(insertion=0.06)
-        for _ in range(40):
-            sim.step(0.05)
+        sim.move_to(insertion=0.06)
         sim.command(insertion_rate=-0.01)
         forces = [sim.step(0.01).base_wrench[:3] @ sim.scene.insertion.direction for _ in range(30)]
         out[mu] = np.median(forces[10:])
@@ -152,9 +145,7 @@ def test_ode_path_relaxes_to_the_newton_equilibrium():
     """Second solver check: the thesis' damped flow (BDF) integrated long enough at a fixed
     insertion reaches the equilibrium the Newton path finds."""
     sim = _sim()
-    sim.command(insertion=0.05)
-    for _ in range(40):
-        st = sim.step(0.05)
+    st = sim.move_to(insertion=0.05)
     L, g0 = st.inserted_length, sim.pose(st.base_rotation)
     q_start = st.q * 0.9
     sol = sim.solver.integrate(q_start, (0.0, 50.0), lambda t: (L, g0), 1.0, "BDF", "analytic",
@@ -179,9 +170,7 @@ def test_frictionless_insertion_and_removal_pass_through_the_same_equilibria():
     """Without friction the quasi-static state depends on the insertion depth only: the Newton path
     reaches the same equilibria advancing and withdrawing."""
     sim = _sim()
-    sim.command(insertion=0.03)
-    for _ in range(20):
-        sim.step(0.05)
+    sim.move_to(insertion=0.03)
     depths = [0.035, 0.045, 0.055]
     forward, backward = {}, {}
     sim.command(insertion_rate=0.01)
@@ -214,9 +203,7 @@ def test_friction_force_does_not_depend_on_the_tick_rate():
         data["contact"]["friction"] = 0.3
         data["contact"]["slip_length"] = 5e-5
         sim = Simulation.from_dict(data)
-        sim.command(insertion=0.06)
-        for _ in range(40):
-            sim.step(0.05)
+        sim.move_to(insertion=0.06)
         sim.command(insertion_rate=-0.01)
         forces = []
         for _ in range(int(round(0.3 / dt))):
@@ -224,3 +211,11 @@ def test_friction_force_does_not_depend_on_the_tick_rate():
             forces.append(st.base_wrench[:3] @ sim.scene.insertion.direction)
         out[dt] = np.mean(forces[len(forces) // 2:])
     assert out[0.002] == pytest.approx(out[0.01], rel=0.05)
+
+
+def test_move_to_arrives_at_the_target_pose():
+    sim = _sim()
+    st = sim.move_to(insertion=0.04, rotation=-0.5)
+    assert st.converged
+    assert st.inserted_length == pytest.approx(0.04) and st.base_rotation == pytest.approx(-0.5)
+    assert st.time == pytest.approx(0.05 * math.ceil((0.04 - 0.005) / 0.05 / 0.05 - 1e-9), abs=0.051)

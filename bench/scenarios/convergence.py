@@ -15,12 +15,8 @@ def _tip(modes: int, nodes: int, depth: float) -> tuple[np.ndarray, float, float
     data["model"]["modes"] = modes
     data["contact"]["nodes"] = nodes
     sim = Simulation.from_dict(data)
-    sim.command(insertion=depth)
     start = time.perf_counter()
-    for _ in range(20000):
-        st = sim.step(0.02)
-        if abs(st.inserted_length - depth) < 1e-12:
-            break
+    st = sim.move_to(insertion=depth, dt=0.02)
     if not st.converged:
         raise RuntimeError(f"modes={modes}, nodes={nodes}: {st.message}")
     return st.tip_position, float(np.linalg.norm(st.base_wrench[:3])), time.perf_counter() - start

@@ -20,11 +20,7 @@ def _scene(mu: float | None) -> dict:
 
 def _withdraw(data: dict, depth: float, seconds: float):
     sim = Simulation.from_dict(data)
-    sim.command(insertion=depth)
-    for _ in range(10000):
-        st = sim.step(0.05)
-        if abs(st.inserted_length - depth) < 1e-12:
-            break
+    sim.move_to(insertion=depth)
     sim.command(insertion_rate=-0.01)
     axial, pos, conv = [], [], []
     d = sim.scene.insertion.direction

@@ -10,11 +10,7 @@ from catheter_sim_ros import Simulation
 
 def _advance(name: str, start_length: float, end_length: float):
     sim = Simulation.from_yaml(name)
-    sim.command(insertion=start_length)                      # untimed approach to the start
-    for _ in range(10000):
-        st = sim.step(0.05)
-        if abs(st.inserted_length - start_length) < 1e-12:
-            break
+    sim.move_to(insertion=start_length)                      # untimed approach to the start
     sim.command(insertion_rate=0.01)
     dt = 0.01
     n = int(round((end_length - start_length) / 0.01 / dt))
