@@ -13,7 +13,7 @@ package_name = "catheter_sim_ros"
 ROS_WHEELS = [
     "ros-jazzy-rclpy[fastrtps]", "ros-jazzy-geometry-msgs", "ros-jazzy-sensor-msgs",
     "ros-jazzy-visualization-msgs", "ros-jazzy-std-msgs", "ros-jazzy-std-srvs", "ros-jazzy-nav-msgs",
-    "ros-jazzy-diagnostic-msgs",
+    "ros-jazzy-diagnostic-msgs", "ros-jazzy-rosgraph-msgs",
 ]
 
 setup(
