@@ -34,7 +34,7 @@ from scipy.linalg import cho_factor, cho_solve, lu_factor, lu_solve
 from ._blas import limit_blas_threads
 from .bases import StrainBasis
 from .contact import ContactParams, contact_forces
-from .kinematics import MAGNUS_C, Grid, Kinematics, build_grid, forward, stiffness_matrix
+from .kinematics import MAGNUS_C, Kinematics, build_grid, forward, stiffness_matrix
 from .lie import ad, coad_matrix, cross, hat3
 from .rod import RodModel
 from .surfaces import BlobSurface
@@ -170,9 +170,7 @@ class QuasiStaticRod:
         q = np.asarray(q, dtype=float)
         kin = forward(q, grid, g0, derivatives=True)
         r = kin.positions
-        n_nodes = r.shape[0]
         force = applied.copy()
-        D = None
         m_c = grid.contact.shape[0]
         if self.wall is not None:
             fc, Dc, gap, dgap = contact_forces(r[grid.contact], self.wall, self.contact, anchors,
@@ -184,8 +182,7 @@ class QuasiStaticRod:
         f = np.concatenate((cross(r, force) + moment, force), axis=1)     # (n+1, 6)
         tail = np.cumsum(f[::-1], axis=0)[::-1]                               # tail[j] = sum_{j' >= j}
         W = tail[1:]                                                          # W_i, i = 0..n-1
-        C, Jn = kin.C, kin.J
-        Qe = -np.einsum("iak,ia->k", C, W)
+        Qe = -np.einsum("iak,ia->k", kin.C, W)
         G = K @ q + Qe
         self.nfev += 1
         # reaction: total external wrench about the insertion point (force, then torque)
