@@ -103,7 +103,7 @@ class Simulation:
                              "(insertion, rotation), not both")
         for key, v in (("insertion_rate", insertion_rate), ("rotation_rate", rotation_rate),
                        ("insertion", insertion), ("rotation", rotation)):
-            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float, np.floating))
+            if v is not None and (isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating))
                                   or not math.isfinite(v)):
                 raise ValueError(f"command.{key}: must be a finite number (got {v!r})")
         ins = self.scene.insertion
@@ -213,7 +213,8 @@ class Simulation:
 
     def step(self, dt: float) -> State:
         """Advance ``dt`` seconds (> 0) of simulated time and return the new state."""
-        if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating)) or not math.isfinite(dt) or dt <= 0:
+        if isinstance(dt, (bool, np.bool_)) or not isinstance(dt, (int, float, np.integer, np.floating)) \
+                or not math.isfinite(dt) or dt <= 0:
             raise ValueError(f"step: dt must be a finite number > 0 s (got {dt!r})")
         start = time.perf_counter()
         L, th, vL, vth = self._advance_device(dt)

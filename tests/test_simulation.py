@@ -219,3 +219,18 @@ def test_move_to_arrives_at_the_target_pose():
     assert st.converged
     assert st.inserted_length == pytest.approx(0.04) and st.base_rotation == pytest.approx(-0.5)
     assert st.time == pytest.approx(0.05 * math.ceil((0.04 - 0.005) / 0.05 / 0.05 - 1e-9), abs=0.051)
+
+
+def test_free_rod_without_vessel_and_numpy_scalars():
+    data = copy.deepcopy(BASE)
+    data["vessel"] = {"type": "none"}
+    data["loads"] = {"gravity": [0.0, 0.0, -9.81]}
+    sim = Simulation.from_dict(data)
+    sim.command(insertion_rate=np.float32(0.02), rotation_rate=np.int64(1))
+    st = sim.step(np.float64(0.5))
+    assert st.converged and st.contact_points.shape == (0, 3)
+    assert st.inserted_length == pytest.approx(sim.scene.insertion.initial_length + 0.01)
+    # the weight of the free part is carried by the device
+    weight = sim.scene.rod.linear_density(np.array([0.0]))[0] * st.inserted_length * 9.81
+    assert st.base_wrench[2] == pytest.approx(-weight, rel=1e-9)
+    assert st.positions[-1, 2] < 0.0                          # it sags
