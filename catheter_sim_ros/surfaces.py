@@ -21,7 +21,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 __all__ = ["BlobSurface", "WallSample", "cauchy_profile", "sphere", "tube_from_centerline",
-           "straight_tube", "curved_tube", "helix_tube", "threshold_for_radius"]
+           "straight_tube", "curved_tube", "helix_tube", "helix_centerline", "threshold_for_radius",
+           "isosurface"]
 
 
 def cauchy_profile(x: np.ndarray):
@@ -287,3 +288,95 @@ def helix_tube(tube_radius: float = 0.016, blob_width: float = 2e-3, threshold: 
     line = helix_centerline(lead_in, ramp, helix_radius, pitch, length)
     centers = _resample_polyline(line, spacing)
     return BlobSurface(centers, blob_width, threshold, name="helix_tube", **kw)
+
+
+# -- iso-surface extraction -------------------------------------------------------------------------
+
+# The six tetrahedra of a cube (corner indices, corners numbered by bits x + 2 y + 4 z), all sharing
+# the main diagonal 0-7 so neighbouring cubes' faces are split the same way (a watertight mesh).
+_CUBE_TETS = np.array([[0, 1, 3, 7], [0, 3, 2, 7], [0, 2, 6, 7], [0, 6, 4, 7], [0, 4, 5, 7], [0, 5, 1, 7]])
+_CORNERS = np.array([[(c >> 0) & 1, (c >> 1) & 1, (c >> 2) & 1] for c in range(8)])
+
+
+def isosurface(wall: BlobSurface, lower=None, upper=None, spacing: float | None = None,
+               max_points: int = 4_000_000):
+    """Triangle mesh of the wall ``zeta = 0`` by marching tetrahedra on a regular grid.
+
+    Args:
+        lower, upper: corners of the sampled box (m); default: the blob bounds.
+        spacing: grid spacing (m); default: a quarter of the smallest blob width, enlarged when the
+            grid would exceed ``max_points`` samples.
+    Returns:
+        vertices (V, 3) and triangles (T, 3) vertex indices, wound so that normals point out of the
+        lumen (along grad zeta). Vertices are found by linear interpolation along grid edges and then
+        projected onto zeta = 0 by two Newton steps along the gradient.
+    """
+    lo, hi = wall.bounds()
+    lower = lo if lower is None else np.asarray(lower, dtype=float)
+    upper = hi if upper is None else np.asarray(upper, dtype=float)
+    if spacing is None:
+        spacing = float(wall.widths.min()) / 4.0
+    extent = upper - lower
+    if not (np.all(np.isfinite(extent)) and np.all(extent > 0) and spacing > 0):
+        raise ValueError(f"{wall.name}: isosurface box must have upper > lower and spacing > 0")
+    n = np.maximum(np.ceil(extent / spacing).astype(int) + 1, 2)
+    while np.prod(n.astype(float)) > max_points:
+        spacing *= 1.25
+        n = np.maximum(np.ceil(extent / spacing).astype(int) + 1, 2)
+    axes = [lower[i] + spacing * np.arange(n[i]) for i in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    values = np.concatenate([wall.evaluate(grid[i:i + 65536], hessian=False).zeta
+                             for i in range(0, grid.shape[0], 65536)]).reshape(tuple(n))
+    # cubes that the surface crosses
+    nx, ny, nz = n
+    corner_vals = np.stack([values[cx:nx - 1 + cx, cy:ny - 1 + cy, cz:nz - 1 + cz]
+                            for cx, cy, cz in _CORNERS], axis=-1)          # (nx-1, ny-1, nz-1, 8)
+    crossing = (corner_vals.min(axis=-1) < 0) & (corner_vals.max(axis=-1) >= 0)
+    cubes = np.argwhere(crossing)
+    if cubes.size == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+    cv = corner_vals[crossing]                                               # (C, 8)
+    tri_pts = []
+    for tet in _CUBE_TETS:
+        v = cv[:, tet]                                                       # (C, 4)
+        p = lower + spacing * (cubes[:, None, :] + _CORNERS[tet][None, :, :])   # (C, 4, 3)
+        inside = v < 0
+        count = inside.sum(axis=1)
+        for k in (1, 2, 3):
+            sel = count == k
+            if not np.any(sel):
+                continue
+            vs, ps, ins = v[sel], p[sel], inside[sel]
+            order = np.argsort(~ins, axis=1, kind="stable")                  # inside corners first
+            vs = np.take_along_axis(vs, order, axis=1)
+            ps = np.take_along_axis(ps, order[..., None], axis=1)
+
+            def cut(a, b):
+                t = vs[:, a] / (vs[:, a] - vs[:, b])
+                return ps[:, a] + t[:, None] * (ps[:, b] - ps[:, a])
+
+            if k == 1:
+                tri_pts.append(np.stack([cut(0, 1), cut(0, 2), cut(0, 3)], axis=1))
+            elif k == 3:
+                tri_pts.append(np.stack([cut(0, 3), cut(1, 3), cut(2, 3)], axis=1))
+            else:                                                            # a quad, two triangles
+                a, b, c, d = cut(0, 2), cut(0, 3), cut(1, 3), cut(1, 2)
+                tri_pts.append(np.stack([a, b, c], axis=1))
+                tri_pts.append(np.stack([a, c, d], axis=1))
+    tris = np.concatenate(tri_pts)                                           # (T, 3, 3)
+    # orient every triangle along grad zeta (out of the lumen)
+    normal = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    keep = np.einsum("ti,ti->t", normal, normal) > 0
+    tris, normal = tris[keep], normal[keep]
+    grad = wall.evaluate(tris.mean(axis=1), hessian=False).gradient
+    flip = np.einsum("ti,ti->t", normal, grad) < 0
+    tris[flip] = tris[flip][:, ::-1]
+    # shared vertices (cut points computed from the same edge are bitwise equal), then two Newton
+    # steps along the gradient onto zeta = 0: linear interpolation alone is off by ~h^2 / (8 rho)
+    verts, index = np.unique(tris.reshape(-1, 3), axis=0, return_inverse=True)
+    for _ in range(2):
+        s = wall.evaluate(verts, hessian=False)
+        g2 = np.maximum(np.einsum("vi,vi->v", s.gradient, s.gradient), 1e-300)
+        step = (s.zeta / g2)[:, None] * s.gradient
+        verts = verts - np.clip(step, -spacing, spacing)
+    return verts, index.reshape(-1, 3).astype(np.int64)

@@ -75,3 +75,27 @@ def test_bad_surface_input_is_rejected():
         surfaces.BlobSurface([[0, 0, 0]], [1.0], 0.0)
     with pytest.raises(ValueError, match="centre"):
         surfaces.tube_from_centerline([[0, 0, 0]], 1e-3)
+
+
+def test_isosurface_of_a_sphere_is_watertight_outward_and_accurate():
+    wall = surfaces.sphere(radius=0.75)
+    V, T = surfaces.isosurface(wall, [-0.8] * 3, [0.8] * 3, spacing=0.04)
+    assert np.abs(np.linalg.norm(V, axis=1) - 0.75).max() < 1e-9
+    a, b, c = V[T[:, 0]], V[T[:, 1]], V[T[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum()
+    volume = np.einsum("ti,ti->t", a, np.cross(b, c)).sum() / 6.0      # > 0 only if wound outwards
+    assert area == pytest.approx(4 * np.pi * 0.75 ** 2, rel=5e-3)
+    assert volume == pytest.approx(4 / 3 * np.pi * 0.75 ** 3, rel=5e-3)
+    edges = np.sort(np.concatenate([T[:, [0, 1]], T[:, [1, 2]], T[:, [2, 0]]]), axis=1)
+    _, count = np.unique(edges, axis=0, return_counts=True)
+    assert np.all(count == 2)                                            # closed, manifold
+
+
+def test_isosurface_vertices_lie_on_the_tube_wall():
+    tube = surfaces.curved_tube()
+    V, T = surfaces.isosurface(tube, [0.0, -3e-3, -3e-3], [0.03, 3e-3, 6e-3], spacing=2.5e-4)
+    assert len(T) > 1000
+    s = tube.evaluate(V, hessian=False)
+    assert np.abs(s.distance).max() < 1e-4 * 2e-3                        # projected onto zeta = 0
+    with pytest.raises(ValueError, match="upper > lower"):
+        surfaces.isosurface(tube, [0, 0, 0], [0, 0, 0])
