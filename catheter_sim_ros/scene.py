@@ -203,7 +203,7 @@ def _parse_tip(raw, key: str) -> TipShape:
                     _number(raw, "plane_angle", key, default=0.0))
 
 
-def _parse_vessel(raw, key: str = "vessel"):
+def _parse_vessel(raw, key: str = "vessel", base_dir: Path | None = None):
     raw = _mapping(raw, key)
     if not raw:
         return None, {}
@@ -211,8 +211,20 @@ def _parse_vessel(raw, key: str = "vessel"):
     if kind in (None, "none"):
         _check_keys(raw, ("type",), key)
         return None, {"type": "none"}
+    if kind == "blobs":
+        _check_keys(raw, ("type", "path", "threshold"), key)
+        if not isinstance(raw.get("path"), str) or not raw["path"]:
+            _fail(f"{key}.path", "must be the path of a blob file (x y z width rows)")
+        path = Path(raw["path"])
+        if not path.is_absolute() and base_dir is not None:
+            path = base_dir / path
+        threshold = _number(raw, "threshold", key, low=0.0) if "threshold" in raw else None
+        try:
+            return surfaces.load_blobs(path, threshold), dict(raw)
+        except ValueError as exc:
+            _fail(key, str(exc))
     if kind not in VESSEL_BUILDERS:
-        _fail(f"{key}.type", f"must be one of {', '.join(['none', *VESSEL_BUILDERS])} (got {kind!r})")
+        _fail(f"{key}.type", f"must be one of {', '.join(['none', 'blobs', *VESSEL_BUILDERS])} (got {kind!r})")
     builder = VESSEL_BUILDERS[kind]
     params = inspect.signature(builder).parameters
     allowed = [p for p, v in params.items() if v.kind == v.POSITIONAL_OR_KEYWORD]
@@ -235,8 +247,9 @@ def _parse_vessel(raw, key: str = "vessel"):
     return wall, dict(raw)
 
 
-def scene_from_dict(data: dict, name: str = "scene") -> Scene:
-    """Validate a scene mapping and build the physics objects."""
+def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
+    """Validate a scene mapping and build the physics objects; relative file paths in it (blob
+    files) are resolved against ``base_dir`` (the scene file's folder), else the working folder."""
     data = _mapping(data, "scene")
     top = ("name", "description", "catheter", "model", "vessel", "insertion", "contact", "loads", "solver")
     _check_keys(data, top, "")
@@ -258,7 +271,7 @@ def scene_from_dict(data: dict, name: str = "scene") -> Scene:
     modes = _number(model, "modes", "model", default=8, low=1, high=30, low_open=False, integer=True)
     basis = StrainBasis(modes, ACTIVE_STRAIN_SETS[strains])
 
-    wall, vessel = _parse_vessel(data.get("vessel"))
+    wall, vessel = _parse_vessel(data.get("vessel"), base_dir=Path(base_dir) if base_dir else None)
 
     ins = _mapping(data.get("insertion"), "insertion")
     _check_keys(ins, ("point", "direction", "up", "initial_length", "min_length", "max_speed",
@@ -373,6 +386,6 @@ def load_scene(name_or_path: str) -> Scene:
     if not isinstance(data, dict):
         raise ValueError(f"scene {str(path)!r}: top level must be a mapping")
     try:
-        return scene_from_dict(data, name=path.stem)
+        return scene_from_dict(data, name=path.stem, base_dir=path.resolve().parent)
     except ValueError as exc:
         raise ValueError(f"scene {str(path)!r}: {exc}") from None

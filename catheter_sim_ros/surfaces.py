@@ -15,6 +15,7 @@ Culling only pays off for many blobs; below ``dense_below`` blobs every pair is 
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,7 +23,7 @@ from scipy.spatial import cKDTree
 
 __all__ = ["BlobSurface", "WallSample", "cauchy_profile", "sphere", "tube_from_centerline",
            "straight_tube", "curved_tube", "helix_tube", "helix_centerline", "threshold_for_radius",
-           "isosurface"]
+           "isosurface", "save_blobs", "load_blobs"]
 
 
 def cauchy_profile(x: np.ndarray):
@@ -380,3 +381,59 @@ def isosurface(wall: BlobSurface, lower=None, upper=None, spacing: float | None 
         step = (s.zeta / g2)[:, None] * s.gradient
         verts = verts - np.clip(step, -spacing, spacing)
     return verts, index.reshape(-1, 3).astype(np.int64)
+
+
+# -- blob files ---------------------------------------------------------------------------------------
+
+BLOB_FILE_HEADER = "# catheter_sim_ros blob set v1"
+
+
+def save_blobs(wall: BlobSurface, path) -> None:
+    """Write a blob set: header lines (format, threshold S) then one row per blob,
+    ``x y z width`` in metres, so that a fit is done once and loaded many times."""
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write(f"{BLOB_FILE_HEADER}\n# threshold: {float(wall.threshold)!r}\n# name: {wall.name}\n"
+                 "# columns: x y z width (m)\n")
+        for c, w in zip(wall.centers, wall.widths):
+            fh.write(" ".join(repr(float(v)) for v in (*c, w)) + "\n")
+
+
+def load_blobs(path, threshold: float | None = None, **kw) -> BlobSurface:
+    """Read a blob set written by :func:`save_blobs` (or any whitespace/comma separated table of
+    ``x y z width`` rows; ``threshold`` must then be given). Errors name the file and the line."""
+    path = str(path)
+    try:
+        with open(path, "r", encoding="utf-8") as fh:
+            lines = fh.read().splitlines()
+    except OSError as exc:
+        raise ValueError(f"blob file {path!r}: cannot be read ({exc.strerror or exc})") from None
+    rows, header_S = [], None
+    for number, line in enumerate(lines, start=1):
+        text = line.strip()
+        if not text:
+            continue
+        if text.startswith("#"):
+            if text[1:].strip().startswith("threshold:"):
+                try:
+                    header_S = float(text.split(":", 1)[1])
+                except ValueError:
+                    raise ValueError(f"blob file {path!r}, line {number}: threshold is not a number") from None
+            continue
+        fields = text.replace(",", " ").split()
+        if len(fields) != 4:
+            raise ValueError(f"blob file {path!r}, line {number}: {len(fields)} columns, expected 4 "
+                             "(x y z width)")
+        try:
+            row = [float(f) for f in fields]
+        except ValueError:
+            raise ValueError(f"blob file {path!r}, line {number}: non-numeric value in {text!r}") from None
+        if not all(np.isfinite(row)) or row[3] <= 0:
+            raise ValueError(f"blob file {path!r}, line {number}: values must be finite and the width > 0")
+        rows.append(row)
+    if not rows:
+        raise ValueError(f"blob file {path!r}: no blob rows")
+    S = threshold if threshold is not None else header_S
+    if S is None:
+        raise ValueError(f"blob file {path!r}: no '# threshold:' line; give the threshold S explicitly")
+    data = np.asarray(rows)
+    return BlobSurface(data[:, :3], data[:, 3], S, name=kw.pop("name", os.path.basename(path)), **kw)

@@ -77,3 +77,18 @@ def test_builtin_scenes_load_and_yaml11_exponents_are_numbers():
         assert sim.state.converged
     s = scene_from_dict(_with(("catheter", "sections", 0, "youngs_modulus"), "3.0e8"))
     assert s.rod.sections[0].youngs_modulus == 3e8
+
+
+def test_blob_file_vessel_resolves_relative_to_the_scene(tmp_path):
+    from catheter_sim_ros import surfaces
+    surfaces.save_blobs(surfaces.curved_tube(), tmp_path / "tube.blobs")
+    data = copy.deepcopy(BASE)
+    data["vessel"] = {"type": "blobs", "path": "tube.blobs"}
+    (tmp_path / "scene.yaml").write_text(yaml.safe_dump(data))
+    sim = Simulation.from_yaml(str(tmp_path / "scene.yaml"))
+    st = sim.move_to(insertion=0.03)
+    assert st.converged and sim.scene.wall.n_blobs == surfaces.curved_tube().n_blobs
+    data["vessel"] = {"type": "blobs", "path": "missing.blobs"}
+    (tmp_path / "bad.yaml").write_text(yaml.safe_dump(data))
+    with pytest.raises(ValueError, match=r"bad.yaml.*vessel: blob file .*missing.blobs.*cannot be read"):
+        load_scene(str(tmp_path / "bad.yaml"))

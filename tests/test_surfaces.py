@@ -99,3 +99,29 @@ def test_isosurface_vertices_lie_on_the_tube_wall():
     assert np.abs(s.distance).max() < 1e-4 * 2e-3                        # projected onto zeta = 0
     with pytest.raises(ValueError, match="upper > lower"):
         surfaces.isosurface(tube, [0, 0, 0], [0, 0, 0])
+
+
+def test_blob_files_round_trip_and_bad_files_are_named(tmp_path, rng):
+    tube = surfaces.curved_tube()
+    path = tmp_path / "tube.blobs"
+    surfaces.save_blobs(tube, path)
+    back = surfaces.load_blobs(path)
+    assert np.array_equal(back.centers, tube.centers) and np.array_equal(back.widths, tube.widths)
+    assert back.threshold == tube.threshold
+    pts = rng.normal(size=(20, 3)) * 0.01
+    assert np.array_equal(back.zeta(pts), tube.zeta(pts))
+    bad = tmp_path / "bad.csv"
+    bad.write_text("0 0 0 0.001\n1 2 3\n")
+    with pytest.raises(ValueError, match=r"bad.csv.*line 2: 3 columns, expected 4"):
+        surfaces.load_blobs(bad, threshold=1e-3)
+    bad.write_text("0 0 0 -0.001\n")
+    with pytest.raises(ValueError, match=r"line 1: values must be finite and the width > 0"):
+        surfaces.load_blobs(bad, threshold=1e-3)
+    bad.write_text("0 0 0 0.001\n")
+    with pytest.raises(ValueError, match="no '# threshold:' line"):
+        surfaces.load_blobs(bad)
+    bad.write_text("# only a comment\n")
+    with pytest.raises(ValueError, match="no blob rows"):
+        surfaces.load_blobs(bad, threshold=1e-3)
+    with pytest.raises(ValueError, match="cannot be read"):
+        surfaces.load_blobs(tmp_path / "missing.blobs")
