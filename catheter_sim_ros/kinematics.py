@@ -29,7 +29,7 @@ from .lie import Ad, Ad_inv, ad, dexp_series, exp_se3, hat3, series_terms
 from .rod import RodModel
 
 __all__ = ["Grid", "build_grid", "Kinematics", "forward", "stiffness_matrix", "MAGNUS_C",
-           "base_pose"]
+           "base_pose", "compliance_weights"]
 
 MAGNUS_C = math.sqrt(3.0) / 12.0
 _GAUSS2 = np.array([0.5 - math.sqrt(3.0) / 6.0, 0.5 + math.sqrt(3.0) / 6.0])
@@ -99,13 +99,27 @@ def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_cont
     Xg = X[:-1, None] + h[:, None] * _GAUSS2[None, :]
     u = (Xg - s) / L
     Phi_g = basis.matrix(u.ravel()).reshape(h.shape[0], 2, 6, basis.size)
-    xi_o = rod.reference_strain(0.5 * (X[:-1] + X[1:]))
+    mid = 0.5 * (X[:-1] + X[1:])
+    Phi_g *= compliance_weights(rod, mid)[:, None, :, None]
+    xi_o = rod.reference_strain(mid)
     return Grid(s, X, h, contact, Phi_g, xi_o, l)
 
 
+def compliance_weights(rod: RodModel, X: np.ndarray) -> np.ndarray:
+    """``H_ref / H(X)`` per strain component, (n, 6): the strain modes are the Legendre modes
+    scaled by the local compliance, so that it is the *stress* H eps that is polynomial. Across a
+    change of section the internal wrench is continuous while the strain jumps with the stiffness;
+    plain polynomial strains would smear that jump over the whole rod (Gibbs oscillations), these
+    represent it exactly. H_ref is the proximal section's; a uniform rod has weights 1."""
+    H = rod.hookean(np.asarray(X, dtype=float))
+    return rod.sections[0].hookean_diagonal()[None, :] / H
+
+
 def stiffness_matrix(rod: RodModel, basis: StrainBasis, inserted_length: float) -> np.ndarray:
-    """K_eps = int_s^l Phi^T H Phi dX (5.7), exact: Gauss-Legendre with n_modes points on every
-    piece of constant H (the integrand is a polynomial of degree 2 n_modes - 2 there)."""
+    """K_eps = int_s^l Phi^T H Phi dX (5.7) for the compliance-weighted modes of
+    :func:`compliance_weights` (Phi^T H Phi = P^T (H_ref^2 / H) P), exact: Gauss-Legendre with
+    n_modes points on every piece of constant H (the integrand is a polynomial of degree
+    2 n_modes - 2 there)."""
     l = rod.length
     L = min(float(inserted_length), l)
     s = l - L
@@ -117,7 +131,8 @@ def stiffness_matrix(rod: RodModel, basis: StrainBasis, inserted_length: float) 
         Xq = 0.5 * (a0 + a1) + 0.5 * (a1 - a0) * xg
         wq = 0.5 * (a1 - a0) * wg
         P = basis.legendre_values((Xq - s) / L)            # (nq, n_modes)
-        H = rod.hookean(np.array([0.5 * (a0 + a1)]))[0]      # constant on the piece
+        xm = np.array([0.5 * (a0 + a1)])
+        H = rod.hookean(xm)[0] * compliance_weights(rod, xm)[0] ** 2   # H_ref^2 / H, constant here
         M = (P * wq[:, None]).T @ P
         for j, a in enumerate(basis.active):
             K[j * n:(j + 1) * n, j * n:(j + 1) * n] += H[a] * M

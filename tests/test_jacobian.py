@@ -41,6 +41,9 @@ CASES = {
     "helix_cosserat": dict(name="helix_tube", inserted=0.5, changes={"loads.gravity": [0, 0, -9.81]}),
     "helix_friction": dict(name="helix_tube", inserted=0.45, changes={"contact.friction": 0.3,
                                                                       "contact.slip_length": 1e-3}),
+    "catheter_two_sections": dict(name="catheter_tube", inserted=0.07, changes={"catheter.sections": [
+        {"length": 0.08, "outer_radius": 2.8e-4, "youngs_modulus": 3e8, "poissons_ratio": 0.49},
+        {"length": 0.02, "outer_radius": 2.5e-4, "youngs_modulus": 5e7, "poissons_ratio": 0.45}]}),
     "catheter_jtip_friction": dict(name="catheter_tube", inserted=0.06, changes={
         "catheter.tip": {"shape": "j", "radius": 0.006, "angle": 1.2},
         "contact.friction": 0.2, "loads.tip_force": [0.0, 1e-4, 0.0]}),

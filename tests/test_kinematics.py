@@ -66,7 +66,8 @@ def test_stiffness_matrix_is_exact_for_piecewise_sections():
     K = stiffness_matrix(rod, basis, 0.3)
     X = np.linspace(0.4, 0.7, 300001)
     P = basis.legendre_values((X - 0.4) / 0.3)
-    H = rod.hookean(X)[:, 1]
+    # compliance-weighted modes: Phi = (H_ref / H) P, so Phi^T H Phi = P^T (H_ref^2 / H) P
+    H = rod.sections[0].hookean_diagonal()[1] ** 2 / rod.hookean(X)[:, 1]
     Kn = np.trapezoid((P[:, :, None] * P[:, None, :]) * H[:, None, None], X, axis=0)
     assert np.allclose(K, Kn, rtol=1e-4)
 
