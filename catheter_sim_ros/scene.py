@@ -223,8 +223,26 @@ def _parse_vessel(raw, key: str = "vessel", base_dir: Path | None = None):
             return surfaces.load_blobs(path, threshold), dict(raw)
         except ValueError as exc:
             _fail(key, str(exc))
+    if kind == "centerline":
+        _check_keys(raw, ("type", "path", "width_ratio", "spacing_ratio"), key)
+        if not isinstance(raw.get("path"), str) or not raw["path"]:
+            _fail(f"{key}.path", "must be the path of a centreline CSV (x, y, z, radius rows)")
+        path = Path(raw["path"])
+        if not path.is_absolute() and base_dir is not None:
+            path = base_dir / path
+        kw = {}
+        if "width_ratio" in raw:
+            kw["width_ratio"] = _number(raw, "width_ratio", key, low=0.03, high=1.0)
+        if "spacing_ratio" in raw:
+            kw["spacing_ratio"] = _number(raw, "spacing_ratio", key, low=0.0, high=10.0)
+        try:
+            points, radii = surfaces.load_centerline_csv(path)
+            return surfaces.vessel_from_centerline(points, radii, name=path.name, **kw), dict(raw)
+        except ValueError as exc:
+            _fail(key, str(exc))
     if kind not in VESSEL_BUILDERS:
-        _fail(f"{key}.type", f"must be one of {', '.join(['none', 'blobs', *VESSEL_BUILDERS])} (got {kind!r})")
+        _fail(f"{key}.type", f"must be one of {', '.join(['none', 'blobs', 'centerline', *VESSEL_BUILDERS])} "
+              f"(got {kind!r})")
     builder = VESSEL_BUILDERS[kind]
     params = inspect.signature(builder).parameters
     allowed = [p for p, v in params.items() if v.kind == v.POSITIONAL_OR_KEYWORD]

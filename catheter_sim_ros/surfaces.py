@@ -23,7 +23,8 @@ from scipy.spatial import cKDTree
 
 __all__ = ["BlobSurface", "WallSample", "cauchy_profile", "sphere", "tube_from_centerline",
            "straight_tube", "curved_tube", "helix_tube", "helix_centerline", "threshold_for_radius",
-           "isosurface", "save_blobs", "load_blobs"]
+           "isosurface", "save_blobs", "load_blobs", "vessel_from_centerline",
+           "load_centerline_csv", "save_centerline_csv"]
 
 
 def cauchy_profile(x: np.ndarray):
@@ -230,6 +231,104 @@ def tube_from_centerline(centerline, radius: float, width: float | None = None,
     actual = np.linalg.norm(np.diff(centers, axis=0), axis=1).mean()
     S = threshold_for_radius(radius, width, actual)
     return BlobSurface(centers, width, S, name=name, **kw)
+
+
+def _profile_factor(beta: np.ndarray, gamma: float) -> np.ndarray:
+    """f(beta) = zeta-sum per unit radius of an infinite row of blobs of width beta a, spaced
+    gamma beta a, seen from distance a (mean of on-blob and mid-gap positions)."""
+    k = np.arange(-400, 401)[None, :]
+    beta = np.asarray(beta, dtype=float)[:, None]
+    vals = [beta[:, 0] * np.sum(cauchy_profile((1.0 + ((k - off) * gamma * beta) ** 2) / beta ** 2)[0], axis=1)
+            for off in (0.0, 0.5)]
+    return 0.5 * (vals[0] + vals[1])
+
+
+def vessel_from_centerline(centerline, radii, width_ratio: float = 0.2, spacing_ratio: float = 2.5,
+                           name: str = "vessel", **kw) -> BlobSurface:
+    """Blobby vessel along a centreline with a radius profile (one radius per centreline point).
+
+    Blobs are placed at an arc-length spacing of ``spacing_ratio`` blob widths. One threshold S
+    serves the whole vessel: at the narrowest point the blob width is ``width_ratio`` times the
+    radius, and every other blob's width is chosen (by inverting the infinite-row sum) so that the
+    wall of a straight stretch lies at the local radius. Bends are not compensated (see the README:
+    a blobby tube swells on the inside of bends with curvature x radius >~ 0.2).
+    """
+    pts = np.asarray(centerline, dtype=float)
+    a = np.broadcast_to(np.asarray(radii, dtype=float), (pts.shape[0],)) if pts.ndim == 2 else None
+    if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 2:
+        raise ValueError(f"{name}: centreline must have shape (n >= 2, 3) (got {pts.shape})")
+    if not (np.all(np.isfinite(pts)) and np.all(np.isfinite(a)) and np.all(a > 0)):
+        raise ValueError(f"{name}: centreline points must be finite and radii finite and > 0")
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    if np.any(seg <= 0):
+        raise ValueError(f"{name}: consecutive centreline points must differ")
+    arc = np.concatenate(([0.0], np.cumsum(seg)))
+    betas = np.linspace(0.03, 1.0, 400)
+    table = _profile_factor(betas, spacing_ratio)
+    if not np.all(np.diff(table) > 0):
+        raise ValueError(f"{name}: spacing_ratio {spacing_ratio} gives a non-monotone blob profile")
+    S = float(a.min() * np.interp(width_ratio, betas, table))
+    # march along the centreline: spacing = spacing_ratio * local width
+    s_pos, widths = [0.0], []
+    while True:
+        r_here = float(np.interp(s_pos[-1], arc, a))
+        beta = float(np.interp(S / r_here, table, betas))
+        widths.append(beta * r_here)
+        nxt = s_pos[-1] + spacing_ratio * widths[-1]
+        if nxt >= arc[-1]:
+            break
+        s_pos.append(nxt)
+    if arc[-1] - s_pos[-1] > 0.25 * spacing_ratio * widths[-1]:
+        r_end = float(a[-1])
+        s_pos.append(arc[-1])
+        widths.append(float(np.interp(S / r_end, table, betas)) * r_end)
+    s_pos = np.asarray(s_pos)
+    centers = np.stack([np.interp(s_pos, arc, pts[:, i]) for i in range(3)], axis=1)
+    return BlobSurface(centers, np.asarray(widths), S, name=name, **kw)
+
+
+def load_centerline_csv(path):
+    """Centreline + radius from a CSV file: rows ``x, y, z, radius`` (m), an optional header row.
+    Errors name the file and the line."""
+    path = str(path)
+    try:
+        with open(path, "r", encoding="utf-8") as fh:
+            lines = fh.read().splitlines()
+    except OSError as exc:
+        raise ValueError(f"centerline file {path!r}: cannot be read ({exc.strerror or exc})") from None
+    rows = []
+    for number, line in enumerate(lines, start=1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        fields = [f.strip() for f in text.split(",")]
+        try:
+            row = [float(f) for f in fields]
+        except ValueError:
+            if not rows and number == 1:
+                continue                                   # header
+            raise ValueError(f"centerline file {path!r}, line {number}: non-numeric value in {text!r}") from None
+        if len(row) != 4:
+            raise ValueError(f"centerline file {path!r}, line {number}: {len(row)} columns, expected 4 "
+                             "(x, y, z, radius)")
+        if not all(np.isfinite(row)) or row[3] <= 0:
+            raise ValueError(f"centerline file {path!r}, line {number}: values must be finite and the "
+                             "radius > 0")
+        rows.append(row)
+    if len(rows) < 2:
+        raise ValueError(f"centerline file {path!r}: needs at least two points (got {len(rows)})")
+    data = np.asarray(rows)
+    return data[:, :3], data[:, 3]
+
+
+def save_centerline_csv(path, points, radii) -> None:
+    """Write ``x, y, z, radius`` rows with a header (the format :func:`load_centerline_csv` reads)."""
+    points = np.asarray(points, dtype=float)
+    radii = np.broadcast_to(np.asarray(radii, dtype=float), (points.shape[0],))
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write("x,y,z,radius\n")
+        for p, r in zip(points, radii):
+            fh.write(",".join(repr(float(v)) for v in (*p, r)) + "\n")
 
 
 def straight_tube(start=(0.0, 0.0, 0.0), direction=(1.0, 0.0, 0.0), length: float = 0.1,

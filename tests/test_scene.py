@@ -92,3 +92,18 @@ def test_blob_file_vessel_resolves_relative_to_the_scene(tmp_path):
     (tmp_path / "bad.yaml").write_text(yaml.safe_dump(data))
     with pytest.raises(ValueError, match=r"bad.yaml.*vessel: blob file .*missing.blobs.*cannot be read"):
         load_scene(str(tmp_path / "bad.yaml"))
+
+
+def test_centerline_vessel_from_csv(tmp_path):
+    import numpy as np
+    from catheter_sim_ros import surfaces
+    x = np.linspace(-0.005, 0.1, 50)
+    surfaces.save_centerline_csv(tmp_path / "v.csv", np.stack([x, 0 * x, 0 * x], axis=1), 2e-3)
+    data = copy.deepcopy(BASE)
+    data["vessel"] = {"type": "centerline", "path": "v.csv"}
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(data))
+    st = Simulation.from_yaml(str(tmp_path / "s.yaml")).move_to(insertion=0.05)
+    assert st.converged and len(st.contact_points) == 0        # straight rod in a straight vessel
+    data["vessel"]["width_ratio"] = 5.0
+    with pytest.raises(ValueError, match=r"vessel\.width_ratio: must be in \(0.03, 1.0\]"):
+        scene_from_dict(data, base_dir=tmp_path)

@@ -125,3 +125,33 @@ def test_blob_files_round_trip_and_bad_files_are_named(tmp_path, rng):
         surfaces.load_blobs(bad, threshold=1e-3)
     with pytest.raises(ValueError, match="cannot be read"):
         surfaces.load_blobs(tmp_path / "missing.blobs")
+
+
+def test_tapered_vessel_from_centerline_csv_matches_its_radius_profile(tmp_path):
+    x = np.linspace(0.0, 0.06, 61)
+    pts = np.stack([x, 0.01 * np.sin(20 * x), 0 * x], axis=1)          # gently curved, kappa*a <= 0.012
+    radii = 3e-3 - 1.5e-3 * x / 0.06
+    path = tmp_path / "line.csv"
+    surfaces.save_centerline_csv(path, pts, radii)
+    P, R = surfaces.load_centerline_csv(path)
+    assert np.array_equal(P, pts) and np.array_equal(R, radii)         # round trip
+    wall = surfaces.vessel_from_centerline(P, R)
+    assert np.all(wall.zeta(pts[2:-2]) < 0)
+    tang = np.gradient(pts, axis=0)
+    for i in range(5, 56, 10):
+        r = _wall_radius(wall, pts[i], tang[i], [0.0, 0.0, 1.0])
+        assert r == pytest.approx(radii[i], rel=0.05)
+
+
+@pytest.mark.parametrize("text,match", [
+    ("x,y,z,radius\n0,0,0,0.001\n", "at least two points"),
+    ("0,0,0,0.001\n1,0,0\n", r"line 2: 3 columns, expected 4"),
+    ("0,0,0,0.001\n1,0,0,nan\n", r"line 2: values must be finite and the radius > 0"),
+    ("0,0,0,0.001\n1,0,0,-1\n", r"line 2: values must be finite and the radius > 0"),
+    ("0,0,0,0.001\n1,0,zero,1\n", r"line 2: non-numeric"),
+])
+def test_bad_centerline_files_name_file_and_line(tmp_path, text, match):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(ValueError, match="bad.csv.*" + match):
+        surfaces.load_centerline_csv(path)
