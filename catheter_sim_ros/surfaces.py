@@ -7,11 +7,13 @@ Hessian (5.32), Taubin distance ``phi = zeta / |grad zeta|`` (5.14) and normal
 
 Neighbour culling. Each blob's term decreases monotonically with distance, and beyond
 ``d = rho * c`` it is at most ``rho Psi(c^2)``. A :class:`BlobSurface` built with
-``truncation_tolerance = t`` uses one cut-off radius ``r_cut`` (per width class) chosen so that
-``m_b * max_j rho_j Psi(r_cut^2 / rho_j^2) <= t * S``: the culled blobs change zeta by at most ``t * S``
-anywhere (a guaranteed bound, not an estimate). The gradient and Hessian terms decay faster
-(``~d^-5``, ``~d^-6``), so their truncation is smaller still relative to their near-field values.
-Culling only pays off for many blobs; below ``dense_below`` blobs every pair is evaluated.
+``truncation_tolerance = t`` uses one cut-off radius ``r_cut`` chosen so that
+``n * max_j rho_j Psi(r_cut^2 / rho_j^2) <= t * S``. With ``truncation_blobs=None`` n is the blob
+count and the culled blobs change zeta by at most ``t * S`` anywhere (a guarantee, but the cut-off
+then grows with the set). The default n = 64 assumes the culled tail is worth at most 64 blobs at
+the cut-off, true for vessel skeletons since the terms fall as d^-4; ``python -m bench run
+contact_query`` measures the actual error on a 2,500-blob vessel. The gradient and Hessian terms
+decay faster (``~d^-5``, ``~d^-6``). Below ``dense_below`` blobs every pair is evaluated.
 """
 from __future__ import annotations
 
@@ -74,7 +76,7 @@ class BlobSurface:
     """
 
     def __init__(self, centers, widths, threshold: float, truncation_tolerance: float = 1e-3,
-                 dense_below: int = 96, name: str = "vessel"):
+                 dense_below: int = 96, name: str = "vessel", truncation_blobs: int | None = 64):
         centers = np.atleast_2d(np.asarray(centers, dtype=float))
         if centers.ndim != 2 or centers.shape[1] != 3 or centers.shape[0] == 0:
             raise ValueError(f"{name}: blob centres must have shape (m_b, 3) with m_b >= 1 "
@@ -92,11 +94,16 @@ class BlobSurface:
         self.threshold = float(threshold)
         self.truncation_tolerance = float(truncation_tolerance)
         self.dense = centers.shape[0] < dense_below
-        # r_cut: rho_max Psi(r^2/rho_max^2) * m_b <= tol * S  (Psi decreasing, rho Psi(d^2/rho^2)
-        # increasing in rho at fixed d for d > rho, so the widest blob bounds every term).
+        # r_cut: rho_max Psi(r^2/rho_max^2) * n <= tol * S  (Psi decreasing, rho Psi(d^2/rho^2)
+        # increasing in rho at fixed d for d > rho, so the widest blob bounds every term), with
+        # n = m_b (a guarantee) or n = truncation_blobs, the number of culled blobs assumed to sit
+        # at the cut-off: beyond it the terms fall as d^-4, so a tube skeleton's tail is worth a
+        # few blobs per crossing of the query sphere (the contact_query bench measures the error).
         m_b = centers.shape[0]
+        n_tail = m_b if truncation_blobs is None else min(int(truncation_blobs), m_b)
+        self.truncation_guaranteed = n_tail == m_b
         rho = float(widths.max())
-        tau = truncation_tolerance * self.threshold / m_b
+        tau = truncation_tolerance * self.threshold / n_tail
         ratio = rho / tau            # Psi(x) <= tau / rho  <=>  (1 + x/5)^2 >= rho / tau
         x_cut = 5.0 * (np.sqrt(max(ratio, 1.0)) - 1.0)
         self.cutoff = rho * float(np.sqrt(x_cut))

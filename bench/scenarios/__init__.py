@@ -1,5 +1,5 @@
 """Registry of benchmark scenarios: name -> function(quick: bool) -> result dict."""
-from . import circle_bending, convergence, friction, helix_insertion, realtime_step, sphere_push_pull
+from . import circle_bending, contact_query, convergence, friction, helix_insertion, realtime_step, sphere_push_pull
 
 SCENARIOS = {
     "circle_bending": circle_bending.run,
@@ -8,4 +8,5 @@ SCENARIOS = {
     "realtime_step": realtime_step.run,
     "friction_withdrawal": friction.run,
     "convergence": convergence.run,
+    "contact_query": contact_query.run,
 }
