@@ -81,7 +81,14 @@ def contact_forces(r: np.ndarray, wall: BlobSurface, params: ContactParams,
         force (M, 3), D (M, 3, 3) or None, phi (M,) (Taubin distance, > 0 is penetration),
         dphi/dr (M, 3) or None.
     """
-    sample = wall.evaluate(r, hessian=derivatives)
+    # below z phi = -40 the activation and its slope are < 1e-16 of their contact values: those
+    # nodes contribute nothing to D, so their Hessian is not computed
+    z = params.activation
+
+    def near(zeta, grad):
+        return z * zeta > -40.0 * np.sqrt(np.einsum("mi,mi->m", grad, grad))
+
+    sample = wall.evaluate(r, hessian=near if derivatives else False)
     gnorm = np.maximum(sample.grad_norm, 1e-300)
     w = -sample.gradient / gnorm[:, None]
     phi = sample.zeta / gnorm

@@ -134,10 +134,14 @@ class BlobSurface:
         return self._cache_pairs
 
     # -- evaluation ---------------------------------------------------------------------------------
-    def evaluate(self, points: np.ndarray, hessian: bool = True) -> WallSample:
-        """zeta, grad zeta and (optionally) the Hessian at ``points`` (M, 3)."""
+    def evaluate(self, points: np.ndarray, hessian=True) -> WallSample:
+        """zeta, grad zeta and the Hessian at ``points`` (M, 3). ``hessian`` is a bool, a boolean
+        mask (M,) of the points that need it, or a function ``(zeta, grad) -> mask`` (the others get
+        zeros): the contact law needs it only where the activation is not negligible."""
         points = np.asarray(points, dtype=float)
         M = points.shape[0]
+        mask = None
+        want = hessian
         if self.dense:
             d = points[:, None, :] - self.centers[None, :, :]          # (M, m_b, 3)
             rho = self.widths[None, :]
@@ -146,11 +150,18 @@ class BlobSurface:
             zeta = self.threshold - np.sum(rho * Psi, axis=1)
             c1 = 2.0 * psi / rho                                          # (M, m_b)
             grad = -(c1[:, None, :] @ d)[:, 0, :]
+            mask, hessian = _hessian_mask(want, zeta, grad)
             H = None
             if hessian:
-                c2 = 4.0 * dpsi / rho ** 3
-                H = -(np.swapaxes(c2[..., None] * d, 1, 2) @ d)
-                H -= np.sum(c1, axis=1)[:, None, None] * np.eye(3)
+                rows = slice(None) if mask is None else mask
+                c2 = 4.0 * dpsi[rows] / rho ** 3
+                Hr = -(np.swapaxes(c2[..., None] * d[rows], 1, 2) @ d[rows])
+                Hr -= np.sum(c1[rows], axis=1)[:, None, None] * np.eye(3)
+                H = Hr if mask is None else np.zeros((M, 3, 3))
+                if mask is not None:
+                    H[mask] = Hr
+            elif mask is not None:
+                H = np.zeros((M, 3, 3))
             return WallSample(zeta, grad, H)
         pi, bj = self._pairs(points)
         d = points[pi] - self.centers[bj]
@@ -162,14 +173,18 @@ class BlobSurface:
         grad = np.empty((M, 3))
         for i in range(3):
             grad[:, i] = -np.bincount(pi, c1 * d[:, i], minlength=M)
+        mask, hessian = _hessian_mask(want, zeta, grad)
         H = None
         if hessian:
-            c2 = 4.0 * dpsi / rho ** 3
-            outer = (c2[:, None, None] * d[:, :, None] * d[:, None, :]).reshape(-1, 9)
-            H = np.empty((M, 9))
-            for i in range(9):
-                H[:, i] = -np.bincount(pi, outer[:, i], minlength=M)
-            H = H.reshape(M, 3, 3) - np.bincount(pi, c1, minlength=M)[:, None, None] * np.eye(3)
+            sel = slice(None) if mask is None else mask[pi]
+            ps, ds = pi[sel], d[sel]
+            c2 = 4.0 * dpsi[sel] / rho[sel] ** 3
+            H = np.empty((M, 3, 3))
+            for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):    # symmetric
+                H[:, i, j] = H[:, j, i] = -np.bincount(ps, c2 * ds[:, i] * ds[:, j], minlength=M)
+            H -= np.bincount(ps, c1[sel], minlength=M)[:, None, None] * np.eye(3)
+        elif mask is not None:
+            H = np.zeros((M, 3, 3))
         return WallSample(zeta, grad, H)
 
     def zeta(self, points: np.ndarray) -> np.ndarray:
@@ -190,6 +205,14 @@ class BlobSurface:
         """Axis-aligned box around the blob centres, padded by the largest blob reach + ``pad``."""
         reach = float(self.widths.max()) * 8.0 + pad
         return self.centers.min(axis=0) - reach, self.centers.max(axis=0) + reach
+
+
+def _hessian_mask(want, zeta, grad):
+    """(mask or None, any) from the ``hessian`` argument of :meth:`BlobSurface.evaluate`."""
+    if want is True or want is False:
+        return None, bool(want)
+    mask = np.asarray(want(zeta, grad) if callable(want) else want, dtype=bool)
+    return mask, bool(mask.any())
 
 
 # -- builders -----------------------------------------------------------------------------------------

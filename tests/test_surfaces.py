@@ -155,3 +155,16 @@ def test_bad_centerline_files_name_file_and_line(tmp_path, text, match):
     path.write_text(text)
     with pytest.raises(ValueError, match="bad.csv.*" + match):
         surfaces.load_centerline_csv(path)
+
+
+@pytest.mark.parametrize("builder", [surfaces.helix_tube, surfaces.curved_tube])
+def test_masked_hessian_equals_full_hessian_where_asked(builder, rng):
+    wall = builder()
+    pts = wall.centers[rng.integers(0, wall.n_blobs, 40)] + rng.normal(size=(40, 3)) * 1e-3
+    full = wall.evaluate(pts, hessian=True)
+    mask = rng.random(40) < 0.5
+    part = wall.evaluate(pts, hessian=mask)
+    assert np.allclose(part.hessian[mask], full.hessian[mask], rtol=1e-12, atol=0)
+    assert np.all(part.hessian[~mask] == 0.0)
+    fn = wall.evaluate(pts, hessian=lambda z, g: z > 0)
+    assert np.allclose(fn.hessian[full.zeta > 0], full.hessian[full.zeta > 0], rtol=1e-12, atol=0)
