@@ -115,43 +115,74 @@ class Section:
         return np.array([G * self.torsion_constant, E * I, E * I, E * A, G * A, G * A])
 
 
+TIP_SHAPES = ("straight", "j", "hockey_stick", "simmons")
+
+
 @dataclass(frozen=True)
 class TipShape:
-    """Pre-shaped distal tip: ``straight`` or ``j`` (constant-curvature arc, the J / hook tip).
+    """Pre-shaped distal tip, a chain of constant-curvature pieces ending at the tip.
 
-    Attributes:
-        kind: ``"straight"`` or ``"j"``.
-        radius: bend radius of the tip arc (m), > 0.
-        angle: total bend angle (rad), in (0, 2 pi]; the arc length is ``radius * angle``.
-        plane_angle: orientation of the bending plane about the rod axis (rad): 0 bends about the local
-            y axis (towards local -z), pi/2 about the local z axis (towards local +y).
+    Shapes (angles in rad, lengths in m):
+        ``straight``: no pre-shape.
+        ``j``: one arc of ``radius`` and ``angle`` (the J / hook tip).
+        ``hockey_stick``: an arc of ``radius`` and ``angle`` followed by a straight distal segment
+            of ``tip_length``.
+        ``simmons``: a reverse curve: an arc of ``radius`` and ``angle``, then an arc bending the
+            other way of ``reverse_radius`` and ``reverse_angle``, then a straight ``tip_length``
+            (a Simmons-like recurved tip).
+    ``plane_angle`` turns the bending plane about the rod axis: 0 bends about the local y axis
+    (towards local -z), pi/2 about the local z axis (towards local +y).
     """
 
     kind: str = "straight"
     radius: float = 0.0
     angle: float = 0.0
     plane_angle: float = 0.0
+    tip_length: float = 0.0
+    reverse_radius: float = 0.0
+    reverse_angle: float = 0.0
 
     def __post_init__(self) -> None:
-        _require(self.kind in ("straight", "j"), "catheter.tip.shape",
-                 f"must be 'straight' or 'j' (got {self.kind!r})")
-        if self.kind == "j":
-            _require(math.isfinite(self.radius) and self.radius > 0, "catheter.tip.radius",
-                     f"must be > 0 (got {self.radius!r})")
-            _require(math.isfinite(self.angle) and 0 < self.angle <= 2 * math.pi, "catheter.tip.angle",
-                     f"must be in (0, 2*pi] rad (got {self.angle!r})")
-            _require(math.isfinite(self.plane_angle), "catheter.tip.plane_angle", "must be finite")
+        _require(self.kind in TIP_SHAPES, "catheter.tip.shape",
+                 f"must be one of {', '.join(TIP_SHAPES)} (got {self.kind!r})")
+        if self.kind == "straight":
+            return
+        _require(math.isfinite(self.radius) and self.radius > 0, "catheter.tip.radius",
+                 f"must be > 0 (got {self.radius!r})")
+        _require(math.isfinite(self.angle) and 0 < self.angle <= 2 * math.pi, "catheter.tip.angle",
+                 f"must be in (0, 2*pi] rad (got {self.angle!r})")
+        _require(math.isfinite(self.plane_angle), "catheter.tip.plane_angle", "must be finite")
+        if self.kind in ("hockey_stick", "simmons"):
+            _require(math.isfinite(self.tip_length) and self.tip_length >= 0, "catheter.tip.tip_length",
+                     f"must be >= 0 (got {self.tip_length!r})")
+        if self.kind == "simmons":
+            _require(math.isfinite(self.reverse_radius) and self.reverse_radius > 0,
+                     "catheter.tip.reverse_radius", f"must be > 0 (got {self.reverse_radius!r})")
+            _require(math.isfinite(self.reverse_angle) and 0 < self.reverse_angle <= 2 * math.pi,
+                     "catheter.tip.reverse_angle", f"must be in (0, 2*pi] rad (got {self.reverse_angle!r})")
+
+    def _axis(self) -> np.ndarray:
+        return np.array([0.0, math.cos(self.plane_angle), math.sin(self.plane_angle)])
+
+    def pieces(self) -> list[tuple[float, np.ndarray]]:
+        """(length, K_o) of each piece from proximal to distal."""
+        if self.kind == "straight":
+            return []
+        out = [(self.radius * self.angle, self._axis() / self.radius)]
+        if self.kind == "simmons":
+            out.append((self.reverse_radius * self.reverse_angle, -self._axis() / self.reverse_radius))
+        if self.kind in ("hockey_stick", "simmons") and self.tip_length > 0:
+            out.append((self.tip_length, np.zeros(3)))
+        return out
 
     @property
     def arc_length(self) -> float:
-        return self.radius * self.angle if self.kind == "j" else 0.0
+        return float(sum(length for length, _ in self.pieces()))
 
     def curvature(self) -> np.ndarray:
-        """Reference angular strain K_o on the tip arc (1/m)."""
-        if self.kind != "j":
-            return np.zeros(3)
-        k = 1.0 / self.radius
-        return np.array([0.0, k * math.cos(self.plane_angle), k * math.sin(self.plane_angle)])
+        """K_o of the first (proximal) tip piece (1/m)."""
+        p = self.pieces()
+        return p[0][1] if p else np.zeros(3)
 
 
 @dataclass(frozen=True)
@@ -185,8 +216,10 @@ class RodModel:
     def breakpoints(self) -> np.ndarray:
         """Material coordinates (0, l) exclusive where H or xi_o jump."""
         pts = list(self.section_ends[:-1])
-        if self.tip.kind != "straight" and self.tip_start > 0:
-            pts.append(self.tip_start)
+        start = self.tip_start
+        for length, _ in self.tip.pieces():
+            pts.append(start)
+            start += length
         pts = np.unique(np.asarray(pts, dtype=float))
         return pts[(pts > 0) & (pts < self.length)]
 
@@ -205,9 +238,10 @@ class RodModel:
         X = np.asarray(X, dtype=float)
         xi = np.zeros(X.shape + (6,))
         xi[..., 3] = 1.0
-        if self.tip.kind != "straight":
-            on_tip = X >= self.tip_start
-            xi[on_tip, :3] = self.tip.curvature()
+        start = self.tip_start
+        for length, K in self.tip.pieces():
+            xi[X >= start, :3] = K                    # later (more distal) pieces overwrite
+            start += length
         return xi
 
     def linear_density(self, X: np.ndarray) -> np.ndarray:
@@ -218,21 +252,33 @@ class RodModel:
     def reference_shape(self, X: np.ndarray) -> np.ndarray:
         """Positions of the stress-free rod at X when its base frame is the identity: ``(n,) -> (n, 3)``.
 
-        Closed form (straight line, then a circular arc on the tip), independent of any solver, used to
-        check the kinematics.
+        Composed piece by piece from closed-form circular arcs (Rodrigues), independent of any
+        solver, used to check the kinematics.
         """
         X = np.asarray(X, dtype=float)
         out = np.zeros(X.shape + (3,))
-        Xs = self.tip_start
-        straight = np.minimum(X, Xs)
-        out[..., 0] = straight
-        if self.tip.kind != "straight":
-            K = self.tip.curvature()
-            k = np.linalg.norm(K)
-            axis = K / k
-            t = np.maximum(X - Xs, 0.0)
-            # arc in the plane spanned by e_x and (axis x e_x) rotated about `axis`
-            normal = np.cross(axis, [1.0, 0.0, 0.0])
-            out += (np.sin(k * t) / k)[..., None] * np.array([1.0, 0, 0])
-            out += ((1.0 - np.cos(k * t)) / k)[..., None] * normal
+        R, p, start = np.eye(3), np.zeros(3), 0.0
+        pieces = [(self.tip_start, np.zeros(3))] + list(self.tip.pieces())
+        for length, K in pieces:
+            t = np.clip(X - start, 0.0, length)
+            k = float(np.linalg.norm(K))
+            inside = (X >= start) | (start == 0.0)
+            if k == 0.0:
+                local = t[..., None] * np.array([1.0, 0.0, 0.0])
+            else:
+                axis = K / k
+                normal = np.cross(axis, [1.0, 0.0, 0.0])
+                local = (np.sin(k * t) / k)[..., None] * np.array([1.0, 0.0, 0.0]) + \
+                    ((1.0 - np.cos(k * t)) / k)[..., None] * normal
+            out = np.where(inside[..., None], p + local @ R.T, out)
+            # advance the frame to the end of the piece
+            if k == 0.0:
+                p = p + R @ np.array([length, 0.0, 0.0])
+            else:
+                axis = K / k
+                normal = np.cross(axis, [1.0, 0.0, 0.0])
+                p = p + R @ (np.sin(k * length) / k * np.array([1.0, 0.0, 0.0]) + (1 - np.cos(k * length)) / k * normal)
+                W = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+                R = R @ (np.eye(3) + np.sin(k * length) * W + (1 - np.cos(k * length)) * (W @ W))
+            start += length
         return out

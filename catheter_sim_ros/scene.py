@@ -192,15 +192,25 @@ def _parse_sections(raw, key: str) -> tuple[Section, ...]:
 
 def _parse_tip(raw, key: str) -> TipShape:
     raw = _mapping(raw, key)
-    _check_keys(raw, ("shape", "radius", "angle", "plane_angle"), key)
     shape = raw.get("shape", "straight")
-    if shape not in ("straight", "j"):
-        _fail(f"{key}.shape", f"must be 'straight' or 'j' (got {shape!r})")
+    allowed = {"straight": ("shape",), "j": ("shape", "radius", "angle", "plane_angle"),
+               "hockey_stick": ("shape", "radius", "angle", "plane_angle", "tip_length"),
+               "simmons": ("shape", "radius", "angle", "plane_angle", "tip_length", "reverse_radius",
+                           "reverse_angle")}
+    if shape not in allowed:
+        _fail(f"{key}.shape", f"must be one of {', '.join(allowed)} (got {shape!r})")
+    _check_keys(raw, allowed[shape], key)
     if shape == "straight":
         return TipShape()
-    return TipShape("j", _number(raw, "radius", key, low=0.0),
-                    _number(raw, "angle", key, low=0.0, high=2 * math.pi),
-                    _number(raw, "plane_angle", key, default=0.0))
+    kw = dict(radius=_number(raw, "radius", key, low=0.0),
+              angle=_number(raw, "angle", key, low=0.0, high=2 * math.pi),
+              plane_angle=_number(raw, "plane_angle", key, default=0.0))
+    if shape in ("hockey_stick", "simmons"):
+        kw["tip_length"] = _number(raw, "tip_length", key, default=0.0, low=0.0, low_open=False)
+    if shape == "simmons":
+        kw["reverse_radius"] = _number(raw, "reverse_radius", key, low=0.0)
+        kw["reverse_angle"] = _number(raw, "reverse_angle", key, low=0.0, high=2 * math.pi)
+    return TipShape(shape, **kw)
 
 
 def _parse_vessel(raw, key: str = "vessel", base_dir: Path | None = None):

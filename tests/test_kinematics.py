@@ -72,14 +72,18 @@ def test_stiffness_matrix_is_exact_for_piecewise_sections():
     assert np.allclose(K, Kn, rtol=1e-4)
 
 
-@pytest.mark.parametrize("plane_angle", [0.0, 1.0])
-def test_preshaped_tip_at_rest_reproduces_its_reference_shape(plane_angle, rng):
-    tip = TipShape("j", radius=0.01, angle=2.2, plane_angle=plane_angle)
+@pytest.mark.parametrize("tip", [
+    TipShape("j", radius=0.01, angle=2.2, plane_angle=0.0),
+    TipShape("j", radius=0.01, angle=2.2, plane_angle=1.0),
+    TipShape("hockey_stick", radius=0.008, angle=0.8, tip_length=0.006, plane_angle=0.4),
+    TipShape("simmons", radius=0.012, angle=3.3, reverse_radius=0.006, reverse_angle=1.2, tip_length=0.004),
+])
+def test_preshaped_tip_at_rest_reproduces_its_reference_shape(tip, rng):
     rod = RodModel((Section(0.05, 3e8, outer_radius=2.8e-4, poissons_ratio=0.49),
                     Section(0.05, 1e8, outer_radius=2.8e-4, poissons_ratio=0.49)), tip)
     basis = StrainBasis(6)
     solver = QuasiStaticRod(rod, basis)
-    for L in (0.1, 0.03):                      # fully inserted, and only part of the tip inserted
+    for L in (0.1, tip.arc_length + 0.005):    # fully inserted, and only the shaft's end and the tip
         res = solver.equilibrium(rng.normal(size=basis.size) * 0.1, L, np.eye(4),
                                  settings=SolverSettings(tolerance=1e-12, max_iterations=50))
         assert res.converged
