@@ -317,37 +317,45 @@ def vessel_from_centerline(centerline, radii, width_ratio: float = 0.2, spacing_
     return BlobSurface(centers, np.asarray(widths), S, name=name, **kw)
 
 
-def load_centerline_csv(path):
-    """Centreline + radius from a CSV file: rows ``x, y, z, radius`` (m), an optional header row.
-    Errors name the file and the line."""
-    path = str(path)
+def _read_rows(path: str, what: str, columns: str, positive: str):
+    """Numeric 4-column rows of a text table (comma or white-space separated; ``#`` comments; one
+    non-numeric header line allowed first), checked finite with a positive last column.
+    Returns the rows (n, 4) and the comment lines; errors name the file and the line."""
     try:
         with open(path, "r", encoding="utf-8") as fh:
             lines = fh.read().splitlines()
     except OSError as exc:
-        raise ValueError(f"centerline file {path!r}: cannot be read ({exc.strerror or exc})") from None
-    rows = []
+        raise ValueError(f"{what} {path!r}: cannot be read ({exc.strerror or exc})") from None
+    rows, comments = [], []
     for number, line in enumerate(lines, start=1):
         text = line.strip()
-        if not text or text.startswith("#"):
+        if not text:
             continue
-        fields = [f.strip() for f in text.split(",")]
+        if text.startswith("#"):
+            comments.append((number, text[1:].strip()))
+            continue
+        fields = text.replace(",", " ").split()
         try:
             row = [float(f) for f in fields]
         except ValueError:
-            if not rows and number == 1:
-                continue                                   # header
-            raise ValueError(f"centerline file {path!r}, line {number}: non-numeric value in {text!r}") from None
+            if not rows and not any(ch.isdigit() for ch in text):
+                continue                                   # a header row
+            raise ValueError(f"{what} {path!r}, line {number}: non-numeric value in {text!r}") from None
         if len(row) != 4:
-            raise ValueError(f"centerline file {path!r}, line {number}: {len(row)} columns, expected 4 "
-                             "(x, y, z, radius)")
+            raise ValueError(f"{what} {path!r}, line {number}: {len(row)} columns, expected 4 ({columns})")
         if not all(np.isfinite(row)) or row[3] <= 0:
-            raise ValueError(f"centerline file {path!r}, line {number}: values must be finite and the "
-                             "radius > 0")
+            raise ValueError(f"{what} {path!r}, line {number}: values must be finite and the {positive} > 0")
         rows.append(row)
-    if len(rows) < 2:
-        raise ValueError(f"centerline file {path!r}: needs at least two points (got {len(rows)})")
-    data = np.asarray(rows)
+    return np.asarray(rows).reshape(-1, 4), comments
+
+
+def load_centerline_csv(path):
+    """Centreline + radius from a CSV file: rows ``x, y, z, radius`` (m), an optional header row.
+    Errors name the file and the line."""
+    path = str(path)
+    data, _ = _read_rows(path, "centerline file", "x, y, z, radius", "radius")
+    if data.shape[0] < 2:
+        raise ValueError(f"centerline file {path!r}: needs at least two points (got {data.shape[0]})")
     return data[:, :3], data[:, 3]
 
 
@@ -531,38 +539,17 @@ def load_blobs(path, threshold: float | None = None, **kw) -> BlobSurface:
     """Read a blob set written by :func:`save_blobs` (or any whitespace/comma separated table of
     ``x y z width`` rows; ``threshold`` must then be given). Errors name the file and the line."""
     path = str(path)
-    try:
-        with open(path, "r", encoding="utf-8") as fh:
-            lines = fh.read().splitlines()
-    except OSError as exc:
-        raise ValueError(f"blob file {path!r}: cannot be read ({exc.strerror or exc})") from None
-    rows, header_S = [], None
-    for number, line in enumerate(lines, start=1):
-        text = line.strip()
-        if not text:
-            continue
-        if text.startswith("#"):
-            if text[1:].strip().startswith("threshold:"):
-                try:
-                    header_S = float(text.split(":", 1)[1])
-                except ValueError:
-                    raise ValueError(f"blob file {path!r}, line {number}: threshold is not a number") from None
-            continue
-        fields = text.replace(",", " ").split()
-        if len(fields) != 4:
-            raise ValueError(f"blob file {path!r}, line {number}: {len(fields)} columns, expected 4 "
-                             "(x y z width)")
-        try:
-            row = [float(f) for f in fields]
-        except ValueError:
-            raise ValueError(f"blob file {path!r}, line {number}: non-numeric value in {text!r}") from None
-        if not all(np.isfinite(row)) or row[3] <= 0:
-            raise ValueError(f"blob file {path!r}, line {number}: values must be finite and the width > 0")
-        rows.append(row)
-    if not rows:
+    data, comments = _read_rows(path, "blob file", "x y z width", "width")
+    header_S = None
+    for number, text in comments:
+        if text.startswith("threshold:"):
+            try:
+                header_S = float(text.split(":", 1)[1])
+            except ValueError:
+                raise ValueError(f"blob file {path!r}, line {number}: threshold is not a number") from None
+    if data.shape[0] == 0:
         raise ValueError(f"blob file {path!r}: no blob rows")
     S = threshold if threshold is not None else header_S
     if S is None:
         raise ValueError(f"blob file {path!r}: no '# threshold:' line; give the threshold S explicitly")
-    data = np.asarray(rows)
     return BlobSurface(data[:, :3], data[:, 3], S, name=kw.pop("name", os.path.basename(path)), **kw)
