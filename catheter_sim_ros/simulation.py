@@ -34,6 +34,12 @@ from .scene import Scene, load_scene, scene_from_dict
 __all__ = ["Simulation", "State"]
 
 
+def _finite_number(v) -> bool:
+    """A finite real scalar (Python or numpy), not a bool."""
+    return (not isinstance(v, (bool, np.bool_)) and isinstance(v, (int, float, np.integer, np.floating))
+            and math.isfinite(v))
+
+
 @dataclass
 class State:
     """Snapshot after a step (SI units, world frame; see DESIGN.md)."""
@@ -103,8 +109,7 @@ class Simulation:
                              "(insertion, rotation), not both")
         for key, v in (("insertion_rate", insertion_rate), ("rotation_rate", rotation_rate),
                        ("insertion", insertion), ("rotation", rotation)):
-            if v is not None and (isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating))
-                                  or not math.isfinite(v)):
+            if v is not None and not _finite_number(v):
                 raise ValueError(f"command.{key}: must be a finite number (got {v!r})")
         ins = self.scene.insertion
         if vel:
@@ -161,7 +166,7 @@ class Simulation:
         self._prev = None
         self.solver.nfev = self.solver.njev = 0
         result = self._solve(ins.initial_length, ins.initial_rotation, self._q, None)
-        self._last_good = result
+        self._commit(result)          # the initial state is the first "good" one, converged or not
         self.state = self._make_state(result, 0.0, 0.0, 0.0)
         return self.state
 
@@ -213,8 +218,7 @@ class Simulation:
 
     def step(self, dt: float) -> State:
         """Advance ``dt`` seconds (> 0) of simulated time and return the new state."""
-        if isinstance(dt, (bool, np.bool_)) or not isinstance(dt, (int, float, np.integer, np.floating)) \
-                or not math.isfinite(dt) or dt <= 0:
+        if not _finite_number(dt) or dt <= 0:
             raise ValueError(f"step: dt must be a finite number > 0 s (got {dt!r})")
         start = time.perf_counter()
         L, th, vL, vth = self._advance_device(dt)
@@ -243,7 +247,10 @@ class Simulation:
         a small neighbourhood only where a node is about to touch the wall. The ODE path
         integrates the whole step at once."""
         if self.scene.solver.name != "newton":
-            return self._solve(L, th, self._q, self._anchors_for(L), L0, th0, dt)
+            result = self._solve(L, th, self._q, self._anchors_for(L), L0, th0, dt)
+            if result["converged"]:
+                self._commit(result)
+            return result
         spacing = L / max(self.scene.contact.nodes - 1, 1)
         n_sub = max(1, int(math.ceil(abs(L - L0) / (0.5 * spacing))), int(math.ceil(abs(th - th0) / 0.2)))
         nominal = 1.0 / n_sub
@@ -335,8 +342,6 @@ class Simulation:
         return Xc, rc - u * scale[:, None], grid.s
 
     def _make_state(self, result: dict, vL: float, vth: float, wall: float) -> State:
-        if result.get("converged") and "ev" in result:
-            self._commit(result)
         ev = result["ev"]
         grid = self.solver.prepare(result["L"])[0]
         pos = ev.kin.positions
