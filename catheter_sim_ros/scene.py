@@ -213,6 +213,14 @@ def _parse_tip(raw, key: str) -> TipShape:
     return TipShape(shape, **kw)
 
 
+def _file_key(raw: dict, key: str, base_dir: Path | None, what: str) -> Path:
+    """``raw['path']`` checked and resolved against the scene file's folder."""
+    if not isinstance(raw.get("path"), str) or not raw["path"]:
+        _fail(f"{key}.path", f"must be the path of {what}")
+    path = Path(raw["path"])
+    return base_dir / path if not path.is_absolute() and base_dir is not None else path
+
+
 def _parse_vessel(raw, key: str = "vessel", base_dir: Path | None = None):
     raw = _mapping(raw, key)
     if not raw:
@@ -223,11 +231,7 @@ def _parse_vessel(raw, key: str = "vessel", base_dir: Path | None = None):
         return None, {"type": "none"}
     if kind == "blobs":
         _check_keys(raw, ("type", "path", "threshold"), key)
-        if not isinstance(raw.get("path"), str) or not raw["path"]:
-            _fail(f"{key}.path", "must be the path of a blob file (x y z width rows)")
-        path = Path(raw["path"])
-        if not path.is_absolute() and base_dir is not None:
-            path = base_dir / path
+        path = _file_key(raw, key, base_dir, "a blob file (x y z width rows)")
         threshold = _number(raw, "threshold", key, low=0.0) if "threshold" in raw else None
         try:
             return surfaces.load_blobs(path, threshold), dict(raw)
@@ -235,11 +239,7 @@ def _parse_vessel(raw, key: str = "vessel", base_dir: Path | None = None):
             _fail(key, str(exc))
     if kind == "centerline":
         _check_keys(raw, ("type", "path", "width_ratio", "spacing_ratio"), key)
-        if not isinstance(raw.get("path"), str) or not raw["path"]:
-            _fail(f"{key}.path", "must be the path of a centreline CSV (x, y, z, radius rows)")
-        path = Path(raw["path"])
-        if not path.is_absolute() and base_dir is not None:
-            path = base_dir / path
+        path = _file_key(raw, key, base_dir, "a centreline CSV (x, y, z, radius rows)")
         kw = {}
         if "width_ratio" in raw:
             kw["width_ratio"] = _number(raw, "width_ratio", key, low=0.03, high=1.0)
