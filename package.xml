@@ -17,14 +17,25 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
-  <!-- Run logs also need the PyPI packages mcap (>= 1.6) and rosbags, which have no rosdep keys:
-       pip install mcap rosbags  (see the README, "With a system ROS 2"). -->
+  <!-- launch/sim.launch.py; its rviz:=true needs rviz2, which is left out so that a headless install stays
+       small (sudo apt install ros-jazzy-rviz2). -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- setup.py's install_requires without a rosdep key (install them with pip, as the README says:
+       pip install "mcap>=1.6" "threadpoolctl>=3.0"):
+         mcap           run logs (MCAP writer and reader)
+         threadpoolctl  limits BLAS threads; without it small products are many times slower on big machines
+       test/test_packaging.py checks that every install_requires entry is either a key here or in that line. -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
+  <!-- test-only, no rosdep key: pip install "mcap-ros2-support>=0.5" (the second, independent log reader) -->
 
   <export>
     <build_type>ament_python</build_type>

@@ -1,6 +1,6 @@
 """The README demo: sim_node on the default scene, a scripted ~20 s advance-and-twist, a run log, a plot.
 
-    python -m catheter_sim_ros.demo [--scene carotid] [--profile config/profiles/advance_twist.yaml]
+    python -m catheter_sim_ros.demo [--scene carotid] [--profile advance_twist | PATH]
                                     [--output runs/]
 
 Starts ``sim_node`` and ``teleop_script`` as separate processes (as a user would with ``ros2 run``),
@@ -20,25 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
+from .profile import DEMO_PROFILE, find_profile
 from .scene import DEFAULT_SCENE
 
 __all__ = ["main"]
 
-HERE = Path(__file__).resolve().parent
-
-
-def _default_profile() -> Path:
-    for d in (HERE.parent / "config" / "profiles",
-              Path(sys.prefix) / "share" / "catheter_sim_ros" / "config" / "profiles"):
-        if (d / "advance_twist.yaml").is_file():
-            return d / "advance_twist.yaml"
-    raise FileNotFoundError("advance_twist.yaml not found; pass --profile")
-
 
 def summarise(log_path: Path) -> dict:
-    from msg_tools.catheter_log import RunLog, _tables
+    from msg_tools.catheter_log import RunLog, log_tables
     log = RunLog(log_path)
-    t = _tables(log)
+    t = log_tables(log)
     tip = t["tip"][1]
     joints = t["joints"][1]
     wrench = t["base_wrench"][1]
@@ -67,12 +58,16 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m catheter_sim_ros.demo", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scene", default=DEFAULT_SCENE)
-    parser.add_argument("--profile", default="")
+    parser.add_argument("--profile", default=DEMO_PROFILE, help="profile path or built-in name (default "
+                        f"{DEMO_PROFILE})")
     parser.add_argument("--output", default="runs", help="folder for the run log (default runs/)")
     args = parser.parse_args(argv)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(110, 209)))
-    profile = Path(args.profile) if args.profile else _default_profile()
+    try:
+        profile = find_profile(args.profile)
+    except ValueError as exc:
+        parser.error(str(exc))
     log_path = Path(args.output) / time.strftime("demo_%Y%m%d_%H%M%S")
     py = sys.executable
     print(f"sim_node: scene {args.scene}, run log {log_path} (DDS on loopback, domain {os.environ['ROS_DOMAIN_ID']})")

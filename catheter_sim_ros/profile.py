@@ -10,6 +10,9 @@ A profile is a YAML file::
 
 Each segment is either a rate segment (``insertion_rate`` and/or ``rotation_rate``; a missing one is 0)
 or a position segment (``insertion`` and/or ``rotation``), held for ``duration`` seconds.
+
+Built-in profiles (``config/profiles/*.yaml``, e.g. ``advance_twist``, the README demo's) can be named instead
+of a path; they are found wherever the package is installed (:mod:`catheter_sim_ros.resources`).
 """
 from __future__ import annotations
 
@@ -19,7 +22,13 @@ from pathlib import Path
 
 import yaml
 
-__all__ = ["Segment", "Profile", "load_profile", "profile_from_dict"]
+from .resources import builtin_files
+
+__all__ = ["Segment", "Profile", "DEMO_PROFILE", "builtin_profiles", "find_profile", "load_profile",
+           "profile_from_dict"]
+
+#: The README demo's profile (20 s advance and twist).
+DEMO_PROFILE = "advance_twist"
 
 
 @dataclass(frozen=True)
@@ -105,8 +114,26 @@ def profile_from_dict(data, source: str = "profile") -> Profile:
     return Profile(tuple(segments), rate)
 
 
+def builtin_profiles() -> dict[str, Path]:
+    """Built-in profile names -> files (``config/profiles`` wherever the package is installed)."""
+    return builtin_files("profiles")
+
+
+def find_profile(name_or_path) -> Path:
+    """A profile file from a path, or from a built-in name such as ``advance_twist``."""
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        return p
+    profiles = builtin_profiles()
+    if str(name_or_path) not in profiles:
+        raise ValueError(f"profile {str(name_or_path)!r}: no such file, and not a built-in profile "
+                         f"(available: {', '.join(profiles) or 'none'})")
+    return profiles[str(name_or_path)]
+
+
 def load_profile(path) -> Profile:
-    p = Path(path)
+    """Load a profile from a YAML path or a built-in name; errors name the file and the key."""
+    p = find_profile(path)
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import inspect
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,6 +19,7 @@ from . import surfaces
 from .bases import ACTIVE_STRAIN_SETS, StrainBasis
 from .contact import ContactParams
 from .quasi_static import Loads, SolverSettings
+from .resources import builtin_files
 from .rod import RodModel, Section, TipShape
 
 __all__ = ["Scene", "InsertionSettings", "IntegratorSettings", "load_scene", "scene_from_dict",
@@ -422,30 +422,11 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
 
 # -- files ------------------------------------------------------------------------------------------
 
-def _scene_dirs() -> list[Path]:
-    dirs = []
-    env = os.environ.get("CATHETER_SIM_SCENE_PATH")
-    if env:
-        dirs += [Path(p) for p in env.split(os.pathsep) if p]
-    here = Path(__file__).resolve().parent
-    dirs.append(here.parent / "config" / "scenes")                  # source checkout / editable install
-    import sys
-    dirs.append(Path(sys.prefix) / "share" / "catheter_sim_ros" / "config" / "scenes")
-    try:                                                              # a colcon / ament install
-        from ament_index_python.packages import get_package_share_directory
-        dirs.append(Path(get_package_share_directory("catheter_sim_ros")) / "config" / "scenes")
-    except Exception:
-        pass
-    return [d for d in dirs if d.is_dir()]
-
-
 def builtin_scenes() -> dict[str, Path]:
-    """Built-in scene names -> files (first directory wins)."""
-    out: dict[str, Path] = {}
-    for d in _scene_dirs():
-        for f in sorted(d.glob("*.yaml")):
-            out.setdefault(f.stem, f)
-    return out
+    """Built-in scene names -> files: ``CATHETER_SIM_SCENE_PATH`` first, then the package's ``config/scenes``
+    wherever it is installed (source tree, pip prefix, colcon install via the ament index; see
+    :mod:`catheter_sim_ros.resources`). The first directory holding a name wins."""
+    return builtin_files("scenes", env="CATHETER_SIM_SCENE_PATH")
 
 
 def find_scene(name_or_path: str) -> Path:
