@@ -1,5 +1,7 @@
 """``teleop_keyboard``: drive ``sim_node`` from the keyboard (like teleop_twist_keyboard).
 
+Needs an interactive terminal; on exit (Ctrl-C) it sends a stop that the node acknowledges:
+
     ros2 run catheter_sim_ros teleop_keyboard [--ros-args -p speed:=0.005 -p turn:=1.0]
 """
 from __future__ import annotations
@@ -14,6 +16,8 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from .final_stop import send_final_stop
 
 __all__ = ["HELP", "KEYS", "TeleopKeyboard", "command_for_key", "main"]
 
@@ -106,8 +110,8 @@ def main(args=None) -> int:
         pass
     finally:
         termios.tcsetattr(sys.stdin, termios.TCSADRAIN, saved)
-        if rclpy.ok():
-            node.pub.publish(Twist())
+        if rclpy.ok():       # a stop that is acknowledged before the node goes (see final_stop)
+            send_final_stop(node.pub, lambda t: rclpy.spin_once(node, timeout_sec=t))
         node.destroy_node()
         rclpy.try_shutdown()
         print()
