@@ -10,11 +10,13 @@ node publishes or receives goes into an MCAP run log (:class:`msg_tools.bag.BagW
 from __future__ import annotations
 
 import collections
+import difflib
 import functools
 import json
 import math
 import re
 import sys
+import textwrap
 import threading
 import time
 from pathlib import Path
@@ -75,6 +77,17 @@ PARAMETERS = {
     "realtime": (True, "true: tick on the wall clock at `rate`; false: tick as fast as the solver goes and "
                  "publish /clock.", None, True),
 }
+USAGE = """usage: sim_node [-h] [--ros-args -p NAME:=VALUE ... --params-file FILE]
+
+The catheter simulator node (name catheter_sim): insertion/rotation commands in on ~/cmd_vel and
+~/cmd_position; poses, wrenches, contacts, markers and /diagnostics out; a run log (MCAP) with
+log_path. Topics, services and the log format: the README ("The node").
+
+  sim_node --ros-args -p scene:=aortic_arch_II -p log_path:=runs/first
+  ros2 run catheter_sim_ros sim_node --ros-args --params-file config/sim_node.yaml
+  ros2 launch catheter_sim_ros sim.launch.py rviz:=true
+
+Invalid values exit with status 2 and the reason; misspelt names are warned about."""
 #: Real-time pacing: a lag behind the wall clock (s) beyond which the simulation stops chasing it.
 MAX_LAG = 0.5
 _RUNTIME_LIMITS = ("cmd_timeout", "max_insertion_speed", "max_rotation_speed")
@@ -107,13 +120,65 @@ def _descriptor(name: str, default, description: str, limits, read_only: bool) -
         if limits:
             d.integer_range = [IntegerRange(from_value=int(limits[0]), to_value=int(limits[1]), step=1)]
     elif isinstance(default, float):
-        d.type = ParameterType.PARAMETER_DOUBLE
+        # `-p rate:=50` is an INTEGER to rcl's YAML parser; a strictly DOUBLE parameter would refuse it.
+        # Dynamic typing lets it in, and _coerce converts it to float and applies the range (rclpy checks
+        # floating_point_range on DOUBLE values only), so the range stays in the descriptor for
+        # `ros2 param describe` and is enforced by us for every type.
+        d.dynamic_typing = True
         if limits:
             d.floating_point_range = [FloatingPointRange(from_value=float(limits[0]),
                                                          to_value=float(limits[1]), step=0.0)]
     else:
         d.type = ParameterType.PARAMETER_STRING
     return d
+
+
+def _coerce(name: str, value):
+    """``value`` of parameter ``name`` as the type of its default, range-checked; ``ValueError`` names the
+    parameter, the expected type and the allowed range."""
+    default, _, limits, _ = PARAMETERS[name]
+    rng = f" in [{limits[0]:g}, {limits[1]:g}]" if limits else ""
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+        kind = "true or false"
+    elif isinstance(default, int):
+        ok = isinstance(value, int) and not isinstance(value, bool)
+        kind = "an integer"
+    elif isinstance(default, float):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        kind = "a number"
+        value = float(value) if ok else value
+    else:
+        ok = isinstance(value, str)
+        kind = "a string"
+    if not ok or (limits and not limits[0] <= value <= limits[1]):
+        raise ValueError(f"{name}: must be {kind}{rng} (got {value!r})")
+    return value
+
+
+def unknown_parameters(given, known=PARAMETERS) -> list[str]:
+    """Warnings for parameter names in ``given`` that the node does not have, each naming the nearest
+    valid parameter (``scen`` -> ``scene``)."""
+    out = []
+    for name in sorted(given):
+        if name in known or name == "use_sim_time" or name.startswith("qos_overrides."):
+            continue
+        near = difflib.get_close_matches(name, list(known), n=1, cutoff=0.5)
+        hint = f"did you mean '{near[0]}'?" if near else f"valid parameters: {', '.join(known)}"
+        out.append(f"unknown parameter '{name}' ignored; {hint}")
+    return out
+
+
+def parameters_help() -> str:
+    """The parameter table ``sim_node --help`` prints."""
+    lines = ["parameters (sim_node --ros-args -p NAME:=VALUE ... or --params-file FILE):"]
+    for name, (default, description, limits, read_only) in PARAMETERS.items():
+        rng = f" [{limits[0]:g}, {limits[1]:g}]" if limits else ""
+        when = "read-only" if read_only else "settable at run time"
+        shown = "''" if default == "" else (str(default).lower() if isinstance(default, bool) else default)
+        lines.append(f"  {name:<20} default {shown}{rng}; {when}")
+        lines.extend(f"      {chunk}" for chunk in textwrap.wrap(description, 96))
+    return "\n".join(lines)
 
 
 class CatheterSimNode(Node):
@@ -130,8 +195,13 @@ class CatheterSimNode(Node):
         self._thread = None
         for name, (default, description, limits, read_only) in PARAMETERS.items():
             self.declare_parameter(name, default, _descriptor(name, default, description, limits, read_only))
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        p = {name: _coerce(name, self.get_parameter(name).value) for name in PARAMETERS}
         self._params = p
+        # rclpy ignores -p overrides and params-file entries for names that were never declared; a misspelt
+        # name would silently keep the default. rclpy keeps the overrides it parsed in _parameter_overrides
+        # (all releases since Foxy); without it there is nothing to compare with.
+        for warning in unknown_parameters(getattr(self, "_parameter_overrides", {}) or {}):
+            self.get_logger().warning(warning)
         if not _FRAME_RE.match(p["world_frame"]):
             raise ValueError(f"world_frame: must be a tf2 frame name (letters, digits, '_' and '/', not "
                              f"starting with '/' or a digit; got {p['world_frame']!r})")
@@ -394,10 +464,16 @@ class CatheterSimNode(Node):
         limits = {}
         other = {}
         for prm in params:
+            if prm.name not in PARAMETERS:
+                continue
+            try:
+                value = _coerce(prm.name, prm.value)
+            except ValueError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
             if prm.name in _RUNTIME_LIMITS:
-                limits[prm.name] = prm.value
+                limits[prm.name] = value
             elif prm.name in ("output_points", "marker_decimation", "marker_force_scale"):
-                other[prm.name] = prm.value
+                other[prm.name] = value
         if limits:
             try:
                 self.session.set_limits(**limits)
@@ -438,7 +514,8 @@ class CatheterSimNode(Node):
                 "step_time_median_ms": f"{step_median:.3f}", "step_time_max_ms": f"{step_max:.3f}",
                 "real_time_factor": f"{rtf:.3f}", "iterations": f"{iters:.2f}",
                 "residual": f"{state.residual:.3e}", "converged": str(bool(state.converged)),
-                "failed_steps_total": self._failed_total, "lag_drops_total": self._overruns, "sim_time": f"{self.session.time:.3f}",
+                "failed_steps_total": self._failed_total, "lag_drops_total": self._overruns,
+                "sim_time": f"{self.session.time:.3f}",
                 "inserted_length": f"{state.inserted_length:.6f}", "paused": str(self._paused)},
             hardware_id=NODE_NAME)
         commands = convert.diagnostic_status(
@@ -480,7 +557,12 @@ def _type_name(msg_type) -> str:
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
+    argv = sys.argv[1:] if args is None else list(args)
+    own = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv
+    if "-h" in own or "--help" in own:
+        print(USAGE + "\n\n" + parameters_help())
+        return 0
+    rclpy.init(args=[sys.argv[0] if sys.argv else "sim_node"] + argv)
     try:
         node = CatheterSimNode()
     except (ValueError, ParameterException) as exc:

@@ -24,7 +24,8 @@ from scipy.spatial import cKDTree
 from .surfaces import BlobSurface, _cutoff_window, _profile_factor, ball_pairs, blob_row, cauchy_profile
 
 __all__ = ["Branch", "FitReport", "vessel_tree", "fit_blobs", "check_vessel", "ring_points",
-           "y_bifurcation", "carotid_bifurcation", "aortic_arch", "ANATOMY_BUILDERS"]
+           "y_bifurcation", "carotid_bifurcation", "aortic_arch", "ANATOMY_BUILDERS",
+           "named_branches"]
 
 
 @dataclass(frozen=True)
@@ -235,7 +236,8 @@ def check_vessel(wall: BlobSurface, branches, junction_factor: float = 1.25, dir
     radius along the centreline (rays in ``directions`` directions at samples every ``spacing_ratio``
     radii), and the largest ζ on the whole centreline (must be < 0: no pockets). Where branches meet
     there is no single nominal radius: samples closer to another branch's centreline than
-    ``junction_factor`` x (both radii), and rays whose nominal wall point lies within 1.5 radii of another branch, are skipped
+    ``junction_factor`` x (both radii), and rays whose nominal wall point lies within 1.5 radii of another branch,
+    are skipped
     (a blobby wall cannot form the thin septum of a crotch)."""
     out = {}
     for k, b in enumerate(branches):
@@ -400,6 +402,16 @@ def aortic_arch(arch_type: str = "II", back: float = 0.01):
 
 ANATOMY_BUILDERS = {"y_bifurcation": y_bifurcation, "carotid_bifurcation": carotid_bifurcation,
                     "aortic_arch": aortic_arch}
+
+
+def named_branches(name: str) -> list[Branch]:
+    """The centrelines of a built-in anatomy by the name its blob set carries (``carotid_bifurcation``,
+    ``y_bifurcation``, ``aortic_arch_II``, ...); [] for any other name. No fitting: cheap enough for labels."""
+    if name in ANATOMY_BUILDERS:
+        return ANATOMY_BUILDERS[name]()
+    if name.startswith("aortic_arch_") and name[len("aortic_arch_"):] in ("I", "II", "III"):
+        return aortic_arch(name[len("aortic_arch_"):])
+    return []
 
 
 def main(argv=None) -> int:

@@ -17,6 +17,7 @@ flushed chunk).
 from __future__ import annotations
 
 import os
+import socket
 import time
 from dataclasses import dataclass
 from functools import lru_cache
@@ -28,10 +29,12 @@ from mcap.stream_reader import StreamReader
 from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
-__all__ = ["BagWriter", "BagReader", "LogMessage", "qos_profile", "qos_yaml", "typestore",
+__all__ = ["BagWriter", "BagReader", "WRITER_METADATA", "LogMessage", "qos_profile", "qos_yaml", "typestore",
            "RELIABLE", "LATCHED", "DISTRO"]
 
 DISTRO = "jazzy"
+#: MCAP Metadata record naming the writing process (pid, host, flush period), written first.
+WRITER_METADATA = "catheter_sim_writer"
 _INFINITE = {"sec": 9223372036, "nsec": 854775807}        # rmw's "infinite" duration as rosbag2 dumps it
 
 
@@ -116,6 +119,7 @@ class BagWriter:
         flush_period: wall-clock seconds between forced flushes (> 0).
         custom_data: string map stored in ``metadata.yaml`` (``custom_data``).
         compression: ``zstd`` (default), ``lz4`` or ``none`` per chunk.
+
     Raises:
         ValueError naming ``log_path`` when the directory exists or cannot be created/written.
     """
@@ -145,6 +149,9 @@ class BagWriter:
         self.custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
         self._writer = Writer(self._file, compression=comp[compression])
         self._writer.start(profile=Profile.ROS2, library=library)
+        # who writes the log, so that a reader can tell a log still being written from one cut short
+        self._writer.add_metadata(WRITER_METADATA, {"pid": str(os.getpid()), "host": socket.gethostname(),
+                                                    "flush_period_s": repr(self.flush_period)})
         self._schemas: dict[str, int] = {}
         self._topics: dict[str, dict] = {}
         self._start_ns: int | None = None
@@ -313,7 +320,9 @@ class BagReader:
                 yield from StreamReader(fh, skip_magic=False).records
             except Exception as exc:  # noqa: BLE001 - a torn tail (struct, zstd, mcap errors) ends the log
                 if scan:
-                    self.error = f"{f.name}: {type(exc).__name__}: {exc}"
+                    detail = f": {exc}" if str(exc) else ""
+                    self.error = (f"{f.name}: the file ends inside a record ({type(exc).__name__}{detail}); "
+                                  f"read up to the last complete one")
 
     def _read(self, scan: bool = False, wanted=None):
         for f in self.files:
@@ -341,7 +350,7 @@ class BagReader:
                     complete = True
             if scan and not complete:
                 self.complete = False
-                self.error = self.error or f"{f.name}: no footer (the writer did not finish)"
+                self.error = self.error or f"{f.name}: no MCAP footer (the writer did not finish the file)"
 
     def messages(self, topics=None):
         """Messages in file order (an iterator), optionally only those on ``topics``."""

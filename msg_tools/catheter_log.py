@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import socket
 import sys
 import time
 from pathlib import Path
@@ -21,9 +23,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .bag import BagReader
+from .bag import WRITER_METADATA, BagReader
 
-__all__ = ["main", "verify_log", "export_log", "plot_log", "log_info", "RunLog"]
+__all__ = ["main", "verify_log", "export_log", "plot_log", "log_info", "log_tables", "completeness", "RunLog",
+           "TABLE_COLUMNS", "COMMAND_KINDS"]
 
 
 class RunLog:
@@ -42,18 +45,63 @@ class RunLog:
             self.commands = {"cmd_vel": "/catheter_sim/cmd_vel", "cmd_position": "/catheter_sim/cmd_position",
                              "events": "/catheter_sim/events"}
 
+    @property
+    def origin_ns(self) -> int:
+        """Log time (ns) of simulated time 0: the node's ``origin_ns`` (the wall time it started at, or 0 on
+        its own clock); for logs of other recorders, the first message."""
+        return int(self.meta["origin_ns"]) if "origin_ns" in self.meta else int(self.reader.start_time)
+
     def decoded(self, key: str):
-        """(log time s, message) pairs of a state topic (``poses``, ``tip_pose``, ...) or command key."""
+        """(run time s, message) pairs of a state topic (``poses``, ``tip_pose``, ...) or command key; run
+        time is the log time since :attr:`origin_ns`, i.e. the simulated time of the run."""
         topic = self.topics.get(key) or self.commands.get(key)
-        return [(m.log_time * 1e-9, m.decode()) for m in self.reader.messages([topic])]
+        origin = self.origin_ns
+        return [((m.log_time - origin) * 1e-9, m.decode()) for m in self.reader.messages([topic])]
 
 
 # -- info ---------------------------------------------------------------------------------------------
+#: A log whose file changed less than this many flush periods ago counts as being written (the node flushes
+#: at least once a second, even while paused).
+LIVE_FLUSH_PERIODS = 3.0
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:          # exists, owned by someone else
+        return True
+    return True
+
+
+def completeness(reader: BagReader, now: float | None = None) -> str:
+    """``yes``, or why the log has no end: still being written by a live process, or truncated (the
+    writer was killed or crashed), with what the reader could read."""
+    if reader.complete:
+        return "yes"
+    now = time.time() if now is None else now
+    age = now - max(f.stat().st_mtime for f in reader.files)
+    writer = reader.metadata.get(WRITER_METADATA, {})
+    period = float(writer.get("flush_period_s", 1.0))
+    here = writer.get("host") == socket.gethostname()
+    alive = here and writer.get("pid", "").isdigit() and _process_alive(int(writer["pid"]))
+    if age <= LIVE_FLUSH_PERIODS * period and (alive or not here):
+        who = f"pid {writer['pid']}" if alive else f"host {writer.get('host', '?')}"
+        return (f"NO: still being written ({who}, last flush {age:.1f} s ago); read up to that flush; "
+                f"run again for more, or after the node stops for the finished log")
+    if alive:
+        return (f"NO: the writer (pid {writer['pid']}) is running but has not flushed for {age:.0f} s (hung?); "
+                f"read up to its last flush ({reader.error})")
+    return (f"NO: truncated - the writer stopped without finishing the file (killed or crashed); read up to "
+            f"its last flush, {age:.0f} s ago ({reader.error})")
+
+
 def log_info(path) -> str:
     log = RunLog(path)
     r = log.reader
     lines = [f"run log      {r.path}",
-             f"complete     {'yes' if r.complete else 'NO (' + r.error + ')'}",
+             f"complete     {completeness(r)}",
              f"duration     {(r.end_time - r.start_time) * 1e-9:.3f} s (log time {r.start_time * 1e-9:.3f} .. "
              f"{r.end_time * 1e-9:.3f} s)",
              f"messages     {sum(t['count'] for t in r.topics.values())}"]
@@ -70,22 +118,48 @@ def log_info(path) -> str:
 
 
 # -- export ---------------------------------------------------------------------------------------------
-def _tables(log: RunLog) -> dict[str, tuple[list[str], np.ndarray]]:
+#: ``kind`` column of commands.csv.
+COMMAND_KINDS = {0: "cmd_vel (rate command: insertion_rate, rotation_rate)",
+                 1: "cmd_position (absolute targets: insertion, rotation)"}
+#: table -> ((column, unit, meaning), ...): what export writes and export.yaml documents.
+TABLE_COLUMNS = {
+    "tip": (("t", "s", "run time (simulated time since the run started)"),
+            ("x", "m", "tip position, world frame"), ("y", "m", ""), ("z", "m", "")),
+    "joints": (("t", "s", "run time"), ("insertion", "m", "inserted length"),
+               ("rotation", "rad", "base rotation"), ("insertion_rate", "m/s", "device insertion speed"),
+               ("rotation_rate", "rad/s", "device rotation speed"),
+               ("axial_force", "N", "force the catheter applies on the device along the insertion axis"),
+               ("axial_torque", "N m", "torque the catheter applies on the device about the insertion axis")),
+    "base_wrench": (("t", "s", "run time"),
+                    ("fx", "N", "wrench the catheter applies at the insertion point, world axes"),
+                    ("fy", "N", ""), ("fz", "N", ""), ("tx", "N m", ""), ("ty", "N m", ""), ("tz", "N m", "")),
+    "contacts": (("t", "s", "run time"), ("x", "m", "contact node position, world frame"), ("y", "m", ""),
+                 ("z", "m", ""), ("fx", "N", "force of the wall on the catheter"), ("fy", "N", ""),
+                 ("fz", "N", ""), ("gap", "m", "penetration depth (> 0 inside the wall)")),
+    "commands": (("t", "s", "run time the node received the command"),
+                 ("kind", "", "; ".join(f"{k} = {v}" for k, v in COMMAND_KINDS.items())),
+                 ("insertion_rate", "m/s", "as sent (before clamping); NaN for cmd_position"),
+                 ("rotation_rate", "rad/s", "as sent; NaN for cmd_position"),
+                 ("insertion", "m", "target; NaN for cmd_vel or when the message gave none"),
+                 ("rotation", "rad", "target; NaN for cmd_vel or when the message gave none")),
+}
+
+
+def log_tables(log: RunLog) -> dict[str, tuple[list[str], np.ndarray]]:
+    """table name -> (column names, (rows, columns) float array), columns as in :data:`TABLE_COLUMNS`,
+    times in run time (s since :attr:`RunLog.origin_ns`)."""
     from .convert import contacts_from_cloud, targets_from_joint_state
-    tables = {}
-    rows = [(t, m.pose.position.x, m.pose.position.y, m.pose.position.z) for t, m in log.decoded("tip_pose")]
-    tables["tip"] = (["t", "x", "y", "z"], np.array(rows, dtype=float).reshape(-1, 4))
-    rows = [(t, *m.position, *m.velocity, *m.effort) for t, m in log.decoded("joint_states")]
-    tables["joints"] = (["t", "insertion", "rotation", "insertion_rate", "rotation_rate", "axial_force",
-                         "axial_torque"], np.array(rows, dtype=float).reshape(-1, 7))
-    rows = [(t, m.wrench.force.x, m.wrench.force.y, m.wrench.force.z, m.wrench.torque.x, m.wrench.torque.y,
-             m.wrench.torque.z) for t, m in log.decoded("base_wrench")]
-    tables["base_wrench"] = (["t", "fx", "fy", "fz", "tx", "ty", "tz"], np.array(rows, dtype=float).reshape(-1, 7))
+    rows_of = {}
+    rows_of["tip"] = [(t, m.pose.position.x, m.pose.position.y, m.pose.position.z)
+                      for t, m in log.decoded("tip_pose")]
+    rows_of["joints"] = [(t, *m.position, *m.velocity, *m.effort) for t, m in log.decoded("joint_states")]
+    rows_of["base_wrench"] = [(t, m.wrench.force.x, m.wrench.force.y, m.wrench.force.z, m.wrench.torque.x,
+                               m.wrench.torque.y, m.wrench.torque.z) for t, m in log.decoded("base_wrench")]
     rows = []
     for t, m in log.decoded("contacts"):
         c = contacts_from_cloud(m)
         rows.extend(np.column_stack((np.full(c.shape[0], t), c)).tolist())
-    tables["contacts"] = (["t", "x", "y", "z", "fx", "fy", "fz", "gap"], np.array(rows, dtype=float).reshape(-1, 8))
+    rows_of["contacts"] = rows
     rows = []
     nan = math.nan
     for t, m in log.decoded("cmd_vel"):
@@ -97,25 +171,51 @@ def _tables(log: RunLog) -> dict[str, tuple[list[str], np.ndarray]]:
             tg = {}
         rows.append((t, 1, nan, nan, tg.get("insertion", nan), tg.get("rotation", nan)))
     rows.sort(key=lambda r: r[0])
-    tables["commands"] = (["t", "kind", "insertion_rate", "rotation_rate", "insertion", "rotation"],
-                          np.array(rows, dtype=float).reshape(-1, 6))
+    rows_of["commands"] = rows
+    tables = {}
+    for name, columns in TABLE_COLUMNS.items():
+        cols = [c[0] for c in columns]
+        tables[name] = (cols, np.array(rows_of[name], dtype=float).reshape(-1, len(cols)))
     return tables
 
 
+def _export_info(log: RunLog, files: dict[str, str]) -> dict:
+    """What export.yaml says: the time origin, the source log and every column's unit and meaning."""
+    origin = log.origin_ns
+    return {
+        "source": str(log.reader.path),
+        "scene": log.meta.get("scene_name", ""),
+        "time": {"column": "t", "unit": "s", "meaning": "run time: log time minus origin_ns (simulated time)",
+                 "origin_ns": origin,
+                 "origin_utc": time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(origin * 1e-9))
+                 + f".{origin % 1_000_000_000:09d}Z" if origin else "simulation clock (no wall-clock origin)"},
+        "tables": {name: {"file": files[name],
+                          "columns": [{"name": c, "unit": u, **({"meaning": m} if m else {})}
+                                      for c, u, m in TABLE_COLUMNS[name]]}
+                   for name in TABLE_COLUMNS},
+        "legends": {"commands.kind": {k: v.split(" (")[0] for k, v in COMMAND_KINDS.items()}},
+    }
+
+
 def export_log(path, output, fmt: str = "csv") -> list[Path]:
-    """Write CSV files into the directory ``output`` (tip.csv, joints.csv, base_wrench.csv,
-    contacts.csv, commands.csv; ``kind`` 0 = cmd_vel, 1 = cmd_position), or one ``.npz`` holding
-    ``<table>`` arrays and ``<table>_columns``. Times are log times (s)."""
-    tables = _tables(RunLog(path))
+    """Write CSV files into the directory ``output`` (tip.csv, joints.csv, base_wrench.csv, contacts.csv,
+    commands.csv) plus ``export.yaml`` (the time origin, units, meanings and the ``kind`` legend), or one
+    ``.npz`` holding ``<table>`` arrays, ``<table>_columns`` and ``export_yaml`` (the same text). Times are
+    run time in seconds since the run started (``origin_ns`` in export.yaml gives the absolute stamp)."""
+    log = RunLog(path)
+    tables = log_tables(log)
     out = Path(output)
     if fmt == "npz":
         out.parent.mkdir(parents=True, exist_ok=True)
+        target = out if out.suffix == ".npz" else out.with_suffix(out.suffix + ".npz")
         arrays = {}
         for name, (cols, data) in tables.items():
             arrays[name] = data
             arrays[name + "_columns"] = np.array(cols)
+        info = _export_info(log, {name: f"{target.name}:{name}" for name in tables})
+        arrays["export_yaml"] = np.array(yaml.safe_dump(info, sort_keys=False))
         np.savez(out, **arrays)
-        return [out if out.suffix == ".npz" else out.with_suffix(out.suffix + ".npz")]
+        return [target]
     if fmt != "csv":
         raise ValueError(f"--format: must be csv or npz (got {fmt!r})")
     out.mkdir(parents=True, exist_ok=True)
@@ -124,19 +224,46 @@ def export_log(path, output, fmt: str = "csv") -> list[Path]:
         f = out / f"{name}.csv"
         np.savetxt(f, data, delimiter=",", header=",".join(cols), comments="", fmt="%.17g")
         written.append(f)
+    info_file = out / "export.yaml"
+    info_file.write_text(yaml.safe_dump(_export_info(log, {name: f"{name}.csv" for name in tables}),
+                                        sort_keys=False, allow_unicode=True), encoding="utf-8")
+    written.append(info_file)
     return written
 
 
 # -- plot -------------------------------------------------------------------------------------------------
+def _vessel_branches(log: RunLog):
+    """Named centrelines of the run's vessel when it is a built-in anatomy (a builder type in the scene, or a
+    blob set written from one: its ``# name:`` line), else []; for labelling plots."""
+    from catheter_sim_ros import vessels
+    try:
+        vessel = (yaml.safe_load(log.meta.get("scene_yaml", "")) or {}).get("vessel") or {}
+        kind, name = vessel.get("type"), None
+        if kind in vessels.ANATOMY_BUILDERS:
+            name = kind + (f"_{vessel['arch_type']}" if "arch_type" in vessel else "")
+        elif kind == "blobs" and vessel.get("path"):
+            blob_file = Path(log.meta.get("scene_base_dir", ".")) / vessel["path"]
+            with open(blob_file, encoding="utf-8") as fh:
+                for line in fh:
+                    if not line.startswith("#"):
+                        break
+                    if line.startswith("# name:"):
+                        name = line.split(":", 1)[1].strip()
+        return vessels.named_branches(name) if name else []
+    except (OSError, ValueError, TypeError, AttributeError, yaml.YAMLError):
+        return []     # a label is a courtesy: a moved log or a foreign scene just has none
+
+
 def plot_log(path, output) -> Path:
-    """PNG with the tip path over the vessel wall (projected on the path's principal plane), the
-    insertion and rotation over time, and the base force over time."""
+    """PNG with the tip path over the vessel wall (projected on the two world axes along which the vessel
+    extends most, labelled; start and end marked; branch names of built-in anatomies), the insertion and
+    rotation over time, and the base force over time."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     log = RunLog(path)
-    t = _tables(log)
+    t = log_tables(log)
     tip = t["tip"][1]
     joints = t["joints"][1]
     wrench = t["base_wrench"][1]
@@ -147,42 +274,47 @@ def plot_log(path, output) -> Path:
         wall = np.array([[p.x, p.y, p.z] for p in pts[::3]], dtype=float)
     fig, axes = plt.subplots(1, 3, figsize=(16, 5))
     ax = axes[0]
-    if tip.shape[0] >= 2:
+    title = "tip path in the vessel"
+    if tip.shape[0] >= 1:
         xyz = tip[:, 1:]
-        # the vessel's principal plane shows its bends; a straight tip path alone would not fix one
+        # a world plane (not a fitted one), so the axes mean something: the two along which the vessel (or
+        # the tip path without one) extends most; the third is the depth, hidden
         ref = wall if wall.shape[0] >= 3 else xyz
-        centre = ref.mean(axis=0)
-        basis = np.linalg.svd(ref - centre, full_matrices=False)[2][:2] if np.ptp(ref, axis=0).max() > 0 \
-            else np.eye(3)[:2]
+        i, j = sorted(np.argsort(np.ptp(ref, axis=0))[::-1][:2])
+        hidden = "xyz"[3 - i - j]
         if wall.size:
-            w2 = (wall - centre) @ basis.T
-            ax.scatter(w2[:, 0] * 1e3, w2[:, 1] * 1e3, s=0.2, c="0.75", label="vessel wall")
-        p2 = (xyz - centre) @ basis.T
-        ax.plot(p2[:, 0] * 1e3, p2[:, 1] * 1e3, "b-", lw=1.5, label="tip path")
-        ax.plot(p2[-1, 0] * 1e3, p2[-1, 1] * 1e3, "o", color="orange", label="final tip")
+            ax.scatter(wall[:, i] * 1e3, wall[:, j] * 1e3, s=0.2, c="0.75", label="vessel wall")
+        ax.plot(xyz[:, i] * 1e3, xyz[:, j] * 1e3, "b-", lw=1.5, label="tip path")
+        ax.plot(xyz[0, i] * 1e3, xyz[0, j] * 1e3, "s", color="green", label="start")
+        ax.plot(xyz[-1, i] * 1e3, xyz[-1, j] * 1e3, "o", color="orange", label="end")
+        for branch in _vessel_branches(log):
+            end = branch.points[-1]
+            ax.annotate(branch.name.replace("_", " "), (end[i] * 1e3, end[j] * 1e3), fontsize=8,
+                        color="0.3", ha="center", va="bottom")
         ax.set_aspect("equal", adjustable="datalim")
         ax.legend(loc="best", fontsize=8)
-    ax.set_title("tip path in the vessel (principal plane)")
-    ax.set_xlabel("mm")
-    ax.set_ylabel("mm")
+        ax.set_xlabel(f"world {'xyz'[i]} (mm)")
+        ax.set_ylabel(f"world {'xyz'[j]} (mm)")
+        title += f" (world {'xyz'[i]}-{'xyz'[j]} plane, {hidden} hidden)"
+    ax.set_title(title, fontsize=10)
     ax = axes[1]
     if joints.size:
-        tt = joints[:, 0] - joints[0, 0]
+        tt = joints[:, 0]
         ax.plot(tt, joints[:, 1] * 1e3, "b-", label="insertion (mm)")
         ax.set_ylabel("insertion (mm)", color="b")
         ax2 = ax.twinx()
         ax2.plot(tt, joints[:, 2], "r-", label="rotation (rad)")
         ax2.set_ylabel("rotation (rad)", color="r")
-    ax.set_xlabel("time (s)")
+    ax.set_xlabel("run time (s)")
     ax.set_title("device")
     ax = axes[2]
     if wrench.size:
-        tt = wrench[:, 0] - wrench[0, 0]
+        tt = wrench[:, 0]
         ax.plot(tt, np.linalg.norm(wrench[:, 1:4], axis=1) * 1e3, "k-", label="|F| base")
         if joints.size and joints.shape[0] == wrench.shape[0]:
             ax.plot(tt, joints[:, 5] * 1e3, "g--", label="axial force")
         ax.legend(loc="best", fontsize=8)
-    ax.set_xlabel("time (s)")
+    ax.set_xlabel("run time (s)")
     ax.set_ylabel("mN")
     ax.set_title("force the catheter applies on the device")
     fig.suptitle(f"{log.meta.get('scene_name', '')} - {Path(log.reader.path).name}")

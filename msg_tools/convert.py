@@ -226,19 +226,19 @@ def targets_from_joint_state(msg) -> dict:
     names = list(msg.name)
     pos = list(msg.position)
     if not names:
-        raise ValueError(f"cmd_position: name is empty; allowed joints: {', '.join(JOINT_NAMES)}")
+        raise ValueError(f"name is empty; allowed joints: {', '.join(JOINT_NAMES)}")
     unknown = [n for n in names if n not in JOINT_NAMES]
     if unknown:
-        raise ValueError(f"cmd_position: unknown joint name(s) {unknown}; allowed: {', '.join(JOINT_NAMES)}")
+        raise ValueError(f"unknown joint name(s) {unknown}; allowed: {', '.join(JOINT_NAMES)}")
     if len(set(names)) != len(names):
-        raise ValueError(f"cmd_position: repeated joint names {names}")
+        raise ValueError(f"repeated joint names {names}")
     if len(pos) != len(names):
-        raise ValueError(f"cmd_position: position has {len(pos)} values for {len(names)} names; "
+        raise ValueError(f"position has {len(pos)} values for {len(names)} names; "
                          f"they must match")
     for field in ("velocity", "effort"):
         n = len(getattr(msg, field))
         if n not in (0, len(names)):
-            raise ValueError(f"cmd_position: {field} has {n} values for {len(names)} names; "
+            raise ValueError(f"{field} has {n} values for {len(names)} names; "
                              f"it must be empty or match")
     return {n: float(v) for n, v in zip(names, pos)}
 
@@ -258,4 +258,3 @@ def contacts_from_cloud(msg) -> np.ndarray:
     if names != list(CONTACT_FIELDS) or int(msg.point_step) != 4 * len(CONTACT_FIELDS):
         raise ValueError(f"contacts cloud: expected fields {CONTACT_FIELDS}, got {tuple(names)}")
     return np.frombuffer(bytes(msg.data), dtype="<f4").reshape(-1, len(CONTACT_FIELDS)).astype(float)
-
