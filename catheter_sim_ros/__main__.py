@@ -1,5 +1,7 @@
 """``python -m catheter_sim_ros``: run a scripted insertion on a scene without ROS and summarise it.
 
+Usage:
+
     python -m catheter_sim_ros                      # default scene, ~20 s advance-and-twist profile
     python -m catheter_sim_ros --scene helix_tube --duration 10 --output run.npz
 """

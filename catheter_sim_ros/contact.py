@@ -77,6 +77,7 @@ def contact_forces(r: np.ndarray, wall: BlobSurface, params: ContactParams,
     Args:
         r: node positions (M, 3).
         anchors: friction anchors (M, 3) (node positions at the previous equilibrium), or None.
+
     Returns:
         force (M, 3), D (M, 3, 3) or None, phi (M,) (Taubin distance, > 0 is penetration),
         dphi/dr (M, 3) or None.

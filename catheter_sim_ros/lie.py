@@ -31,7 +31,7 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def hat3(w: np.ndarray) -> np.ndarray:
-    """so(3) hat: ``(..., 3) -> (..., 3, 3)`` with ``hat3(w) @ x == w x x``."""
+    """so(3) hat: ``(..., 3) -> (..., 3, 3)``, the matrix of ``x -> w x x``."""
     w = np.asarray(w, dtype=float)
     out = np.zeros(w.shape[:-1] + (3, 3))
     out[..., 0, 1] = -w[..., 2]

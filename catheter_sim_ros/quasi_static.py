@@ -279,15 +279,22 @@ class QuasiStaticRod:
         """Integrate (5.21) ``qdot = -(mu~ K)^{-1} G(q, t)`` with scipy's solve_ivp.
 
         Args:
+            q0: initial generalised coordinates (n,).
+            t_span: (t0, t1), fictitious time (s).
             boundary: ``t -> (inserted_length, g0)``: the insertion s(t) and base pose (§5.5).
             damping: mu~ (5.13), > 0.
             method: ``"BDF"``, ``"Radau"`` (implicit) or ``"RK45"`` (explicit).
             jacobian: ``"analytic"`` (5.22)-(5.35) or ``"numerical"`` (scipy's finite differences).
-            rtol, atol: scipy's defaults, as in the thesis.
+            t_eval: times at which to store the solution (solve_ivp's ``t_eval``), or None.
+            rtol: relative tolerance (scipy's default, as in the thesis).
+            atol: absolute tolerance (scipy's default, as in the thesis).
+            anchors: friction anchors (M, 3) held during the integration, or None.
+            max_wall_time: wall-clock budget (s), or None.
             breakpoints: times where s(t) or the base motion has a kink (e.g. T/2 where insertion
                 turns into removal); the integration restarts there so no step straddles it.
             max_evaluations: budget of residual evaluations, a Jacobian counting as 5 (deterministic,
                 unlike ``max_wall_time``, so a re-simulation takes the same path).
+
         Returns the ``OdeResult`` of solve_ivp (with nfev / njev summed over the pieces), or None
         when ``max_wall_time`` (s) or ``max_evaluations`` ran out.
         """

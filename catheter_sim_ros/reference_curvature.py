@@ -62,6 +62,7 @@ def estimate_reference_curvature(points, rod: RodModel, gravity=(0.0, 0.0, -9.81
         rod: its sections give E, G, I and rho A along the arc length.
         gravity: (3,) m/s^2 in the measurement frame.
         R0: clamp frame (3, 3), first column along the rod; default from the first tangent.
+
     Returns:
         X_mid (n-1,) arc length of the segment midpoints, K_o (n-1, 3) in the local frames, and
         K (n-1, 3) the measured curvature.

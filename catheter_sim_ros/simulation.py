@@ -362,4 +362,3 @@ class Simulation:
             converged=bool(result["converged"]), iterations=int(result.get("iterations", 0)),
             residual=float(result.get("residual", math.nan)), wall_time=wall,
             message=result.get("message", ""), solver=self.scene.solver.name, q=result["q"].copy())
-

@@ -56,7 +56,7 @@ class WallSample:
 
     @property
     def distance(self) -> np.ndarray:
-        """Taubin signed distance (5.14); positive outside the lumen (penetration)."""
+        """Taubin signed distance, (5.14); positive outside the lumen (penetration)."""
         return self.zeta / self.grad_norm
 
     @property
@@ -598,6 +598,7 @@ def isosurface(wall: BlobSurface, lower=None, upper=None, spacing: float | None 
         lower, upper: corners of the sampled box (m); default: the blob bounds.
         spacing: grid spacing (m); default: a quarter of the smallest blob width, enlarged when the
             grid would exceed ``max_points`` samples.
+
     Returns:
         vertices (V, 3) and triangles (T, 3) vertex indices, wound so that normals point out of the
         lumen (along grad zeta). Vertices are found by linear interpolation along grid edges and then

@@ -49,10 +49,12 @@ def run(quick: bool = False) -> dict:
     ms, warm_ms = np.array(times) * 1e3, np.array(warm) * 1e3
     err = float(np.max(errs))
     print(f"blobs {wall.n_blobs}, threshold S = {wall.threshold:.3e}, cut-off radius {wall.cutoff * 1e3:.2f} mm")
-    print(f"100 points, zeta + gradient + Hessian: cold median {np.median(ms):.3f} ms (p90 {np.percentile(ms, 90):.3f}),"
+    print(f"100 points, zeta + gradient + Hessian: cold median {np.median(ms):.3f} ms "
+          f"(p90 {np.percentile(ms, 90):.3f}),"
           f" warm (neighbour list reused) median {np.median(warm_ms):.3f} ms")
     print(f"truncation error: max |zeta_culled - zeta_all| = {err:.3e} = {err / wall.threshold:.2e} S "
-          f"(tolerance {wall.truncation_tolerance:.0e} S, {'guaranteed' if wall.truncation_guaranteed else 'assuming <= 64 culled blobs at the cut-off'})")
+          f"(tolerance {wall.truncation_tolerance:.0e} S, "
+          f"{'guaranteed' if wall.truncation_guaranteed else 'assuming <= 64 culled blobs at the cut-off'})")
     return {"scenario": "contact_query", "solver": "blob culling",
             "params": {"blobs": wall.n_blobs, "points": 100, "truncation_tolerance": wall.truncation_tolerance},
             "sim_time_s": 0.0, "steps": reps, "samples": {"t": [], "tip": []},

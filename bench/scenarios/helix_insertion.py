@@ -31,7 +31,7 @@ def run(quick: bool = False) -> dict:
     t_eval = np.linspace(0.0, T, 601)
     start = time.perf_counter()
     sol = solver.integrate(np.zeros(solver.size), (0.0, T), boundary, mu, "BDF", "analytic", t_eval=t_eval,
-                          breakpoints=(T / 2.0,))
+                           breakpoints=(T / 2.0,))
     wall = time.perf_counter() - start
     tips, tip_force, pen, base_force = [], [], [], []
     for t, q in zip(sol.t, sol.y.T):
@@ -51,13 +51,15 @@ def run(quick: bool = False) -> dict:
     print(f"{'wall time':24} {fmt_time(wall):>14} {'8 min' if not quick else '169 s':>14}")
     print(f"{'nfev':24} {sol.nfev:>14d} {'16,405' if not quick else '6,998':>14}")
     print(f"{'njev':24} {sol.njev:>14d} {'1,728' if not quick else '777':>14}")
-    print(f"max penetration          {pen.max() * 1e3:.3f} mm = {100 * pen.max() / radius:.2f} % of the tube radius (goal <= 5 %)")
+    print(f"max penetration          {pen.max() * 1e3:.3f} mm = {100 * pen.max() / radius:.2f} % of the tube radius "
+          f"(goal <= 5 %)")
     print(f"insertion vs removal     tip paths differ by at most {100 * mirror:.3f} % of l (goal <= 2 %)")
     print(f"tip contact force        first contact t = {first:.0f} s, last t = {last:.0f} s (thesis ~750 / ~2250 s), "
           f"peak {tip_force.max():.3f} N, mirror asymmetry {100 * force_mirror:.2f} % of the peak")
     metrics = {"wall_time_s": wall, "nfev": int(sol.nfev), "njev": int(sol.njev),
                "thesis_wall_time_s": 480.0 if not quick else 169.0, "thesis_nfev": 16405 if not quick else 6998,
-               "thesis_njev": 1728 if not quick else 777, "speedup_vs_thesis_wall_time": (480.0 if not quick else 169.0) / wall,
+               "thesis_njev": 1728 if not quick else 777,
+               "speedup_vs_thesis_wall_time": (480.0 if not quick else 169.0) / wall,
                "max_penetration_m": float(pen.max()), "max_penetration_over_radius": float(pen.max() / radius),
                "mirror_error_over_l": mirror, "tip_force_first_contact_s": first, "tip_force_last_contact_s": last,
                "tip_force_peak_N": float(tip_force.max()), "tip_force_mirror_over_peak": force_mirror,

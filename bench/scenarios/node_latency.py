@@ -27,7 +27,8 @@ def run(quick: bool = False) -> dict:
     from sensor_msgs.msg import JointState
 
     n_commands = 30 if quick else 200
-    proc = subprocess.Popen([sys.executable, "-m", "catheter_sim_ros.sim_node", "--ros-args", "-p", f"rate:={RATE}", "-p", "scene:=catheter_tube",
+    proc = subprocess.Popen([sys.executable, "-m", "catheter_sim_ros.sim_node", "--ros-args", "-p", f"rate:={RATE}",
+                             "-p", "scene:=catheter_tube",
                              "-p", "vessel_mesh_samples:=20000"], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     rclpy.init()
@@ -109,7 +110,8 @@ def run(quick: bool = False) -> dict:
     ok_lat = lat[np.isfinite(lat)]
     period = 1e3 / RATE
     med, p90, p99 = (np.percentile(ok_lat, q) for q in (50, 90, 99)) if ok_lat.size else (np.nan,) * 3
-    print(f"{'commands':>9} {'seen':>5} {'median':>9} {'p90':>9} {'p99':>9} {'max':>9}   (control period {period:g} ms)")
+    print(f"{'commands':>9} {'seen':>5} {'median':>9} {'p90':>9} {'p99':>9} {'max':>9}   "
+          f"(control period {period:g} ms)")
     print(f"{len(lat):9d} {ok_lat.size:5d} {med:8.2f}ms {p90:8.2f}ms {p99:8.2f}ms {ok_lat.max():8.2f}ms")
     hist, edges = np.histogram(ok_lat / period, bins=[0, 0.5, 1, 1.5, 2, 3, 5, 10, 1e9])
     print("distribution (control periods): " + ", ".join(

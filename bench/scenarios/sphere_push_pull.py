@@ -14,8 +14,10 @@ from .common import mirror_error
 THESIS = {  # Table 5.1: mu~ -> method -> (time s, nfev, njev)
     1.0: {"implicit analytical": (7, 510, 26), "implicit numerical": (14, 480, 26), "explicit": (37, 6.3e3, None)},
     0.1: {"implicit analytical": (13, 700, 53), "implicit numerical": (40, 680, 54), "explicit": (120, 2.0e4, None)},
-    0.01: {"implicit analytical": (25, 1.1e3, 100), "implicit numerical": (120, 1.7e3, 160), "explicit": (1560, 2.5e5, None)},
-    0.001: {"implicit analytical": (60, 4.5e3, 380), "implicit numerical": (780, 1.4e4, 1.3e3), "explicit": (14400, 2.6e6, None)},
+    0.01: {"implicit analytical": (25, 1.1e3, 100), "implicit numerical": (120, 1.7e3, 160),
+           "explicit": (1560, 2.5e5, None)},
+    0.001: {"implicit analytical": (60, 4.5e3, 380), "implicit numerical": (780, 1.4e4, 1.3e3),
+            "explicit": (14400, 2.6e6, None)},
 }
 METHODS = {"implicit analytical": ("BDF", "analytic"), "implicit numerical": ("BDF", "numerical"),
            "explicit": ("RK45", "analytic")}
@@ -90,8 +92,8 @@ def run(quick: bool = False) -> dict:
             res[name] = r
             th = THESIS[mu][name]
             status = "" if r["ok"] else "  (stopped at the time cap)"
-            print(f"{mu:6g} {name:>20} {r['wall']:9.2f}s {r['nfev']:9d} {r['njev'] if jac == 'analytic' and method != 'RK45' or name == 'implicit numerical' else '-':>6}"
-                  f"   {th}{status}")
+            njev = r["njev"] if jac == "analytic" and method != "RK45" or name == "implicit numerical" else "-"
+            print(f"{mu:6g} {name:>20} {r['wall']:9.2f}s {r['nfev']:9d} {njev:>6}   {th}{status}")
             rows.append({"mu": mu, "method": name, "wall_time_s": r["wall"], "nfev": r["nfev"],
                          "njev": r["njev"], "completed": r["ok"]})
         a, nmr, ex = res["implicit analytical"], res["implicit numerical"], res["explicit"]

@@ -5,7 +5,6 @@ what the observer received live. Separate short-lived nodes cover start-up error
 as-fast-as-possible clock.
 """
 import math
-import shutil
 import signal
 import subprocess
 import sys
@@ -13,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-import rclpy
+import yaml
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from sensor_msgs.msg import JointState
@@ -22,7 +21,7 @@ from std_srvs.srv import SetBool, Trigger
 from msg_tools import convert
 from msg_tools.bag import BagReader
 from msg_tools.catheter_log import main as catheter_log_main
-from msg_tools.catheter_log import verify_log
+from msg_tools.catheter_log import completeness, log_info, verify_log
 from ros_harness import NODE, OUTPUTS, Observer, node_command, start_node, stop_node
 
 RATE = 100.0
@@ -155,6 +154,12 @@ def test_bad_input_is_rejected_and_node_keeps_serving(run):
         statuses = [s for d in obs.diagnostics for s in d.status if s.name.endswith("commands")]
     rejected = int({kv.key: kv.value for kv in statuses[-1].values}["rejected_total"])
     assert rejected >= 8
+    # each rejection names its topic once ("rejected cmd_position: unknown joint name(s) ['elbow'] ...")
+    last = {kv.key: kv.value for kv in statuses[-1].values}["last_rejection"]
+    assert last.startswith(("cmd_vel: ", "cmd_position: ")) and last.count("cmd_position:") <= 1, last
+    text = run["proc"].output_path.read_text()
+    assert "rejected cmd_vel: insertion speed (linear.x): must be a finite number" in text, text[-3000:]
+    assert "cmd_position: cmd_position" not in text
     solver = [s for d in obs.diagnostics for s in d.status if s.name.endswith("solver")][-1]
     values = {kv.key: kv.value for kv in solver.values}
     assert {"solver", "step_time_median_ms", "real_time_factor", "iterations", "residual", "converged"} <= set(values)
@@ -258,6 +263,11 @@ def test_teleop_script_plays_a_profile_in_simulated_time(run, tmp_path):
     obs.cmd_position.publish(JointState(name=["rotation"], position=[0.0]))
 
 
+def test_info_says_a_live_log_is_still_being_written(run):
+    text = log_info(run["log_path"])
+    assert "complete     NO: still being written (pid " in text, text
+
+
 def test_sigterm_leaves_complete_log_matching_live_counts(run):
     obs, proc = run["obs"], run["proc"]
     # a last bit of motion so the log ends mid-run, with commands in flight
@@ -350,6 +360,14 @@ def test_export_and_plot(run, tmp_path):
     assert catheter_log_main(["export", str(run["log_path"]), "-o", str(out)]) == 0
     tip = np.loadtxt(out / "tip.csv", delimiter=",", skiprows=1)
     reader = BagReader(run["log_path"])
+    info = yaml.safe_load((out / "export.yaml").read_text())
+    # run time: seconds since the node's origin (the wall time it started at), which export.yaml gives
+    origin = int(reader.metadata["catheter_sim"]["origin_ns"])
+    assert info["time"]["origin_ns"] == origin and origin > 10**18
+    assert 0.0 <= tip[0, 0] < 60.0 and abs(tip[0, 0] - (reader.start_time - origin) * 1e-9) < 1.0
+    assert info["legends"]["commands.kind"] == {0: "cmd_vel", 1: "cmd_position"}
+    assert [c["name"] for c in info["tables"]["joints"]["columns"]][:3] == ["t", "insertion", "rotation"]
+    assert all("unit" in c for t in info["tables"].values() for c in t["columns"])
     assert tip.shape == (reader.topics[f"{NODE}/tip_pose"]["count"], 4) and np.all(np.diff(tip[:, 0]) > 0)
     cmds = np.loadtxt(out / "commands.csv", delimiter=",", skiprows=1)
     assert cmds.shape[0] == reader.topics[f"{NODE}/cmd_vel"]["count"] + reader.topics[f"{NODE}/cmd_position"]["count"]
@@ -358,6 +376,7 @@ def test_export_and_plot(run, tmp_path):
     npz = tmp_path / "run.npz"
     assert catheter_log_main(["export", str(run["log_path"]), "-o", str(npz), "--format", "npz"]) == 0
     data = np.load(npz)
+    assert yaml.safe_load(str(data["export_yaml"]))["time"]["origin_ns"] == origin
     assert np.array_equal(data["tip"], tip) and list(data["joints_columns"])[:3] == ["t", "insertion", "rotation"]
     png = tmp_path / "run.png"
     assert catheter_log_main(["plot", str(run["log_path"]), "-o", str(png)]) == 0
@@ -421,6 +440,35 @@ def test_invalid_start_parameters_exit_nonzero_with_message(param, word):
     assert word in res.stderr, res.stderr
 
 
+def test_help_prints_the_parameters_and_exits():
+    res = subprocess.run([sys.executable, "-m", "catheter_sim_ros.sim_node", "--help"], capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == 0 and res.stdout.startswith("usage: sim_node")
+    assert "rate                 default 100.0 [1, 1000]; read-only" in res.stdout
+    assert "max_insertion_speed" in res.stdout and "settable at run time" in res.stdout
+
+
+def test_integer_for_a_float_parameter_is_accepted_and_a_misspelt_name_is_named(tmp_path):
+    log_path = tmp_path / "int_rate"
+    proc = subprocess.Popen(node_command("rate:=50", "scen:=helix_tube", FAST_MESH, log_path=log_path) +
+                            ["-r", "__node:=catheter_sim_int"], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        end = time.monotonic() + 60
+        while not (log_path / "metadata.yaml").exists() and time.monotonic() < end and proc.poll() is None:
+            time.sleep(0.1)
+        time.sleep(2.0)
+    finally:
+        stop_node(proc, signal.SIGINT)
+    out = proc.stdout.read()
+    assert proc.returncode == 0, out
+    assert "unknown parameter 'scen' ignored; did you mean 'scene'?" in out, out
+    reader = BagReader(log_path)
+    assert yaml.safe_load(reader.metadata["catheter_sim"]["parameters"])["rate"] == 50.0
+    stamps = [m.log_time for m in reader.messages(["/catheter_sim_int/joint_states"])]
+    assert len(stamps) > 10 and set(np.diff(stamps)) == {20_000_000}      # 50 Hz ticks
+
+
 def test_existing_or_unwritable_log_path_is_refused(tmp_path):
     existing = tmp_path / "existing"
     existing.mkdir()
@@ -450,6 +498,8 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path):
         obs.close()
     reader = BagReader(log_path)
     assert not reader.complete
+    assert completeness(reader).startswith("NO: truncated - the writer stopped without finishing the file")
+    assert reader.error and not reader.error.endswith(": ")         # a reason, not an empty 'EndOfFile:'
     joints = list(reader.messages([f"{NODE}/joint_states"]))
     assert joints, "nothing readable after SIGKILL"
     last_logged = joints[-1].decode().header.stamp

@@ -56,7 +56,8 @@ def test_tube_mesh_fits_within_5_percent_of_its_radius(tmp_path):
 def test_mesh_vessel_type_in_a_scene(tmp_path):
     v, t, _ = tube_mesh()
     meshes.save_obj(tmp_path / "tube.obj", v, t)
-    scene = scene_from_dict({"catheter": {"sections": [{"length": 0.05, "outer_radius": 2.8e-4, "youngs_modulus": 3e8}]},
+    scene = scene_from_dict({"catheter": {"sections": [{"length": 0.05, "outer_radius": 2.8e-4,
+                                                        "youngs_modulus": 3e8}]},
                              "vessel": {"type": "mesh", "path": "tube.obj"}}, base_dir=tmp_path)
     assert scene.wall is not None and scene.wall.zeta(np.array([[0.0, 0.0, 0.0]]))[0] < 0
 
@@ -89,7 +90,8 @@ def test_vmtk_style_centreline_vtp_round_trip_and_scene(tmp_path):
     assert len(back) == 3
     for a, b in zip(branches, back):
         assert np.array_equal(a.points, b.points) and np.array_equal(a.radii, b.radii)
-    scene = scene_from_dict({"catheter": {"sections": [{"length": 0.05, "outer_radius": 2.8e-4, "youngs_modulus": 3e8}]},
+    scene = scene_from_dict({"catheter": {"sections": [{"length": 0.05, "outer_radius": 2.8e-4,
+                                                        "youngs_modulus": 3e8}]},
                              "vessel": {"type": "centerline", "path": "centerlines.vtp"}}, base_dir=tmp_path)
     checks = vessels.check_vessel(scene.wall, branches)
     assert all(c["inside"] and c["max_radius_error"] <= 0.05 for c in checks.values()), checks

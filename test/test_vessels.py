@@ -18,7 +18,8 @@ def _tube_branches():
 
 BUILDERS = {"y_bifurcation": vessels.y_bifurcation, "carotid_bifurcation": vessels.carotid_bifurcation,
             "aortic_arch_I": lambda: vessels.aortic_arch("I"), "aortic_arch_II": lambda: vessels.aortic_arch("II"),
-            "aortic_arch_III": lambda: vessels.aortic_arch("III"), **{k: (lambda v=v: v) for k, v in _tube_branches().items()}}
+            "aortic_arch_III": lambda: vessels.aortic_arch("III"),
+            **{k: (lambda v=v: v) for k, v in _tube_branches().items()}}
 
 
 @pytest.mark.parametrize("name", sorted(BUILDERS))
