@@ -64,7 +64,7 @@ def main(argv=None) -> int:
     wrench = np.array(wrench)
     travel = float(np.sum(np.linalg.norm(np.diff(tip, axis=0), axis=1))) if n > 1 else 0.0
     st = np.array(step_times) * 1e3
-    print(f"scene            {sim.scene.name} ({sim.scene.solver.name} solver, {sim.solver.size} strain "
+    print(f"scene            {sim.scene.name} ({sim.scene.solver.name} solver, {sim.stepper.size} strain "
           f"coordinates, {sim.scene.contact.nodes} contact nodes)")
     print(f"simulated        {state.time:.2f} s in {n} steps, wall {wall:.2f} s, real-time factor "
           f"{state.time / wall:.2f}")

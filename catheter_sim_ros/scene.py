@@ -20,6 +20,7 @@ from .bases import ACTIVE_STRAIN_SETS, StrainBasis
 from .contact import ContactParams
 from .quasi_static import Loads, SolverSettings
 from .resources import builtin_files
+from .steppers import stepper_names
 from .rod import RodModel, Section, TipShape
 
 __all__ = ["Scene", "InsertionSettings", "IntegratorSettings", "load_scene", "scene_from_dict",
@@ -35,6 +36,7 @@ VESSEL_BUILDERS = {
     "curved_tube": surfaces.curved_tube,
     "helix_tube": surfaces.helix_tube,
 }
+#: The built-in solver names (steppers registered later are accepted too: steppers.stepper_names()).
 SOLVER_NAMES = ("newton", "bdf", "radau", "rk45")
 #: branching anatomy builders of catheter_sim_ros.vessels (imported on use)
 _ANATOMY = ("y_bifurcation", "carotid_bifurcation", "aortic_arch")
@@ -401,8 +403,8 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
     _check_keys(sol, ("name", "jacobian", "damping", "max_iterations", "tolerance", "pseudo_step",
                       "rtol", "atol"), "solver")
     sname = sol.get("name", "newton")
-    if sname not in SOLVER_NAMES:
-        _fail("solver.name", f"must be one of {', '.join(SOLVER_NAMES)} (got {sname!r})")
+    if sname not in stepper_names():
+        _fail("solver.name", f"must be one of {', '.join(stepper_names())} (got {sname!r})")
     jac = sol.get("jacobian", "analytic")
     if jac not in ("analytic", "numerical"):
         _fail("solver.jacobian", f"must be 'analytic' or 'numerical' (got {jac!r})")

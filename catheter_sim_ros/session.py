@@ -13,8 +13,9 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from .scene import SOLVER_NAMES, load_scene, scene_from_dict
+from .scene import load_scene, scene_from_dict
 from .simulation import Simulation, State, _finite_number
+from .steppers import stepper_names
 
 __all__ = ["CommandError", "Limits", "Session", "REJECT_FACTOR", "MAX_ROTATION_TARGET"]
 
@@ -57,8 +58,8 @@ def build_simulation(scene, solver: str = "", base_dir=None) -> Simulation:
     else:
         sc = load_scene(str(scene))
     if solver:
-        if solver not in SOLVER_NAMES:
-            raise ValueError(f"solver: must be one of {', '.join(SOLVER_NAMES)} or '' for the scene's "
+        if solver not in stepper_names():
+            raise ValueError(f"solver: must be one of {', '.join(stepper_names())} or '' for the scene's "
                              f"(got {solver!r})")
         sc = dataclasses.replace(sc, solver=dataclasses.replace(sc.solver, name=solver))
     return Simulation(sc)

@@ -56,9 +56,9 @@ def test_analytic_jacobian_matches_central_differences(case):
     sim = _scene(spec["name"], **spec["changes"])
     st = _equilibrium(sim, spec["inserted"], 0.8)
     rng = np.random.default_rng(len(case))
-    solver = sim.solver
+    solver = sim.stepper.rod
     L, g0 = st.inserted_length, sim.pose(st.base_rotation)
-    anchors = sim._anchors_for(L)
+    anchors = sim.stepper._anchors_for(L)
     if anchors is not None:
         anchors = anchors + rng.normal(size=anchors.shape) * 2e-5
     for trial in range(2):
@@ -78,7 +78,7 @@ def test_gap_jacobian_matches_finite_differences_and_the_convexification_is_psd(
 
     sim = _scene("catheter_tube")
     st = _equilibrium(sim, 0.06, 0.3)
-    solver = sim.solver
+    solver = sim.stepper.rod
     L, g0 = st.inserted_length, sim.pose(st.base_rotation)
     ev = solver.evaluate(st.q, L, g0, None)
     Jg_fd = np.empty_like(ev.gap_jacobian)
@@ -120,15 +120,15 @@ def test_grazing_j_tip_converges_with_the_convexified_tangent(monkeypatch):
     for k in range(1093):
         sim.command(insertion_rate=0.004, rotation_rate=0.0 if k < 500 else (0.5 if k < 1000 else -0.5))
         assert sim.step(0.01).converged
-    L, th = sim._good[0] + 0.004 * 0.01, sim._good[1] - 0.5 * 0.01
-    q0 = sim._predict(L, th)
-    solver = sim.solver
-    ev = solver.evaluate(q0, L, sim.pose(th), sim._anchors_for(L))
+    L, th = sim.stepper._good.L + 0.004 * 0.01, sim.stepper._good.theta - 0.5 * 0.01
+    q0 = sim.stepper._predict(L, th)
+    solver = sim.stepper.rod
+    ev = solver.evaluate(q0, L, sim.pose(th), sim.stepper._anchors_for(L))
     _, da = silu(ev.gap, solver.contact.activation)
     assert np.any(da < 0), "the predictor should start with a node in the well"
     settings = sim.scene.solver.equilibrium
-    res = solver.equilibrium(q0, L, sim.pose(th), sim._anchors_for(L), settings)
+    res = solver.equilibrium(q0, L, sim.pose(th), sim.stepper._anchors_for(L), settings)
     assert res.converged and res.iterations <= 8, (res.iterations, res.message)
     monkeypatch.setattr(quasi_static, "CONVEXIFY_ABOVE", np.inf)     # the exact tangent only
-    exact = solver.equilibrium(q0, L, sim.pose(th), sim._anchors_for(L), settings)
+    exact = solver.equilibrium(q0, L, sim.pose(th), sim.stepper._anchors_for(L), settings)
     assert not exact.converged or exact.iterations > res.iterations

@@ -140,7 +140,7 @@ def test_the_default_scene_is_the_carotid_with_a_j_tip_and_steps():
 
     assert DEFAULT_SCENE == "carotid" and PARAMETERS["scene"][0] == DEFAULT_SCENE
     sim = Simulation.from_yaml(DEFAULT_SCENE)
-    assert sim.scene.rod.tip.kind == "j" and sim.scene.rod.tip.arc_length > 0 and sim.solver.wall.n_blobs > 100
+    assert sim.scene.rod.tip.kind == "j" and sim.scene.rod.tip.arc_length > 0 and sim.scene.wall.n_blobs > 100
     sim.command(insertion_rate=0.01)
     states = [sim.step(0.01) for _ in range(100)]
     assert all(s.converged for s in states)

@@ -61,16 +61,16 @@ def test_failed_tick_is_reported_and_the_next_starts_from_the_last_good_equilibr
     good = sim.state
     sim.command(insertion_rate=0.05)
     # make every solve fail: the equilibrium solver raises inside step()
-    orig = sim.solver.equilibrium
+    orig = sim.stepper.rod.equilibrium
 
     def broken(*a, **k):
         raise FloatingPointError("injected")
 
-    sim.solver.equilibrium = broken
+    sim.stepper.rod.equilibrium = broken
     st = sim.step(0.01)
     assert not st.converged and "injected" in st.message
     assert np.array_equal(st.positions, good.positions)      # last good equilibrium shown
-    sim.solver.equilibrium = orig
+    sim.stepper.rod.equilibrium = orig
     st2 = sim.step(0.01)
     assert st2.converged and st2.inserted_length > good.inserted_length
 
@@ -101,7 +101,7 @@ def test_base_wrench_balances_contact_forces_and_loads():
     sim = Simulation.from_dict(data)
     st = sim.move_to(insertion=0.06)
     assert st.converged and len(st.contact_points) >= 1
-    ev = sim.solver.evaluate(st.q, st.inserted_length, sim.pose(st.base_rotation), jacobian=False)
+    ev = sim.stepper.rod.evaluate(st.q, st.inserted_length, sim.pose(st.base_rotation), jacobian=False)
     total_force = ev.node_force.sum(axis=0)
     assert np.allclose(st.base_wrench[:3], total_force, atol=1e-15)
     r0 = sim.scene.insertion.point
@@ -148,10 +148,10 @@ def test_ode_path_relaxes_to_the_newton_equilibrium():
     st = sim.move_to(insertion=0.05)
     L, g0 = st.inserted_length, sim.pose(st.base_rotation)
     q_start = st.q * 0.9
-    sol = sim.solver.integrate(q_start, (0.0, 50.0), lambda t: (L, g0), 1.0, "BDF", "analytic",
-                               rtol=1e-8, atol=1e-10)
+    sol = sim.stepper.rod.integrate(q_start, (0.0, 50.0), lambda t: (L, g0), 1.0, "BDF", "analytic",
+                                    rtol=1e-8, atol=1e-10)
     assert sol.success
-    ev = sim.solver.evaluate(sol.y[:, -1], L, g0, jacobian=False)
+    ev = sim.stepper.rod.evaluate(sol.y[:, -1], L, g0, jacobian=False)
     assert np.abs(ev.kin.positions - st.positions).max() < 1e-6
 
 

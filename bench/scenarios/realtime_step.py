@@ -59,7 +59,7 @@ def run(quick: bool = False) -> dict:
         metrics.update({f"{key}_ticks": len(t), f"{key}_converged": int(conv.sum()),
                         f"{key}_median_ms": med, f"{key}_p90_ms": p90, f"{key}_p99_ms": p99,
                         f"{key}_max_ms": float(ms.max()), f"{key}_mean_iterations": float(its.mean()),
-                        f"{key}_real_time_factor": rtf, f"{key}_strain_coordinates": sim.solver.size,
+                        f"{key}_real_time_factor": rtf, f"{key}_strain_coordinates": sim.stepper.size,
                         f"{key}_contact_nodes": sim.scene.contact.nodes})
         samples[key] = {"t": (np.arange(1, len(t) + 1) * 0.01).tolist(), "tip": tips, "step_ms": ms.tolist()}
         ok = ok and bool(conv.all()) and med <= 10.0 and p99 <= 20.0

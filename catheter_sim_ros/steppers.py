@@ -1,0 +1,112 @@
+"""The stepper interface: how every rod solver plugs in behind the :class:`~catheter_sim_ros.Simulation` façade.
+
+The façade owns the device (inserted length and base rotation), the commands, the speed limits and the clock;
+a *stepper* owns everything solver-specific (its unknowns, warm starts, friction anchors, substeps and fallbacks)
+and moves the rod's equilibrium (or dynamic state) from one device pose to the next::
+
+    stepper = make_stepper(scene)                      # by scene.solver.name, from the registry
+    outcome = stepper.reset(DevicePose(L0, theta0))    # the initial state
+    outcome = stepper.advance(start, end, dt)          # one tick: device pose start -> end over dt seconds
+
+Neither call raises for a solve that fails: the outcome says ``converged=False`` with a message and carries the
+last good state, whose device pose (``outcome.pose``) is where the catheter actually is, so the façade can hold
+the device there instead of running ahead of a frozen catheter.
+
+A new solver is a class with ``name``, ``reset`` and ``advance`` registered under a name (see
+:func:`register_stepper`); its settings are parsed and validated by its own module.
+"""
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+from typing import Callable, Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = ["DevicePose", "StepOutcome", "Stepper", "register_stepper", "make_stepper", "stepper_names"]
+
+
+@dataclass(frozen=True)
+class DevicePose:
+    """Pose of the insertion device: ``inserted_length`` (m) and base ``rotation`` (rad)."""
+
+    inserted_length: float
+    rotation: float
+
+
+@dataclass
+class StepOutcome:
+    """What a stepper returns for a reset or a tick (SI units, world frame).
+
+    ``pose`` is the device pose the arrays belong to: the requested end pose when ``converged``, the last pose
+    the solver reached otherwise. Arrays: ``arc_length`` (N,) from the insertion point, ``positions`` (N, 3),
+    ``rotations`` (N, 3, 3), penetrating contacts ``contact_points`` / ``contact_forces`` (M, 3) (wall on
+    catheter) / ``contact_gaps`` (M,) (> 0 is penetration), ``base_wrench`` (6,) (force then torque the catheter
+    applies on the device), ``tip_wrench`` (6,), and the solver's unknowns ``q``.
+    """
+
+    converged: bool
+    pose: DevicePose
+    iterations: int
+    residual: float
+    message: str
+    q: np.ndarray = field(repr=False)
+    arc_length: np.ndarray = field(repr=False)
+    positions: np.ndarray = field(repr=False)
+    rotations: np.ndarray = field(repr=False)
+    contact_points: np.ndarray = field(repr=False)
+    contact_forces: np.ndarray = field(repr=False)
+    contact_gaps: np.ndarray = field(repr=False)
+    base_wrench: np.ndarray = field(repr=False)
+    tip_wrench: np.ndarray = field(repr=False)
+
+
+@runtime_checkable
+class Stepper(Protocol):
+    """What the façade needs of a solver (see the module docstring)."""
+
+    name: str
+
+    def reset(self, pose: DevicePose) -> StepOutcome:
+        """Forget all history and return the state at rest for ``pose``."""
+        ...
+
+    def advance(self, start: DevicePose, end: DevicePose, dt: float) -> StepOutcome:
+        """Move from the state at ``start`` (the previous outcome's pose) to ``end`` over ``dt`` seconds."""
+        ...
+
+
+#: Built-in steppers by solver name: (module, class), imported on first use so that a scene only loads the
+#: solver it runs.
+_BUILTIN = {
+    "newton": ("catheter_sim_ros.quasi_static_steppers", "NewtonStepper"),
+    "bdf": ("catheter_sim_ros.quasi_static_steppers", "FlowStepper"),
+    "radau": ("catheter_sim_ros.quasi_static_steppers", "FlowStepper"),
+    "rk45": ("catheter_sim_ros.quasi_static_steppers", "FlowStepper"),
+}
+_REGISTERED: dict[str, Callable] = {}
+
+
+def register_stepper(name: str, factory: Callable) -> None:
+    """Make ``factory(scene) -> Stepper`` available as ``solver.name: <name>`` (a later registration of the same
+    name replaces the earlier one, built-ins included)."""
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ValueError(f"stepper name: must be an identifier (got {name!r})")
+    _REGISTERED[name] = factory
+
+
+def stepper_names() -> tuple[str, ...]:
+    """Every solver name a scene may give."""
+    return tuple(dict.fromkeys([*_BUILTIN, *_REGISTERED]))
+
+
+def make_stepper(scene) -> Stepper:
+    """The stepper for ``scene.solver.name``; ``ValueError`` names the allowed solvers."""
+    name = scene.solver.name
+    factory = _REGISTERED.get(name)
+    if factory is None and name in _BUILTIN:
+        module, cls = _BUILTIN[name]
+        factory = getattr(importlib.import_module(module), cls)
+    if factory is None:
+        raise ValueError(f"solver.name: must be one of {', '.join(stepper_names())} (got {name!r})")
+    return factory(scene)

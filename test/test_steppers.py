@@ -1,0 +1,113 @@
+"""The stepper interface behind the Simulation façade: registry, outcomes, failures that never raise, and a
+device that holds where the catheter is when a tick cannot follow the command."""
+import copy
+import dataclasses
+
+import numpy as np
+import pytest
+import yaml
+
+from catheter_sim_ros import Simulation, steppers
+from catheter_sim_ros.quasi_static_steppers import FlowStepper, NewtonStepper
+from catheter_sim_ros.scene import find_scene, load_scene
+from catheter_sim_ros.steppers import DevicePose, StepOutcome, Stepper, make_stepper, register_stepper
+
+BASE = yaml.safe_load(open(find_scene("catheter_tube")))
+
+
+def _sim(**solver):
+    data = copy.deepcopy(BASE)
+    data["solver"].update(solver)
+    return Simulation.from_dict(data)
+
+
+def test_registry_builds_the_stepper_the_scene_names():
+    scene = load_scene("catheter_tube")
+    assert isinstance(make_stepper(scene), NewtonStepper)
+    for name in ("bdf", "radau", "rk45"):
+        st = make_stepper(dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, name=name)))
+        assert isinstance(st, FlowStepper) and st.name == name and isinstance(st, Stepper)
+    bad = dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, name="euler"))
+    with pytest.raises(ValueError, match="solver.name: must be one of newton, bdf, radau, rk45"):
+        make_stepper(bad)
+    with pytest.raises(ValueError, match="stepper name: must be an identifier"):
+        register_stepper("not a name", NewtonStepper)
+
+
+def test_a_registered_stepper_runs_through_the_facade_and_the_scene(monkeypatch):
+    calls = []
+
+    class Counting(NewtonStepper):
+        def advance(self, start, end, dt):
+            calls.append((start, end, dt))
+            return super().advance(start, end, dt)
+
+    monkeypatch.setattr(steppers, "_REGISTERED", {})
+    register_stepper("counting", Counting)
+    sim = _sim(name="counting")                       # the scene parser accepts registered names
+    sim.command(insertion_rate=0.01)
+    a = [sim.step(0.01) for _ in range(3)]
+    assert [c[2] for c in calls] == [0.01] * 3 and all(s.converged and s.solver == "counting" for s in a)
+    # start is the pose the catheter reached, end the device pose of the tick
+    assert calls[1][0] == DevicePose(a[0].inserted_length, a[0].base_rotation)
+    assert calls[1][1].inserted_length == pytest.approx(a[0].inserted_length + 1e-4)
+
+
+def test_outcome_carries_the_state_the_facade_publishes():
+    sim = _sim()
+    sim.command(insertion_rate=0.02)
+    st = sim.step(0.01)
+    out = sim.stepper.advance(DevicePose(st.inserted_length, st.base_rotation),
+                              DevicePose(st.inserted_length + 2e-4, 0.0), 0.01)
+    assert isinstance(out, StepOutcome) and out.converged and out.pose.inserted_length == st.inserted_length + 2e-4
+    n = out.positions.shape[0]
+    assert out.rotations.shape == (n, 3, 3) and out.arc_length.shape == (n,)
+    assert out.arc_length[0] == 0.0 and out.arc_length[-1] == pytest.approx(out.pose.inserted_length)
+    assert out.base_wrench.shape == (6,) and out.tip_wrench.shape == (6,)
+
+
+def test_a_failing_tick_holds_the_device_where_the_catheter_is_and_recovers_at_once():
+    """Before, the device kept advancing while every tick failed, so the catheter fell ever further behind and
+    the next solve had to jump the whole gap."""
+    sim = _sim()
+    sim.command(insertion_rate=0.02)
+    good = sim.step(0.01)
+    rod = sim.stepper.rod
+    real = rod.equilibrium
+
+    def broken(*a, **k):
+        raise FloatingPointError("injected")
+
+    rod.equilibrium = broken
+    failed = [sim.step(0.01) for _ in range(5)]
+    assert all(not s.converged and "solver error: FloatingPointError: injected" in s.message for s in failed)
+    assert all(s.inserted_length == good.inserted_length and s.insertion_rate == 0.0 for s in failed)
+    assert np.array_equal(failed[-1].positions, good.positions)
+    rod.equilibrium = real
+    back = sim.step(0.01)
+    assert back.converged and back.inserted_length == pytest.approx(good.inserted_length + 0.02 * 0.01)
+
+
+def test_a_position_target_is_still_reached_after_failed_ticks():
+    sim = _sim()
+    target = sim.state.inserted_length + 0.004
+    sim.command(insertion=target)
+    rod = sim.stepper.rod
+    real = rod.equilibrium
+    rod.equilibrium = lambda *a, **k: (_ for _ in ()).throw(RuntimeError("injected"))
+    for _ in range(3):
+        assert not sim.step(0.01).converged
+    rod.equilibrium = real
+    st = sim.state
+    for _ in range(50):
+        st = sim.step(0.01)
+    assert st.converged and st.inserted_length == pytest.approx(target)
+
+
+def test_from_dict_resolves_relative_files_against_base_dir(tmp_path):
+    data = yaml.safe_load(open(find_scene("carotid")))
+    assert data["vessel"]["path"].startswith("../vessels/")
+    with pytest.raises(ValueError, match="cannot be read"):
+        Simulation.from_dict(data)                    # relative to the working folder: not there
+    sim = Simulation.from_dict(data, base_dir=find_scene("carotid").parent)
+    assert sim.scene.wall is not None and sim.scene.wall.n_blobs > 100
