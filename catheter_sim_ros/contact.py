@@ -16,6 +16,11 @@ elastic part of the slip (a return mapping, see ``Simulation._next_anchors``), s
 depend on the tick rate. With ``mu = 0`` every friction term is an exact zero, so the frictionless
 result is reproduced bit for bit.
 
+Where the gap is measured (``surface``): at the centreline, as the thesis does (5.14), or at the catheter's
+outer surface, ``gap = phi + r_outer(X)`` (lumen contact: a catheter of radius r touches the wall when its
+centreline is r away from it). The offset is a constant of each contact node's material point, so the exact
+derivatives are those of the centreline law evaluated at the shifted gap.
+
 All functions are vectorised over the M contact nodes and return the force and its exact derivative
 with respect to the node position, ``D = dn/dr`` (M, 3, 3).
 """
@@ -29,7 +34,10 @@ from scipy.special import expit
 
 from .surfaces import BlobSurface
 
-__all__ = ["ContactParams", "silu", "contact_forces"]
+__all__ = ["ContactParams", "SURFACES", "silu", "contact_forces"]
+
+#: ``contact.surface`` values: the gap at the centreline (thesis 5.14) or at the catheter's outer surface.
+SURFACES = ("centerline", "catheter")
 
 
 @dataclass(frozen=True)
@@ -42,6 +50,8 @@ class ContactParams:
         activation: SiLU sharpness z (1/m), > 0; the attraction it allows is at most 0.28 lambda / z.
         friction: Coulomb coefficient mu, >= 0.
         slip_length: friction regularisation eps (m), > 0.
+        surface: where the gap is measured, one of ``SURFACES``: ``centerline`` (the thesis' (5.14)) or
+            ``catheter`` (the outer surface of the section at each node: the lumen the catheter really has).
     """
 
     nodes: int = 100
@@ -49,8 +59,11 @@ class ContactParams:
     activation: float = 1e6
     friction: float = 0.0
     slip_length: float = 1e-5
+    surface: str = "centerline"
 
     def __post_init__(self) -> None:
+        if self.surface not in SURFACES:
+            raise ValueError(f"contact.surface: must be one of {', '.join(SURFACES)} (got {self.surface!r})")
         if not (isinstance(self.nodes, int) and 2 <= self.nodes <= 2000):
             raise ValueError(f"contact.nodes: must be an integer in [2, 2000] (got {self.nodes!r})")
         for key, low in (("stiffness", 0.0), ("activation", 0.0), ("slip_length", 0.0)):
@@ -71,28 +84,32 @@ def silu(phi: np.ndarray, z: float):
 
 
 def contact_forces(r: np.ndarray, wall: BlobSurface, params: ContactParams,
-                   anchors: np.ndarray | None = None, derivatives: bool = True):
+                   anchors: np.ndarray | None = None, derivatives: bool = True, offset=None):
     """Wall force on each node and its derivative.
 
     Args:
         r: node positions (M, 3).
         anchors: friction anchors (M, 3) (node positions at the previous equilibrium), or None.
+        offset: (M,) m added to the Taubin distance: the outer radius of each node's section for contact at
+            the catheter's surface; None (zeros) for contact at the centreline.
 
     Returns:
-        force (M, 3), D (M, 3, 3) or None, phi (M,) (Taubin distance, > 0 is penetration),
-        dphi/dr (M, 3) or None.
+        force (M, 3), D (M, 3, 3) or None, gap (M,) (Taubin distance plus offset, > 0 is penetration),
+        dgap/dr (M, 3) or None.
     """
-    # below z phi = -40 the activation and its slope are < 1e-16 of their contact values: those
+    # below z gap = -40 the activation and its slope are < 1e-16 of their contact values: those
     # nodes contribute nothing to D, so their Hessian is not computed
     z = params.activation
+    off = np.zeros(r.shape[0]) if offset is None else np.asarray(offset, dtype=float)
 
     def near(zeta, grad):
-        return z * zeta > -40.0 * np.sqrt(np.einsum("mi,mi->m", grad, grad))
+        return z * zeta > (-40.0 - z * off) * np.sqrt(np.einsum("mi,mi->m", grad, grad))
 
     sample = wall.evaluate(r, hessian=near if derivatives else False)
     gnorm = np.maximum(sample.grad_norm, 1e-300)
     w = -sample.gradient / gnorm[:, None]
-    phi = sample.zeta / gnorm
+    taubin = sample.zeta / gnorm
+    phi = taubin + off
     lam = params.stiffness
     a, da = silu(phi, params.activation)
     force = lam * a[:, None] * w
@@ -109,7 +126,7 @@ def contact_forces(r: np.ndarray, wall: BlobSurface, params: ContactParams,
         return force, None, phi, None
     Hn = sample.hessian / gnorm[:, None, None]                        # Hessian / |grad|
     eye = np.eye(3)
-    dphi = np.einsum("mij,mj->mi", phi[:, None, None] * Hn, w) - w   # (5.30)
+    dphi = np.einsum("mij,mj->mi", taubin[:, None, None] * Hn, w) - w   # (5.30); the offset is constant
     ww = w[:, :, None] * w[:, None, :]
     dw = (ww - eye) @ Hn                                              # (5.31), row i = d w_i / dr
     D = lam * (da[:, None, None] * w[:, :, None] * dphi[:, None, :] + a[:, None, None] * dw)

@@ -168,6 +168,13 @@ class QuasiStaticRod:
         self._grid_cache[key] = entry
         return entry
 
+    def contact_offset(self, grid) -> np.ndarray | None:
+        """What the contact law adds to each contact node's Taubin distance: the outer radius of its section
+        for contact at the catheter's surface (``contact.surface: catheter``), None at the centreline."""
+        if self.contact.surface != "catheter":
+            return None
+        return self.rod.contact_radius_at(grid.X[grid.contact])
+
     # -- residual and Jacobian --------------------------------------------------------------------
     def evaluate(self, q: np.ndarray, inserted_length: float, g0: np.ndarray,
                  anchors: np.ndarray | None = None, jacobian: bool = True,
@@ -186,7 +193,8 @@ class QuasiStaticRod:
             # kept for Newton's trial points: the wall Hessian is computed at the few nodes near the
             # wall only, which costs less than the second wall query add_jacobian would make
             fc, Dc, gap, dgap = contact_forces(r[grid.contact], self.wall, self.contact, anchors,
-                                               derivatives=jacobian or keep_contact_derivatives)
+                                               derivatives=jacobian or keep_contact_derivatives,
+                                               offset=self.contact_offset(grid))
             force[grid.contact] += fc
         else:
             fc, Dc, gap, dgap = np.zeros((m_c, 3)), None, np.full(m_c, -np.inf), None
@@ -222,7 +230,8 @@ class QuasiStaticRod:
         if self.wall is not None and Dc is None and ev._contact_derivatives[0] is not None:
             Dc, dgap = ev._contact_derivatives
         elif self.wall is not None and Dc is None:
-            _, Dc, _, dgap = contact_forces(r[grid.contact], self.wall, self.contact, anchors, derivatives=True)
+            _, Dc, _, dgap = contact_forces(r[grid.contact], self.wall, self.contact, anchors, derivatives=True,
+                                            offset=self.contact_offset(grid))
         self.njev += 1
         k = q.shape[0]
         P = kin.position_jacobian()                                            # (n+1, 3, k)

@@ -205,6 +205,14 @@ class RodModel:
     def length(self) -> float:
         return float(sum(s.length for s in self.sections))
 
+    def contact_radius_at(self, X) -> np.ndarray:
+        """Outer radius (m) of the section at each arc length ``X`` (m from the proximal end); a square
+        section counts half its side. At a section joint the distal section's radius applies."""
+        X = np.asarray(X, dtype=float)
+        radii = np.array([s.contact_radius for s in self.sections])
+        index = np.searchsorted(self.section_ends[:-1], X, side="right")
+        return radii[index]
+
     @property
     def section_ends(self) -> np.ndarray:
         return np.cumsum([s.length for s in self.sections])

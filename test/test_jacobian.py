@@ -44,6 +44,11 @@ CASES = {
     "catheter_two_sections": dict(name="catheter_tube", inserted=0.07, changes={"catheter.sections": [
         {"length": 0.08, "outer_radius": 2.8e-4, "youngs_modulus": 3e8, "poissons_ratio": 0.49},
         {"length": 0.02, "outer_radius": 2.5e-4, "youngs_modulus": 5e7, "poissons_ratio": 0.45}]}),
+    # lumen contact: the gap at the surface of two sections of different radii, with friction
+    "catheter_surface_two_sections_friction": dict(name="catheter_tube", inserted=0.07, changes={
+        "contact.surface": "catheter", "contact.friction": 0.2, "catheter.sections": [
+            {"length": 0.08, "outer_radius": 4.0e-4, "youngs_modulus": 3e8, "poissons_ratio": 0.49},
+            {"length": 0.02, "outer_radius": 2.5e-4, "youngs_modulus": 5e7, "poissons_ratio": 0.45}]}),
     "catheter_jtip_friction": dict(name="catheter_tube", inserted=0.06, changes={
         "catheter.tip": {"shape": "j", "radius": 0.006, "angle": 1.2},
         "contact.friction": 0.2, "loads.tip_force": [0.0, 1e-4, 0.0]}),

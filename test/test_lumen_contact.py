@@ -1,0 +1,75 @@
+"""Contact at the catheter's surface (contact.surface: catheter): the gap is the Taubin distance plus the outer
+radius of each node's section, with exact derivatives, and a catheter in a tube keeps its surface, not its
+centreline, at the wall."""
+import copy
+
+import numpy as np
+import pytest
+import yaml
+
+from catheter_sim_ros import Simulation
+from catheter_sim_ros.contact import ContactParams, contact_forces
+from catheter_sim_ros.scene import find_scene
+
+BASE = yaml.safe_load(open(find_scene("catheter_tube")))
+
+
+def _sim(surface, **contact):
+    data = copy.deepcopy(BASE)
+    data["contact"].update(surface=surface, **contact)
+    return Simulation.from_dict(data)
+
+
+def test_gap_is_shifted_by_the_offset_and_the_force_derivative_is_exact(rng):
+    sim = _sim("centerline")
+    wall = sim.scene.wall
+    # points from 1.5 radii inside the wall to just through it, where a 0.3 mm offset matters
+    st = sim.move_to(insertion=0.06)
+    base = st.positions[::4]
+    sample = wall.evaluate(base, hessian=False)
+    normal, distance = sample.normal, sample.zeta / sample.grad_norm
+    r = base + (distance[:, None] + rng.uniform(-1e-5, 4e-4, size=(base.shape[0], 1))) * normal
+    offset = rng.uniform(2e-4, 4e-4, size=r.shape[0])
+    params = ContactParams(stiffness=1000.0, activation=6.5e6, friction=0.2, slip_length=1e-5, surface="catheter")
+    anchors = r + rng.normal(size=r.shape) * 1e-5
+    f0, _, gap0, dgap0 = contact_forces(r, wall, params, anchors)
+    f, D, gap, dgap = contact_forces(r, wall, params, anchors, offset=offset)
+    assert np.allclose(gap, gap0 + offset, rtol=0, atol=1e-15)
+    # d gap / dr is the Taubin distance's (where the centreline law also computed its Hessian)
+    both = params.activation * gap0 > -40.0
+    assert both.any() and np.array_equal(dgap[both], dgap0[both])
+    assert np.any(gap > 0) and np.any(gap0 < -20 / params.activation)   # the offset brings nodes into contact
+    h = 1e-8
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = h
+        fp = contact_forces(r + e, wall, params, anchors, derivatives=False, offset=offset)[0]
+        fm = contact_forces(r - e, wall, params, anchors, derivatives=False, offset=offset)[0]
+        fd = (fp - fm) / (2 * h)
+        scale = np.abs(D).max()
+        assert np.abs(D[:, :, i] - fd).max() <= 1e-6 * scale, i
+
+
+def test_catheter_surface_stays_at_the_wall_where_the_centreline_model_lets_it_sink_by_its_radius():
+    radius = BASE["catheter"]["sections"][0]["outer_radius"]
+    out = {}
+    for surface in ("centerline", "catheter"):
+        sim = _sim(surface)
+        st = sim.move_to(insertion=0.07)
+        assert st.converged
+        wall = sim.scene.wall
+        sample = wall.evaluate(st.positions, hessian=False)
+        out[surface] = (sample.zeta / sample.grad_norm, st)
+    centre_c, st_c = out["centerline"]
+    centre_s, st_s = out["catheter"]
+    # centreline contact: the centreline reaches the wall (the catheter's surface would be a radius beyond it)
+    assert centre_c.max() > -0.1 * radius
+    # surface contact: the centreline stays about a radius inside, the surface penetrates little
+    assert centre_s.max() < -0.9 * radius
+    assert st_s.contact_gaps.size and st_s.contact_gaps.max() < 0.05 * radius
+    assert st_s.contact_gaps.max() == pytest.approx(centre_s.max() + radius, abs=0.05 * radius)
+
+
+def test_surface_must_be_a_known_choice():
+    with pytest.raises(ValueError, match="contact.surface: must be one of centerline, catheter"):
+        _sim("outer")
