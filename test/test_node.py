@@ -125,14 +125,14 @@ def test_late_subscriber_gets_vessel_markers(run):
     from ros_harness import LATCHED
     obs = run["obs"]
     got = []
-    sub = obs.node.create_subscription(MarkerArray, f"{NODE}/vessel_markers", got.append, LATCHED)
+    sub = obs.create("subscription", MarkerArray, f"{NODE}/vessel_markers", got.append, LATCHED)
     try:
         obs.wait_for(lambda: len(got) == 1, 10.0, "latched vessel markers")
         marker = got[0].markers[0]
         assert marker.type == marker.TRIANGLE_LIST and len(marker.points) % 3 == 0 and len(marker.points) > 300
         assert marker.header.frame_id == "world"
     finally:
-        obs.node.destroy_subscription(sub)
+        obs.destroy("subscription", sub)
 
 
 def test_bad_input_is_rejected_and_node_keeps_serving(run):
@@ -167,7 +167,7 @@ def test_bad_input_is_rejected_and_node_keeps_serving(run):
 
 
 def _set_parameters(obs, **values):
-    client = obs.node.create_client(SetParameters, f"{NODE}/set_parameters")
+    client = obs.create("client", SetParameters, f"{NODE}/set_parameters")
     try:
         params = []
         for name, v in values.items():
@@ -178,7 +178,7 @@ def _set_parameters(obs, **values):
             params.append(Parameter(name=name, value=pv))
         return obs.call(client, SetParameters.Request(parameters=params)).results
     finally:
-        obs.node.destroy_client(client)
+        obs.destroy("client", client)
 
 
 def test_invalid_runtime_parameters_are_refused_with_reason(run):
@@ -192,12 +192,12 @@ def test_invalid_runtime_parameters_are_refused_with_reason(run):
     (res,) = _set_parameters(obs, output_points=20)
     assert res.successful
     got = []
-    sub = obs.node.create_subscription(__import__("geometry_msgs.msg").msg.PoseArray, f"{NODE}/poses", got.append, 10)
+    sub = obs.create("subscription", __import__("geometry_msgs.msg").msg.PoseArray, f"{NODE}/poses", got.append, 10)
     try:
         obs.wait_for(lambda: len(got) >= 2, 5.0, "poses")
         assert len(got[-1].poses) == 20
     finally:
-        obs.node.destroy_subscription(sub)
+        obs.destroy("subscription", sub)
 
 
 def test_pause_stops_simulated_time(run):
@@ -415,9 +415,9 @@ def test_replay_republishes_with_recorded_timing_and_qos(run, tmp_path):
         try:
             time.sleep(3.0)
             got = []
-            sub = obs.node.create_subscription(MarkerArray, f"{NODE}/vessel_markers", got.append, LATCHED)
+            sub = obs.create("subscription", MarkerArray, f"{NODE}/vessel_markers", got.append, LATCHED)
             obs.wait_for(lambda: len(got) >= 1, 10.0, "latched vessel markers from the replay")
-            obs.node.destroy_subscription(sub)
+            obs.destroy("subscription", sub)
         finally:
             looping.send_signal(signal.SIGINT)
             looping.wait(timeout=20)

@@ -216,3 +216,16 @@ def test_tests_live_in_test_and_lint_tests_are_there():
         assert (ROOT / "test" / name).is_file()
     deps = _package_xml()
     assert {"ament_flake8", "ament_pep257", "python3-pytest"} <= deps["test_depend"]
+
+
+def test_every_benchmark_scenario_imports_and_lists():
+    """Benchmarks are not tests, but they must still run: a renamed helper broke one before."""
+    import subprocess
+    import sys
+    res = subprocess.run([sys.executable, "-m", "bench", "list"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stderr
+    listed = {line.split()[0] for line in res.stdout.splitlines() if line.strip()}
+    registered = set(re.findall(r'^    "(\w+)": \w+\.run,$', (ROOT / "bench" / "scenarios" / "__init__.py").read_text(),
+                                flags=re.M))
+    assert listed == registered and {"realtime_step", "lumen", "node_latency"} <= listed

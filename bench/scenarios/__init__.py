@@ -1,6 +1,6 @@
 """Registry of benchmark scenarios: name -> function(quick: bool) -> result dict."""
-from . import (circle_bending, contact_query, convergence, friction, helix_insertion, node_latency, realtime_step,
-               sphere_push_pull)
+from . import (circle_bending, contact_query, convergence, friction, helix_insertion, lumen, node_latency,
+               realtime_step, sphere_push_pull)
 
 SCENARIOS = {
     "circle_bending": circle_bending.run,
@@ -11,4 +11,5 @@ SCENARIOS = {
     "convergence": convergence.run,
     "contact_query": contact_query.run,
     "node_latency": node_latency.run,
+    "lumen": lumen.run,
 }

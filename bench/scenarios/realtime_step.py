@@ -6,8 +6,7 @@ import time
 import numpy as np
 
 from catheter_sim_ros import Simulation
-from catheter_sim_ros.demo import _default_profile
-from catheter_sim_ros.profile import load_profile
+from catheter_sim_ros.profile import DEMO_PROFILE, load_profile
 
 
 def _advance(name: str, start_length: float, end_length: float | None):
@@ -16,7 +15,7 @@ def _advance(name: str, start_length: float, end_length: float | None):
     sim = Simulation.from_yaml(name)
     dt = 0.01
     if end_length is None:
-        profile = load_profile(_default_profile())
+        profile = load_profile(DEMO_PROFILE)
         n = int(round(profile.duration / dt))
         rates = [(seg.insertion_rate or 0.0, seg.rotation_rate or 0.0)
                  for seg in (profile.at((k + 0.5) * dt)[1] for k in range(n))]

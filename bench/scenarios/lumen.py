@@ -1,0 +1,85 @@
+"""Lumen contact: every device preset advanced through every built-in anatomy, surface vs centreline gap."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import yaml
+from scipy.spatial import cKDTree
+
+from catheter_sim_ros import Simulation
+from catheter_sim_ros.devices import DEVICE_PRESETS
+from catheter_sim_ros.scene import find_scene
+from catheter_sim_ros.vessels import named_branches
+
+ANATOMIES = {"carotid": "carotid_bifurcation", "y_bifurcation": "y_bifurcation",
+             "aortic_arch_I": "aortic_arch_I", "aortic_arch_II": "aortic_arch_II", "aortic_arch_III": "aortic_arch_III"}
+#: The must-show bound: the catheter surface may penetrate the wall by at most this fraction of the local radius.
+PENETRATION_BOUND = 0.02
+SPEED = 0.01          # m/s
+DT = 0.01             # s, one 100 Hz tick
+
+
+def _local_radius(branches):
+    """(points -> nominal radius of the nearest centreline point) for a built-in anatomy."""
+    pts = np.concatenate([b.points for b in branches])
+    rad = np.concatenate([np.broadcast_to(b.radii, (b.points.shape[0],)) for b in branches])
+    tree = cKDTree(pts)
+    return lambda x: rad[tree.query(x)[1]]
+
+
+def _run(scene_name: str, preset: str, surface: str, advance: float, radius_of):
+    data = yaml.safe_load(open(find_scene(scene_name)))
+    tip = data["catheter"].get("tip")
+    data["catheter"] = {"preset": preset, **({"tip": tip} if tip else {})}
+    data["contact"]["surface"] = surface
+    sim = Simulation.from_dict(data, base_dir=find_scene(scene_name).parent)
+    n = int(round(advance / SPEED / DT))
+    rod, wall = sim.scene.rod, sim.scene.wall
+    worst, conv, times = -np.inf, 0, []
+    for _ in range(n):
+        sim.command(insertion_rate=SPEED)
+        st = sim.step(DT)
+        conv += st.converged
+        times.append(st.wall_time)
+        # penetration of the catheter's surface at every node, whichever gap the contact law used: the
+        # centreline's Taubin distance plus the section radius there
+        sample = wall.evaluate(st.positions, hessian=False)
+        surface_gap = sample.zeta / sample.grad_norm + rod.contact_radius_at(
+            rod.length - st.inserted_length + st.arc_length)
+        worst = max(worst, float(np.max(surface_gap / radius_of(st.positions))))
+    return dict(worst=worst, converged=conv, ticks=n, median_ms=float(np.median(times) * 1e3),
+                p99_ms=float(np.percentile(times, 99) * 1e3), inserted=float(st.inserted_length))
+
+
+def run(quick: bool = False) -> dict:
+    """Each preset (straight device, the scene's tip shape kept) advanced 60 mm (quick: 15 mm) at 10 mm/s through
+    each anatomy with contact at the catheter surface; the largest surface penetration relative to the local
+    vessel radius (bound 2 %), and the same with the thesis' centreline gap for comparison."""
+    advance = 0.015 if quick else 0.06
+    presets = list(DEVICE_PRESETS)
+    metrics, ok = {}, True
+    start = time.perf_counter()
+    print(f"{'anatomy':16} {'preset':20} {'surface':>10} {'worst %r':>9} {'conv':>9} {'median':>8} {'p99':>8}")
+    for scene_name, anatomy in ANATOMIES.items():
+        radius_of = _local_radius(named_branches(anatomy))
+        for preset in presets:
+            for surface in ("catheter", "centerline"):
+                r = _run(scene_name, preset, surface, advance, radius_of)
+                key = f"{scene_name}_{preset}_{surface}"
+                print(f"{scene_name:16} {preset:20} {surface:>10} {100 * r['worst']:8.2f}% "
+                      f"{r['converged']:4d}/{r['ticks']:<4d} {r['median_ms']:7.2f}ms {r['p99_ms']:7.2f}ms")
+                metrics.update({f"{key}_worst_penetration_pct": 100 * r["worst"],
+                                f"{key}_converged": r["converged"], f"{key}_ticks": r["ticks"],
+                                f"{key}_median_ms": r["median_ms"], f"{key}_p99_ms": r["p99_ms"]})
+                if surface == "catheter":
+                    ok = ok and r["worst"] <= PENETRATION_BOUND
+    worst = max(v for k, v in metrics.items() if k.endswith("_catheter_worst_penetration_pct"))
+    metrics["worst_surface_penetration_pct_catheter_contact"] = worst
+    metrics["worst_surface_penetration_pct_centerline_contact"] = max(
+        v for k, v in metrics.items() if k.endswith("_centerline_worst_penetration_pct"))
+    params = {"advance_m": advance, "speed_m_s": SPEED, "bound": PENETRATION_BOUND}
+    return {"scenario": "lumen", "solver": "newton", "params": params,
+            "wall_time_s": time.perf_counter() - start, "sim_time_s": advance / SPEED * 50,
+            "steps": int(round(advance / SPEED / DT)) * 50, "samples": {"t": [], "tip": []}, "metrics": metrics,
+            "passed": ok}
