@@ -1,6 +1,5 @@
 """The stepper interface behind the Simulation façade: registry, outcomes, failures that never raise, and a
 device that holds where the catheter is when a tick cannot follow the command."""
-import copy
 import dataclasses
 
 import numpy as np
@@ -11,14 +10,7 @@ from catheter_sim_ros import Simulation, steppers
 from catheter_sim_ros.quasi_static_steppers import FlowStepper, NewtonStepper
 from catheter_sim_ros.scene import find_scene, load_scene
 from catheter_sim_ros.steppers import DevicePose, StepOutcome, Stepper, make_stepper, register_stepper
-
-BASE = yaml.safe_load(open(find_scene("catheter_tube")))
-
-
-def _sim(**solver):
-    data = copy.deepcopy(BASE)
-    data["solver"].update(solver)
-    return Simulation.from_dict(data)
+from test_simulation import _sim          # catheter_tube with solver settings changed
 
 
 def test_registry_builds_the_stepper_the_scene_names():
