@@ -83,27 +83,38 @@ class Observer:
         self.executor.add_node(self.node)
         # entities made or destroyed from a test's thread while the executor builds its wait set raise
         # InvalidHandle in the spin thread and end it (every later test then saw no messages): both go
-        # through create()/destroy(), which hold this lock, as does each spin_once
+        # through create()/destroy(), which hold this lock, as does each spin_once; _entity_change makes the
+        # spin loop stand aside for them, so that it never has to sleep between callbacks otherwise (a
+        # sleep per callback let the observer fall behind the node's ~800 messages/s)
         self._spin_lock = threading.Lock()
+        self._entity_change = threading.Event()
         self._stop = False
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
     def _spin(self):
         while not self._stop and rclpy.ok():
+            if self._entity_change.is_set():
+                time.sleep(0.001)
+                continue
             with self._spin_lock:
                 self.executor.spin_once(timeout_sec=0.02)
-            time.sleep(0.0005)            # lets a waiting create()/destroy() take the lock
+
+    def _changing(self, action):
+        self._entity_change.set()
+        try:
+            with self._spin_lock:
+                return action()
+        finally:
+            self._entity_change.clear()
 
     def create(self, kind: str, *args, **kwargs):
         """``node.create_<kind>(*args)`` (``subscription``, ``client``, ...) safely while spinning."""
-        with self._spin_lock:
-            return getattr(self.node, f"create_{kind}")(*args, **kwargs)
+        return self._changing(lambda: getattr(self.node, f"create_{kind}")(*args, **kwargs))
 
     def destroy(self, kind: str, entity) -> None:
         """``node.destroy_<kind>(entity)`` safely while spinning."""
-        with self._spin_lock:
-            getattr(self.node, f"destroy_{kind}")(entity)
+        self._changing(lambda: getattr(self.node, f"destroy_{kind}")(entity))
 
     def _counter(self, key):
         def cb(_msg):
