@@ -7,14 +7,16 @@ Friction (beyond the thesis, which leaves it as future work, §5.7). The quasi-s
 velocity, so slip is measured as the tangential displacement of the node's material point since the
 previous equilibrium ``a`` (its *anchor*): ``u = P_t (r - a)`` with ``P_t = I - w w^T``, and
 
-    n_f = -mu lambda a(phi) u / sqrt(|u|^2 + eps^2),
+    n_f = -mu lambda a+(phi) u / sqrt(|u|^2 + eps^2),    a+ = max(a, 0),
 
 a smooth Coulomb law whose magnitude tends to ``mu |n_n|`` once the slip exceeds the slip length eps
 (the regularisation that keeps the analytic Jacobian valid; sticking is approximated by a stiff
-elastic response ``mu |n_n| / eps`` for slips below eps). Between equilibria the anchor keeps the
-elastic part of the slip (a return mapping, see ``Simulation._next_anchors``), so the force does not
-depend on the tick rate. With ``mu = 0`` every friction term is an exact zero, so the frictionless
-result is reproduced bit for bit.
+elastic response ``mu |n_n| / eps`` for slips below eps). Only the compressive part of the activation
+carries friction: in the SiLU's attraction well (phi < 0, a < 0) the signed activation would make
+friction push along the slip. Between equilibria the anchor keeps the elastic part of the slip (a return
+mapping, see ``quasi_static_steppers._QuasiStaticStepper._next_anchors``), so the force does not depend
+on the tick rate, and a node out of contact forgets its slip. With ``mu = 0`` every friction term is an
+exact zero, so the frictionless result is reproduced bit for bit.
 
 Where the gap is measured (``surface``): at the centreline, as the thesis does (5.14), or at the catheter's
 outer surface, ``gap = phi + r_outer(X)`` (lumen contact: a catheter of radius r touches the wall when its
@@ -116,12 +118,14 @@ def contact_forces(r: np.ndarray, wall: BlobSurface, params: ContactParams,
     mu = params.friction
     use_friction = mu > 0.0 and anchors is not None
     if use_friction:
+        pressing = a > 0.0                   # a > 0 exactly where phi > 0
+        a_plus = np.where(pressing, a, 0.0)
         delta = r - anchors
         wd = np.einsum("mi,mi->m", w, delta)
         u = delta - wd[:, None] * w
         rho = np.sqrt(np.einsum("mi,mi->m", u, u) + params.slip_length ** 2)
         t = u / rho[:, None]
-        force -= (mu * lam) * a[:, None] * t
+        force -= (mu * lam) * a_plus[:, None] * t
     if not derivatives:
         return force, None, phi, None
     Hn = sample.hessian / gnorm[:, None, None]                        # Hessian / |grad|
@@ -133,5 +137,6 @@ def contact_forces(r: np.ndarray, wall: BlobSurface, params: ContactParams,
     if use_friction:
         du = eye - ww - wd[:, None, None] * dw - w[:, :, None] * np.einsum("mji,mj->mi", dw, delta)[:, None, :]
         dt = (eye / rho[:, None, None] - (u[:, :, None] * u[:, None, :]) / (rho ** 3)[:, None, None]) @ du
-        D -= (mu * lam) * (da[:, None, None] * t[:, :, None] * dphi[:, None, :] + a[:, None, None] * dt)
+        da_plus = np.where(pressing, da, 0.0)
+        D -= (mu * lam) * (da_plus[:, None, None] * t[:, :, None] * dphi[:, None, :] + a_plus[:, None, None] * dt)
     return force, D, phi, dphi

@@ -153,6 +153,9 @@ class _QuasiStaticStepper:
         norm = np.linalg.norm(u, axis=1)
         cap = ANCHOR_CAP_SLIP_LENGTHS * self._contact.slip_length
         scale = np.where(norm > cap, cap / np.maximum(norm, 1e-300), 1.0)
+        # a node out of contact carries no friction, so it forgets its slip: landing again, it must not push
+        # against a motion it made in the air
+        scale[result.ev.gap <= 0.0] = 0.0
         return Xc, rc - u * scale[:, None], grid.s
 
     def _outcome(self, result: _Equilibrium) -> StepOutcome:
