@@ -150,14 +150,17 @@ class Observer:
             time.sleep(0.02)
         raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
-    def wait_joint_after(self, t_wall: float, timeout=5.0):
-        """The first joint state received after wall time ``t_wall``."""
+    def wait_joint_after(self, t_wall: float, timeout=5.0, stamp_ns: int | None = None):
+        """The first joint state received after wall time ``t_wall`` or, given ``stamp_ns``, the first whose
+        node stamp is later than that (what the node did then, however far behind delivery is)."""
+        late = (lambda j: j[0] > t_wall) if stamp_ns is None else (lambda j: j[1] > stamp_ns)
+
         def found():
             with self.lock:
-                return any(t > t_wall for t, _, _ in self.joints)
+                return any(late(j) for j in self.joints)
         self.wait_for(found, timeout, "a joint state")
         with self.lock:
-            return next(j for j in self.joints if j[0] > t_wall)
+            return next(j for j in self.joints if late(j))
 
     def call(self, client, request, timeout=10.0):
         if not client.wait_for_service(timeout_sec=timeout):

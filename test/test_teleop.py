@@ -33,16 +33,6 @@ def node(tmp_path_factory):
         stop_node(proc)
 
 
-def _state_stamped_after(obs, stamp_ns, timeout=10.0):
-    """The first joint state the observer has with a stamp after ``stamp_ns``."""
-    def found():
-        with obs.lock:
-            return any(s > stamp_ns for _, s, _ in obs.joints)
-    obs.wait_for(found, timeout, "a later joint state")
-    with obs.lock:
-        return next(j for j in obs.joints if j[1] > stamp_ns)
-
-
 def _profile(path, segments, rate=50.0):
     path.write_text(yaml.safe_dump({"rate": rate, "segments": segments}))
     return path
@@ -63,8 +53,8 @@ def test_final_stop_arrives_in_every_run_when_the_last_segment_is_sent_as_the_sc
         # states stamped well after the script returned (the observer may still be draining older ones):
         # stopped, and not moving between two of them 0.2 s apart
         _, stamp_done, _ = obs.wait_joint_after(done)
-        _, _, first = _state_stamped_after(obs, stamp_done + 200_000_000)
-        _, _, later = _state_stamped_after(obs, stamp_done + 400_000_000)
+        _, _, first = obs.wait_joint_after(0.0, 10.0, stamp_ns=stamp_done + 200_000_000)
+        _, _, later = obs.wait_joint_after(0.0, 10.0, stamp_ns=stamp_done + 400_000_000)
         if first.velocity[0] == 0.0 and later.velocity[0] == 0.0 and later.position[0] == first.position[0]:
             delivered += 1
     assert delivered == RUNS, f"final stop delivered in {delivered} of {RUNS} runs"
