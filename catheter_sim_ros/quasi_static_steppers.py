@@ -56,8 +56,6 @@ class _QuasiStaticStepper:
     """What both quasi-static steppers share: the rod solver, the last good equilibrium, the friction anchors
     and the outcome of an equilibrium. Subclasses implement ``_advance``."""
 
-    name = "quasi_static"
-
     def __init__(self, scene):
         self.name = scene.solver.name
         self.settings = scene.solver

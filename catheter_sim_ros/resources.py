@@ -20,7 +20,7 @@ import os
 import sysconfig
 from pathlib import Path
 
-__all__ = ["PACKAGE", "share_dirs", "data_dirs", "find_data", "builtin_files"]
+__all__ = ["PACKAGE", "share_dirs", "data_dirs", "builtin_files"]
 
 PACKAGE = "catheter_sim_ros"
 _HERE = Path(__file__).resolve().parent
@@ -73,20 +73,6 @@ def share_dirs() -> list[Path]:
 def data_dirs(*relative: str) -> list[Path]:
     """Existing ``<root>/<relative>`` directories for every root of :func:`share_dirs`."""
     return [root.joinpath(*relative) for root in share_dirs() if root.joinpath(*relative).is_dir()]
-
-
-def find_data(*relative: str) -> Path:
-    """The first installed (or source-tree) data file ``<root>/<relative>``.
-
-    Raises ``FileNotFoundError`` naming every place it looked.
-    """
-    roots = share_dirs()
-    for root in roots:
-        p = root.joinpath(*relative)
-        if p.is_file():
-            return p
-    where = ", ".join(str(r) for r in roots) or "no data directory found"
-    raise FileNotFoundError(f"{'/'.join(relative)}: not found in the package's data directories ({where})")
 
 
 def builtin_files(folder: str, suffixes=(".yaml", ".yml"), env: str | None = None) -> dict[str, Path]:

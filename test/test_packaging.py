@@ -9,7 +9,6 @@ import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-import pytest
 import yaml
 
 from catheter_sim_ros import resources
@@ -156,8 +155,6 @@ def test_share_dirs_follow_the_module_prefix_and_the_ament_index(tmp_path, monke
     shipped = ROOT / "config" / "scenes" / f"{DEFAULT_SCENE}.yaml"
     assert builtin_scenes()[DEFAULT_SCENE].read_bytes() == shipped.read_bytes()
     assert builtin_scenes()[DEFAULT_SCENE] != scenes / f"{DEFAULT_SCENE}.yaml"
-    with pytest.raises(FileNotFoundError, match="no_such.yaml: not found in the package's data directories"):
-        resources.find_data("config", "no_such.yaml")
 
 
 def test_launch_file_parses_and_refers_to_installed_files_and_executables():

@@ -78,8 +78,9 @@ def run(quick: bool = False) -> dict:
     metrics["worst_surface_penetration_pct_catheter_contact"] = worst
     metrics["worst_surface_penetration_pct_centerline_contact"] = max(
         v for k, v in metrics.items() if k.endswith("_centerline_worst_penetration_pct"))
+    runs = len(ANATOMIES) * len(presets) * 2          # both gaps
     params = {"advance_m": advance, "speed_m_s": SPEED, "bound": PENETRATION_BOUND}
     return {"scenario": "lumen", "solver": "newton", "params": params,
-            "wall_time_s": time.perf_counter() - start, "sim_time_s": advance / SPEED * 50,
-            "steps": int(round(advance / SPEED / DT)) * 50, "samples": {"t": [], "tip": []}, "metrics": metrics,
+            "wall_time_s": time.perf_counter() - start, "sim_time_s": advance / SPEED * runs,
+            "steps": int(round(advance / SPEED / DT)) * runs, "samples": {"t": [], "tip": []}, "metrics": metrics,
             "passed": ok}
