@@ -81,6 +81,7 @@ class TeleopScript(Node):
         self.failed = ""
         self._segment = None
         self._start = None
+        self._announced = False
         self._absent_since = None
         self._created = time.monotonic()
         self._timer = self.create_timer(1.0 / profile.rate, self._on_timer)
@@ -89,6 +90,11 @@ class TeleopScript(Node):
         self._sim_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         self._joint_wall = time.monotonic()
         self._joint_speed = tuple(msg.velocity[:2]) if len(msg.velocity) >= 2 else None
+        if self.clock == "sim":
+            # on the simulation's clock the profile starts and changes segment here, on a stamp that
+            # has just arrived: read in the timer it can be a tick period (or a stalled spin) old, and
+            # every segment boundary would be up to a timer period late
+            self._play(resend=False)
 
     def stopped_since(self, sent_at: float) -> bool:
         """True when a joint state received after wall time ``sent_at`` shows zero speed."""
@@ -116,32 +122,45 @@ class TeleopScript(Node):
         return ""
 
     def _on_timer(self) -> None:
+        self._play(resend=True)
+
+    def _play(self, resend: bool) -> None:
+        """Start the profile, or send the segment due now. ``resend``: called by the timer, which re-sends
+        rate commands (the node's watchdog) and watches for a lost node."""
         if self.done:
             return
         if self._start is None:
             if (self.cmd_vel.get_subscription_count() == 0 or self.cmd_position.get_subscription_count() == 0
                     or self._sim_ns is None):
-                if time.monotonic() - self._created > self.wait:
+                if resend and time.monotonic() - self._created > self.wait:
                     self.failed = f"no sim_node subscribed to {self.cmd_vel.topic_name} within {self.wait:g} s"
                     self.done = True
                 return
+            if not self._announced:
+                # the first log call can take ~0.1 s; the start is taken after it, on a fresh stamp
+                self.get_logger().info(f"playing {len(self.profile.segments)} segments, {self.profile.duration:g} s")
+                self._announced = True
+                return
+            if self.clock == "sim" and resend:
+                return                        # started by the next joint state
             self._start = self._now_ns()
-            self.get_logger().info(f"playing {len(self.profile.segments)} segments, {self.profile.duration:g} s")
-        lost = self._node_lost()
-        if lost:
-            self.failed = lost
-            self.done = True
-            return
+        if resend:
+            lost = self._node_lost()
+            if lost:
+                self.failed = lost
+                self.done = True
+                return
         current = self.profile.at(self._elapsed(self._start))
         if current is None:
             self.done = True
             return
         index, seg = current
         if seg.is_rate:
-            msg = Twist()
-            msg.linear.x = seg.insertion_rate
-            msg.angular.x = seg.rotation_rate
-            self.cmd_vel.publish(msg)
+            if resend or index != self._segment:
+                msg = Twist()
+                msg.linear.x = seg.insertion_rate
+                msg.angular.x = seg.rotation_rate
+                self.cmd_vel.publish(msg)
         elif index != self._segment:
             names, pos = [], []
             for name, value in (("insertion", seg.insertion), ("rotation", seg.rotation)):

@@ -252,8 +252,10 @@ def test_teleop_script_plays_a_profile_in_simulated_time(run, tmp_path):
     with obs.lock:
         after = [j for j in obs.joints if j[0] > t0]
     first = next(i for i, j in enumerate(after) if abs(j[2].velocity[0] - 0.01) < 1e-9)
-    last = next(i for i in range(first, len(after)) if abs(after[i][2].velocity[0] - 0.01) >= 1e-9)
-    span = (after[last][1] - after[first][1]) * 1e-9          # the rate segment, then position mode
+    # the rate segment ends where position mode starts turning the catheter (a tick that fails to
+    # converge reports zero speed, so the speed would not tell)
+    last = next(i for i in range(first, len(after)) if after[i][2].position[1] != start[2].position[1])
+    span = (after[last][1] - after[first][1]) * 1e-9
     assert abs(span - 1.0) <= 0.1, f"rate segment lasted {span:.2f} s of simulated time"
     bad = tmp_path / "bad.yaml"
     bad.write_text("segments: [{duration: 1, insertion_rate: fast}]")
