@@ -7,16 +7,18 @@ Friction (beyond the thesis, which leaves it as future work, §5.7). The quasi-s
 velocity, so slip is measured as the tangential displacement of the node's material point since the
 previous equilibrium ``a`` (its *anchor*): ``u = P_t (r - a)`` with ``P_t = I - w w^T``, and
 
-    n_f = -mu lambda a+(phi) u / sqrt(|u|^2 + eps^2),    a+ = max(a, 0),
+    n_f = -mu lambda a+(phi) h(|u|) u / |u|,    a+ = max(a, 0),
+    h(s) = 2 s / eps - s^2 / eps^2  (s <= eps),    h(s) = 1  (s >= eps),
 
-a smooth Coulomb law whose magnitude tends to ``mu |n_n|`` once the slip exceeds the slip length eps
-(the regularisation that keeps the analytic Jacobian valid; sticking is approximated by a stiff
-elastic response ``mu |n_n| / eps`` for slips below eps). Only the compressive part of the activation
-carries friction: in the SiLU's attraction well (phi < 0, a < 0) the signed activation would make
-friction push along the slip. Between equilibria the anchor keeps the elastic part of the slip (a return
-mapping, see ``quasi_static_steppers._QuasiStaticStepper._next_anchors``), so the force does not depend
-on the tick rate, and a node out of contact forgets its slip. With ``mu = 0`` every friction term is an
-exact zero, so the frictionless result is reproduced bit for bit.
+an elastic-perfectly-plastic Coulomb law: below the slip length eps the node sticks on a stiff spring
+(tangent ``2 mu |n_n| / eps`` at rest, softening to 0 at eps so that the law is C^1 and Newton sees no
+kink), beyond it the force is exactly ``mu |n_n|`` against the slip. Only the compressive part of the
+activation carries friction: in the SiLU's attraction well (phi < 0, a < 0) the signed activation would
+make friction push along the slip. Between equilibria the anchor keeps the elastic part of the slip and
+drops the rest (the return mapping :func:`return_map`): a node that sticks keeps its force from tick to
+tick, a sliding one restarts at exactly the Coulomb limit, so the force does not depend on the tick rate,
+and a node out of contact forgets its slip. With ``mu = 0`` every friction term is an exact zero, so the
+frictionless result is reproduced bit for bit.
 
 Where the gap is measured (``surface``): at the centreline, as the thesis does (5.14), or at the catheter's
 outer surface, ``gap = phi + r_outer(X)`` (lumen contact: a catheter of radius r touches the wall when its
@@ -36,7 +38,7 @@ from scipy.special import expit
 
 from .surfaces import BlobSurface
 
-__all__ = ["ContactParams", "SURFACES", "silu", "contact_forces"]
+__all__ = ["ContactParams", "SURFACES", "silu", "contact_forces", "friction_profile", "return_map"]
 
 #: ``contact.surface`` values: the gap at the centreline (thesis 5.14) or at the catheter's outer surface.
 SURFACES = ("centerline", "catheter")
@@ -51,7 +53,7 @@ class ContactParams:
         stiffness: penalty stiffness lambda (N/m per node), > 0.
         activation: SiLU sharpness z (1/m), > 0; the attraction it allows is at most 0.28 lambda / z.
         friction: Coulomb coefficient mu, >= 0.
-        slip_length: friction regularisation eps (m), > 0.
+        slip_length: friction's elastic slip eps (m), > 0: a node slides once its slip exceeds it.
         surface: where the gap is measured, one of ``SURFACES``: ``centerline`` (the thesis' (5.14)) or
             ``catheter`` (the outer surface of the section at each node: the lumen the catheter really has).
     """
@@ -83,6 +85,36 @@ def silu(phi: np.ndarray, z: float):
     a = phi * sig
     da = sig + z * phi * sig * (1.0 - sig)
     return a, da
+
+
+def friction_profile(slip: np.ndarray, slip_length: float):
+    """``h(|u|) / |u|`` and its derivative with respect to ``|u|``, for slip magnitudes ``slip`` (M,) m.
+
+    ``h`` is the fraction of the Coulomb limit the friction force reaches at slip ``|u|`` (module docstring):
+    ``h(s)/s = 2/eps - s/eps^2`` below the slip length, ``1/s`` beyond. Finite at ``s = 0``."""
+    eps = slip_length
+    inside = slip < eps
+    safe = np.maximum(slip, eps)
+    ratio = np.where(inside, 2.0 / eps - slip / eps ** 2, 1.0 / safe)
+    dratio = np.where(inside, -1.0 / eps ** 2, -1.0 / safe ** 2)
+    return ratio, dratio
+
+
+def return_map(r: np.ndarray, anchors: np.ndarray, normal: np.ndarray, gap: np.ndarray,
+               slip_length: float) -> np.ndarray:
+    """Anchors for the next solve from an equilibrium's node positions ``r`` (M, 3), the anchors it was solved
+    with, the wall normals (M, 3) and gaps (M,) there.
+
+    The anchor trails its node by the elastic part of the tangential slip, at most one slip length (where
+    the law reaches the Coulomb limit): the rest of the slip is plastic and forgotten, so a sliding node
+    starts its next tick at exactly ``mu |n_n|``. Nodes out of contact (gap <= 0) forget all their slip:
+    landing again, they must not push against a motion made in the air."""
+    u = r - anchors
+    u -= np.einsum("mi,mi->m", u, normal)[:, None] * normal
+    norm = np.linalg.norm(u, axis=1)
+    scale = np.where(norm > slip_length, slip_length / np.maximum(norm, 1e-300), 1.0)
+    scale[gap <= 0.0] = 0.0
+    return r - u * scale[:, None]
 
 
 def contact_forces(r: np.ndarray, wall: BlobSurface, params: ContactParams,
@@ -123,8 +155,9 @@ def contact_forces(r: np.ndarray, wall: BlobSurface, params: ContactParams,
         delta = r - anchors
         wd = np.einsum("mi,mi->m", w, delta)
         u = delta - wd[:, None] * w
-        rho = np.sqrt(np.einsum("mi,mi->m", u, u) + params.slip_length ** 2)
-        t = u / rho[:, None]
+        rho = np.sqrt(np.einsum("mi,mi->m", u, u))
+        ratio, dratio = friction_profile(rho, params.slip_length)
+        t = ratio[:, None] * u                      # h(|u|) u/|u|: |t| <= 1
         force -= (mu * lam) * a_plus[:, None] * t
     if not derivatives:
         return force, None, phi, None
@@ -136,7 +169,9 @@ def contact_forces(r: np.ndarray, wall: BlobSurface, params: ContactParams,
     D = lam * (da[:, None, None] * w[:, :, None] * dphi[:, None, :] + a[:, None, None] * dw)
     if use_friction:
         du = eye - ww - wd[:, None, None] * dw - w[:, :, None] * np.einsum("mji,mj->mi", dw, delta)[:, None, :]
-        dt = (eye / rho[:, None, None] - (u[:, :, None] * u[:, None, :]) / (rho ** 3)[:, None, None]) @ du
+        # d(ratio u)/du = ratio I + ratio'(|u|) u u^T / |u|  (-> ratio I at u = 0)
+        uu = (u[:, :, None] * u[:, None, :]) / np.maximum(rho, 1e-300)[:, None, None]
+        dt = (ratio[:, None, None] * eye + dratio[:, None, None] * uu) @ du
         da_plus = np.where(pressing, da, 0.0)
         D -= (mu * lam) * (da_plus[:, None, None] * t[:, :, None] * dphi[:, None, :] + a_plus[:, None, None] * dt)
     return force, D, phi, dphi

@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 
+from .contact import return_map
 from .kinematics import base_pose
 from .quasi_static import QuasiStaticRod
 from .steppers import DevicePose, StepOutcome
@@ -34,8 +35,6 @@ SUBSTEP_ROTATION = 0.2
 MIN_SUBSTEP_FRACTION = 1.0 / 16.0
 #: ... or until the tick has spent this many times ``solver.max_iterations`` Newton iterations.
 TICK_BUDGET_FACTOR = 4
-#: Friction anchors trail their node by at most this many slip lengths (the return-mapping cap).
-ANCHOR_CAP_SLIP_LENGTHS = 3.0
 #: Time scale (s) the secant predictor's insertion rate is measured in (one 100 Hz tick): it weighs an
 #: insertion change against a rotation change (rad) when comparing two device motions.
 _PREDICTOR_TICK = 0.01
@@ -133,12 +132,9 @@ class _QuasiStaticStepper:
         return out
 
     def _next_anchors(self, result: _Equilibrium):
-        """Friction anchors for the next solve, at this equilibrium's contact nodes.
-
-        The anchor trails the node by the elastic part of its tangential slip, capped at
-        ``ANCHOR_CAP_SLIP_LENGTHS`` slip lengths (a return mapping): a node that sticks keeps its friction force
-        from tick to tick, and a sliding one restarts near the Coulomb limit. Without this the friction force
-        would depend on how far a node slides per tick, i.e. on the tick rate."""
+        """Friction anchors for the next solve, at this equilibrium's contact nodes (the return mapping
+        :func:`~catheter_sim_ros.contact.return_map`): a node that sticks keeps its friction force from tick to
+        tick and a sliding one restarts at the Coulomb limit, so the force does not depend on the tick rate."""
         grid = self.rod.prepare(result.L)[0]
         Xc = grid.X[grid.contact].copy()
         rc = result.ev.kin.positions[grid.contact]
@@ -146,15 +142,7 @@ class _QuasiStaticStepper:
         if used is None or self._wall is None or self._contact.friction == 0.0:
             return Xc, rc.copy(), grid.s
         w = self._wall.evaluate(rc, hessian=False).normal
-        u = rc - used
-        u -= np.einsum("mi,mi->m", u, w)[:, None] * w
-        norm = np.linalg.norm(u, axis=1)
-        cap = ANCHOR_CAP_SLIP_LENGTHS * self._contact.slip_length
-        scale = np.where(norm > cap, cap / np.maximum(norm, 1e-300), 1.0)
-        # a node out of contact carries no friction, so it forgets its slip: landing again, it must not push
-        # against a motion it made in the air
-        scale[result.ev.gap <= 0.0] = 0.0
-        return Xc, rc - u * scale[:, None], grid.s
+        return Xc, return_map(rc, used, w, result.ev.gap, self._contact.slip_length), grid.s
 
     def _outcome(self, result: _Equilibrium) -> StepOutcome:
         ev = result.ev

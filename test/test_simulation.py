@@ -195,22 +195,28 @@ def test_frictionless_insertion_and_removal_pass_through_the_same_equilibria():
 
 
 def test_friction_force_does_not_depend_on_the_tick_rate():
-    """Withdrawing at 10 mm/s with 100 Hz and 500 Hz ticks gives the same resisting force, although
-    the slip per tick (0.1 mm vs 0.02 mm) is on either side of the slip length (0.05 mm)."""
+    """Withdrawing at 10 mm/s with 100 Hz and 1 kHz ticks gives the same resisting force at every depth
+    within 1 %, although the slip per tick (0.1 mm vs 0.01 mm) is 10 and 1 slip lengths. (Measured: 2e-8;
+    the law before the return mapping to exactly the Coulomb limit differed by 3-5 %.)"""
     out = {}
-    for dt in (0.01, 0.002):
+    for dt in (0.01, 0.001):
         data = copy.deepcopy(BASE)
         data["contact"]["friction"] = 0.3
-        data["contact"]["slip_length"] = 5e-5
         sim = Simulation.from_dict(data)
         sim.move_to(insertion=0.06)
         sim.command(insertion_rate=-0.01)
-        forces = []
-        for _ in range(int(round(0.3 / dt))):
+        depth, force = [], []
+        for _ in range(int(round(0.2 / dt))):
             st = sim.step(dt)
-            forces.append(st.base_wrench[:3] @ sim.scene.insertion.direction)
-        out[dt] = np.mean(forces[len(forces) // 2:])
-    assert out[0.002] == pytest.approx(out[0.01], rel=0.05)
+            assert st.converged
+            depth.append(st.inserted_length)
+            force.append(st.base_wrench[:3] @ sim.scene.insertion.direction)
+        out[dt] = np.array(depth[::-1]), np.array(force[::-1])
+    depth, coarse = out[0.01]
+    fine = np.interp(depth, *out[0.001])
+    settled = depth < depth[-1] - 0.0005             # after the first 0.5 mm, where the slip builds up
+    assert np.all(coarse[settled] > 0)               # the withdrawal is resisted (frictionless: < 0)
+    assert np.abs(fine[settled] - coarse[settled]).max() <= 0.01 * np.abs(coarse[settled]).mean()
 
 
 def test_move_to_arrives_at_the_target_pose():
