@@ -20,6 +20,13 @@ tick, a sliding one restarts at exactly the Coulomb limit, so the force does not
 and a node out of contact forgets its slip. With ``mu = 0`` every friction term is an exact zero, so the
 frictionless result is reproduced bit for bit.
 
+Friction in twist. The wall touches the catheter at its surface, a lever ``rho`` (the section's outer radius)
+from the centreline towards the wall: ``c = r - rho w``. The slip is that of the surface material point there,
+so a rotation of the section since the anchor (anchor frame ``A``, frame now ``R``) slips it too:
+``u = P_t (r - a - rho (I - A R^T) w)``, and the friction force at c has a moment ``-rho w x n_f`` about the
+centreline: axial rotation meets the wall's friction, and the base torque lags. The return mapping folds
+the rotational slip into the anchor position and takes the current frame as the new anchor frame.
+
 Where the gap is measured (``surface``): at the centreline, as the thesis does (5.14), or at the catheter's
 outer surface, ``gap = phi + r_outer(X)`` (lumen contact: a catheter of radius r touches the wall when its
 centreline is r away from it). The offset is a constant of each contact node's material point, so the exact
@@ -33,12 +40,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .lie import hat3
+
 import numpy as np
 from scipy.special import expit
 
 from .surfaces import BlobSurface
 
-__all__ = ["ContactParams", "SURFACES", "silu", "contact_forces", "friction_profile", "return_map"]
+__all__ = ["ContactParams", "ContactResponse", "SURFACES", "silu", "contact_forces", "contact_response",
+           "friction_profile", "return_map"]
 
 #: ``contact.surface`` values: the gap at the centreline (thesis 5.14) or at the catheter's outer surface.
 SURFACES = ("centerline", "catheter")
@@ -101,15 +111,18 @@ def friction_profile(slip: np.ndarray, slip_length: float):
 
 
 def return_map(r: np.ndarray, anchors: np.ndarray, normal: np.ndarray, gap: np.ndarray,
-               slip_length: float) -> np.ndarray:
-    """Anchors for the next solve from an equilibrium's node positions ``r`` (M, 3), the anchors it was solved
-    with, the wall normals (M, 3) and gaps (M,) there.
+               slip_length: float, rotations: np.ndarray | None = None, anchor_rotations: np.ndarray | None = None,
+               lever: np.ndarray | None = None) -> np.ndarray:
+    """Anchor positions for the next solve from an equilibrium's node positions ``r`` (M, 3), the anchors it was
+    solved with, the wall normals ``w`` (M, 3, into the lumen) and gaps (M,) there; with ``rotations`` (M, 3, 3),
+    ``anchor_rotations`` and ``lever`` (M,) m, the slip includes the section's rotation (module docstring) and
+    the new anchor frames are ``rotations``.
 
     The anchor trails its node by the elastic part of the tangential slip, at most one slip length (where
     the law reaches the Coulomb limit): the rest of the slip is plastic and forgotten, so a sliding node
     starts its next tick at exactly ``mu |n_n|``. Nodes out of contact (gap <= 0) forget all their slip:
     landing again, they must not push against a motion made in the air."""
-    u = r - anchors
+    u = _slip(r, anchors, normal, rotations, anchor_rotations, lever)
     u -= np.einsum("mi,mi->m", u, normal)[:, None] * normal
     norm = np.linalg.norm(u, axis=1)
     scale = np.where(norm > slip_length, slip_length / np.maximum(norm, 1e-300), 1.0)
@@ -117,20 +130,65 @@ def return_map(r: np.ndarray, anchors: np.ndarray, normal: np.ndarray, gap: np.n
     return r - u * scale[:, None]
 
 
+def _slip(r, anchors, w, rotations, anchor_rotations, lever):
+    """Displacement of the contact's material point since its anchor, before the tangential projection."""
+    delta = r - anchors
+    if lever is not None and rotations is not None and anchor_rotations is not None:
+        ARt = anchor_rotations @ np.swapaxes(rotations, 1, 2)
+        delta = delta - lever[:, None] * (w - np.einsum("mij,mj->mi", ARt, w))
+    return delta
+
+
+@dataclass
+class ContactResponse:
+    """What the wall does to the M contact nodes, with the exact derivatives (None: zero).
+
+    force (M, 3) N and moment (M, 3) N m about each node; gap (M,) m (> 0 is penetration); D = d force/d r,
+    D_rot = d force/d theta, M_r = d moment/d r, M_rot = d moment/d theta (M, 3, 3), theta being the rotation
+    vector of the section in the world frame (``delta R = hat(theta) R``); dgap = d gap/d r (M, 3).
+    """
+
+    force: np.ndarray
+    moment: np.ndarray
+    gap: np.ndarray
+    D: np.ndarray | None = None
+    D_rot: np.ndarray | None = None
+    M_r: np.ndarray | None = None
+    M_rot: np.ndarray | None = None
+    dgap: np.ndarray | None = None
+
+
 def contact_forces(r: np.ndarray, wall: BlobSurface, params: ContactParams,
                    anchors: np.ndarray | None = None, derivatives: bool = True, offset=None):
-    """Wall force on each node and its derivative.
+    """Wall force on each node at ``r`` (M, 3) and its position derivative, for contact without section
+    rotations (see :func:`contact_response`). Returns force (M, 3), D (M, 3, 3) or None, gap (M,) and
+    dgap/dr (M, 3) or None."""
+    res = contact_response(r, wall, params, anchors, derivatives=derivatives, offset=offset)
+    return res.force, res.D, res.gap, res.dgap
+
+
+def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
+                     anchors: np.ndarray | None = None, derivatives: bool = True, offset=None,
+                     rotations: np.ndarray | None = None, anchor_rotations: np.ndarray | None = None,
+                     lever: np.ndarray | None = None) -> ContactResponse:
+    """Wall force and moment on each node and their derivatives.
 
     Args:
         r: node positions (M, 3).
-        anchors: friction anchors (M, 3) (node positions at the previous equilibrium), or None.
+        wall: the vessel wall.
+        params: contact and friction settings.
+        anchors: friction anchors (M, 3) (the contact material points at the previous equilibrium), or None.
+        derivatives: compute the derivatives too (False: force, moment and gap only).
         offset: (M,) m added to the Taubin distance: the outer radius of each node's section for contact at
             the catheter's surface; None (zeros) for contact at the centreline.
-
-    Returns:
-        force (M, 3), D (M, 3, 3) or None, gap (M,) (Taubin distance plus offset, > 0 is penetration),
-        dgap/dr (M, 3) or None.
+        rotations: section frames (M, 3, 3) now, for friction in twist; None: no twist.
+        anchor_rotations: section frames (M, 3, 3) at the anchors.
+        lever: (M,) m from the centreline to the surface where the wall touches: friction acts on that surface
+            point's slip and has a moment about the centreline.
     """
+    twist = (lever is not None and rotations is not None and anchor_rotations is not None
+             and params.friction > 0.0 and anchors is not None)
+
     # below z gap = -40 the activation and its slope are < 1e-16 of their contact values: those
     # nodes contribute nothing to D, so their Hessian is not computed
     z = params.activation
@@ -147,31 +205,51 @@ def contact_forces(r: np.ndarray, wall: BlobSurface, params: ContactParams,
     lam = params.stiffness
     a, da = silu(phi, params.activation)
     force = lam * a[:, None] * w
+    moment = np.zeros_like(force)
     mu = params.friction
     use_friction = mu > 0.0 and anchors is not None
     if use_friction:
         pressing = a > 0.0                   # a > 0 exactly where phi > 0
         a_plus = np.where(pressing, a, 0.0)
-        delta = r - anchors
+        delta = _slip(r, anchors, w, rotations, anchor_rotations, lever if twist else None)
         wd = np.einsum("mi,mi->m", w, delta)
         u = delta - wd[:, None] * w
         rho = np.sqrt(np.einsum("mi,mi->m", u, u))
         ratio, dratio = friction_profile(rho, params.slip_length)
         t = ratio[:, None] * u                      # h(|u|) u/|u|: |t| <= 1
-        force -= (mu * lam) * a_plus[:, None] * t
+        friction = -(mu * lam) * a_plus[:, None] * t
+        force += friction
+        if twist:
+            moment = -lever[:, None] * np.cross(w, friction)      # at c = r - lever w
     if not derivatives:
-        return force, None, phi, None
+        return ContactResponse(force, moment, phi)
     Hn = sample.hessian / gnorm[:, None, None]                        # Hessian / |grad|
     eye = np.eye(3)
     dphi = np.einsum("mij,mj->mi", taubin[:, None, None] * Hn, w) - w   # (5.30); the offset is constant
     ww = w[:, :, None] * w[:, None, :]
     dw = (ww - eye) @ Hn                                              # (5.31), row i = d w_i / dr
     D = lam * (da[:, None, None] * w[:, :, None] * dphi[:, None, :] + a[:, None, None] * dw)
+    out = ContactResponse(force, moment, phi, D=D, dgap=dphi)
     if use_friction:
-        du = eye - ww - wd[:, None, None] * dw - w[:, :, None] * np.einsum("mji,mj->mi", dw, delta)[:, None, :]
+        P = eye - ww
+        ddelta = eye
+        if twist:
+            ARt = anchor_rotations @ np.swapaxes(rotations, 1, 2)
+            ddelta = eye - lever[:, None, None] * ((eye - ARt) @ dw)
+        du = P @ ddelta - wd[:, None, None] * dw - w[:, :, None] * np.einsum("mji,mj->mi", dw, delta)[:, None, :]
         # d(ratio u)/du = ratio I + ratio'(|u|) u u^T / |u|  (-> ratio I at u = 0)
         uu = (u[:, :, None] * u[:, None, :]) / np.maximum(rho, 1e-300)[:, None, None]
-        dt = (ratio[:, None, None] * eye + dratio[:, None, None] * uu) @ du
+        dT = ratio[:, None, None] * eye + dratio[:, None, None] * uu
         da_plus = np.where(pressing, da, 0.0)
-        D -= (mu * lam) * (da_plus[:, None, None] * t[:, :, None] * dphi[:, None, :] + a_plus[:, None, None] * dt)
-    return force, D, phi, dphi
+        Df = -(mu * lam) * (da_plus[:, None, None] * t[:, :, None] * dphi[:, None, :]
+                            + a_plus[:, None, None] * (dT @ du))
+        out.D = D + Df
+        if twist:
+            # a section rotation theta slips the surface point: d delta / d theta = lever A R^T hat(w)
+            hw = hat3(w)
+            du_rot = P @ (lever[:, None, None] * (ARt @ hw))
+            out.D_rot = -(mu * lam) * a_plus[:, None, None] * (dT @ du_rot)
+            lw = lever[:, None, None] * hw
+            out.M_r = -lw @ Df + lever[:, None, None] * (hat3(friction) @ dw)
+            out.M_rot = -lw @ out.D_rot
+    return out

@@ -33,7 +33,7 @@ from scipy.linalg import cho_factor, cho_solve, lu_factor, lu_solve
 
 from ._blas import limit_blas_threads
 from .bases import StrainBasis
-from .contact import ContactParams, contact_forces, silu
+from .contact import ContactParams, contact_response, silu
 from .kinematics import MAGNUS_C, Kinematics, build_grid, forward, stiffness_matrix
 from .lie import ad, coad_matrix, cross, hat3
 from .rod import RodModel
@@ -103,7 +103,7 @@ class Evaluation:
     jacobian: np.ndarray | None = None
     _context: tuple = field(default=None, repr=False)
     gap_jacobian: np.ndarray | None = None   # (m_c, k) d gap / dq, for the contact step limiter
-    _contact_derivatives: tuple = field(default=(None, None), repr=False)   # (D, d gap / dr) or Nones
+    _contact: object = field(default=None, repr=False)   # the ContactResponse with derivatives, if kept
 
 
 @dataclass
@@ -180,7 +180,8 @@ class QuasiStaticRod:
                  anchors: np.ndarray | None = None, jacobian: bool = True,
                  keep_contact_derivatives: bool = False) -> Evaluation:
         """G(q) = K q + Q_e(q) and, if asked, dG/dq, for the rod inserted by ``inserted_length``
-        with base pose ``g0``; ``anchors`` (m_c, 3) are the friction anchors of the contact nodes.
+        with base pose ``g0``; ``anchors`` are the friction anchors of the contact nodes: positions (m_c, 3),
+        or (positions, section frames (m_c, 3, 3)) for friction in twist.
         ``keep_contact_derivatives`` computes the contact derivatives without the Jacobian and keeps
         them for a later :meth:`add_jacobian` (Newton's trial points, most of which get one)."""
         grid, K, _, applied, moment = self.prepare(inserted_length)
@@ -192,12 +193,15 @@ class QuasiStaticRod:
         if self.wall is not None:
             # kept for Newton's trial points: the wall Hessian is computed at the few nodes near the
             # wall only, which costs less than the second wall query add_jacobian would make
-            fc, Dc, gap, dgap = contact_forces(r[grid.contact], self.wall, self.contact, anchors,
-                                               derivatives=jacobian or keep_contact_derivatives,
-                                               offset=self.contact_offset(grid))
+            contact = self._contact_response(kin, grid, anchors, jacobian or keep_contact_derivatives)
+            fc, gap = contact.force, contact.gap
             force[grid.contact] += fc
+            if contact.M_r is not None or np.any(contact.moment):
+                moment = moment.copy()
+                moment[grid.contact] += contact.moment
         else:
-            fc, Dc, gap, dgap = np.zeros((m_c, 3)), None, np.full(m_c, -np.inf), None
+            contact = None
+            fc, gap = np.zeros((m_c, 3)), np.full(m_c, -np.inf)
         # spatial wrenches of the node forces and the transmitted wrench W_i = sum_{j > i} f_j
         f = np.concatenate((cross(r, force) + moment, force), axis=1)     # (n+1, 6)
         tail = np.cumsum(f[::-1], axis=0)[::-1]                               # tail[j] = sum_{j' >= j}
@@ -211,14 +215,26 @@ class QuasiStaticRod:
         base = np.concatenate((total[3:], total[:3] - np.cross(r0, total[3:])))
         ev = Evaluation(q, kin, G, Qe, force, fc, gap, base)
         ev._context = (inserted_length, anchors, W)
-        ev._contact_derivatives = (Dc, dgap)
+        ev._contact = contact if contact is not None and contact.D is not None else None
         if jacobian:
-            self.add_jacobian(ev, Dc, dgap)
+            self.add_jacobian(ev)
         return ev
 
-    def add_jacobian(self, ev: Evaluation, Dc=None, dgap=None) -> Evaluation:
+    def _contact_response(self, kin, grid, anchors, derivatives: bool):
+        """The wall's response at the contact nodes; ``anchors`` is None, the anchor positions (M, 3), or
+        (positions, frames (M, 3, 3)) for friction in twist (lever: the section's outer radius)."""
+        positions, frames = anchors if isinstance(anchors, tuple) else (anchors, None)
+        c = grid.contact
+        lever = None
+        if frames is not None and self.contact.friction > 0.0:
+            lever = self.rod.contact_radius_at(grid.X[c])
+        return contact_response(kin.positions[c], self.wall, self.contact, positions, derivatives=derivatives,
+                                offset=self.contact_offset(grid), rotations=kin.rotations[c],
+                                anchor_rotations=frames, lever=lever)
+
+    def add_jacobian(self, ev: Evaluation) -> Evaluation:
         """Fill ``ev.jacobian`` (dG/dq) for an evaluation made without it, reusing its kinematics
-        (the contact derivatives are recomputed when not given)."""
+        (the contact derivatives are recomputed when the evaluation did not keep them)."""
         if ev.jacobian is not None:
             return ev
         inserted_length, anchors, W = ev._context
@@ -227,20 +243,29 @@ class QuasiStaticRod:
         r = kin.positions
         n_nodes = r.shape[0]
         Jn = kin.J
-        if self.wall is not None and Dc is None and ev._contact_derivatives[0] is not None:
-            Dc, dgap = ev._contact_derivatives
-        elif self.wall is not None and Dc is None:
-            _, Dc, _, dgap = contact_forces(r[grid.contact], self.wall, self.contact, anchors, derivatives=True,
-                                            offset=self.contact_offset(grid))
+        contact = ev._contact
+        if self.wall is not None and contact is None:
+            contact = self._contact_response(kin, grid, anchors, derivatives=True)
         self.njev += 1
         k = q.shape[0]
         P = kin.position_jacobian()                                            # (n+1, 3, k)
-        # -- sum_j J_j^T df_j/dq: node forces move with their nodes, contact forces change with r
+        # -- sum_j J_j^T df_j/dq: node forces move with their nodes, contact forces change with r (and, for
+        #    friction in twist, with the section's rotation theta, d theta/dq = the angular rows of J)
         dn = np.zeros((n_nodes, 3, k))
-        if Dc is not None:
-            dn[grid.contact] = Dc @ P[grid.contact]
-            ev.gap_jacobian = np.einsum("mi,mik->mk", dgap, P[grid.contact])
-        df = np.concatenate((hat3(r) @ dn - hat3(force) @ P, dn), axis=1)       # (n+1, 6, k)
+        dm = None
+        if contact is not None:
+            c = grid.contact
+            dn[c] = contact.D @ P[c]
+            ev.gap_jacobian = np.einsum("mi,mik->mk", contact.dgap, P[c])
+            if contact.D_rot is not None:
+                Theta = Jn[c, :3, :]
+                dn[c] += contact.D_rot @ Theta
+                dm = np.zeros((n_nodes, 3, k))
+                dm[c] = contact.M_r @ P[c] + contact.M_rot @ Theta
+        dmoment = hat3(r) @ dn - hat3(force) @ P
+        if dm is not None:
+            dmoment += dm
+        df = np.concatenate((dmoment, dn), axis=1)                             # (n+1, 6, k)
         A = _gram(Jn, df)
         # -- T1: variation of Ad_{g_i}:  -sum_i (ad^T_{C_ia} W_i) . J_ib
         C = kin.C
@@ -297,7 +322,7 @@ class QuasiStaticRod:
             t_eval: times at which to store the solution (solve_ivp's ``t_eval``), or None.
             rtol: relative tolerance (scipy's default, as in the thesis).
             atol: absolute tolerance (scipy's default, as in the thesis).
-            anchors: friction anchors (M, 3) held during the integration, or None.
+            anchors: friction anchors held during the integration (see :meth:`evaluate`), or None.
             max_wall_time: wall-clock budget (s), or None.
             breakpoints: times where s(t) or the base motion has a kink (e.g. T/2 where insertion
                 turns into removal); the integration restarts there so no step straddles it.

@@ -66,7 +66,8 @@ class _QuasiStaticStepper:
         self._direction = np.asarray(scene.insertion.direction, dtype=float)
         self._good: _Equilibrium | None = None
         self._previous = None          # (L, theta, q) of the equilibrium before the last good one
-        self._anchor = None            # (X, r, s) material coordinates and anchor positions of the contact nodes
+        self._anchor = None            # (X, r, R, s, R_base): the contact nodes' material coordinates, anchor
+        #                                positions and frames, the insertion point's s and the base frame
 
     @property
     def size(self) -> int:
@@ -115,34 +116,49 @@ class _QuasiStaticStepper:
         self._good = result
         self._anchor = self._next_anchors(result)
 
-    def _anchors_for(self, inserted_length: float) -> np.ndarray | None:
-        """Friction anchors of the contact nodes at ``inserted_length``, interpolated in material coordinate
-        from the previous equilibrium's anchors (:meth:`_next_anchors`); material that was still behind the
-        insertion point sat on the insertion axis."""
+    def _anchors_for(self, inserted_length: float):
+        """Friction anchors of the contact nodes at ``inserted_length``: positions (M, 3) and section frames
+        (M, 3, 3), interpolated in material coordinate from the previous equilibrium's anchors
+        (:meth:`_next_anchors`); material that was still behind the insertion point sat on the insertion axis,
+        in the base frame. None without friction."""
         if self._anchor is None or self._contact.friction == 0.0 or self._wall is None:
             return None
-        X_prev, r_prev, s_prev = self._anchor
+        X_prev, r_prev, R_prev, s_prev, R_base = self._anchor
         grid = self.rod.prepare(inserted_length)[0]
         Xc = grid.X[grid.contact]
         out = np.empty((Xc.shape[0], 3))
+        frames = np.empty((Xc.shape[0], 3, 3))
         behind = Xc < s_prev
         out[behind] = self._point + np.outer(Xc[behind] - s_prev, self._direction)
+        frames[behind] = R_base
+        ahead = ~behind
         for i in range(3):
-            out[~behind, i] = np.interp(Xc[~behind], X_prev, r_prev[:, i])
-        return out
+            out[ahead, i] = np.interp(Xc[ahead], X_prev, r_prev[:, i])
+        flat = R_prev.reshape(-1, 9)
+        mixed = np.stack([np.interp(Xc[ahead], X_prev, flat[:, i]) for i in range(9)], axis=1).reshape(-1, 3, 3)
+        U, _, Vt = np.linalg.svd(mixed)               # the nearest rotation to the interpolated matrix
+        frames[ahead] = U @ Vt
+        return out, frames
 
     def _next_anchors(self, result: _Equilibrium):
         """Friction anchors for the next solve, at this equilibrium's contact nodes (the return mapping
-        :func:`~catheter_sim_ros.contact.return_map`): a node that sticks keeps its friction force from tick to
-        tick and a sliding one restarts at the Coulomb limit, so the force does not depend on the tick rate."""
+        :func:`~catheter_sim_ros.contact.return_map`, with the slip of the section's rotation): a node that
+        sticks keeps its friction force from tick to tick and a sliding one restarts at the Coulomb limit, so
+        the force does not depend on the tick rate. The new anchor frames are this equilibrium's."""
         grid = self.rod.prepare(result.L)[0]
-        Xc = grid.X[grid.contact].copy()
-        rc = result.ev.kin.positions[grid.contact]
+        c = grid.contact
+        Xc = grid.X[c].copy()
+        rc = result.ev.kin.positions[c]
+        Rc = result.ev.kin.rotations[c].copy()
+        R_base = self.pose(result.theta)[:3, :3]
         used = result.anchors
         if used is None or self._wall is None or self._contact.friction == 0.0:
-            return Xc, rc.copy(), grid.s
+            return Xc, rc.copy(), Rc, grid.s, R_base
+        positions, frames = used
         w = self._wall.evaluate(rc, hessian=False).normal
-        return Xc, return_map(rc, used, w, result.ev.gap, self._contact.slip_length), grid.s
+        moved = return_map(rc, positions, w, result.ev.gap, self._contact.slip_length, rotations=Rc,
+                           anchor_rotations=frames, lever=self.rod.rod.contact_radius_at(Xc))
+        return Xc, moved, Rc, grid.s, R_base
 
     def _outcome(self, result: _Equilibrium) -> StepOutcome:
         ev = result.ev

@@ -3,8 +3,10 @@ configurations in contact: equilibria of the built-in scenes, perturbed at rando
 import numpy as np
 import pytest
 import yaml
+from scipy.linalg import expm
 
 from catheter_sim_ros import Simulation
+from catheter_sim_ros.lie import hat3
 from catheter_sim_ros.scene import find_scene
 
 
@@ -64,8 +66,10 @@ def test_analytic_jacobian_matches_central_differences(case):
     solver = sim.stepper.rod
     L, g0 = st.inserted_length, sim.pose(st.base_rotation)
     anchors = sim.stepper._anchors_for(L)
-    if anchors is not None:
-        anchors = anchors + rng.normal(size=anchors.shape) * 2e-5
+    if anchors is not None:                      # slipped anchors, in position and in twist
+        positions, frames = anchors
+        tilt = hat3(rng.normal(size=positions.shape) * 0.05)
+        anchors = (positions + rng.normal(size=positions.shape) * 2e-5, frames @ expm(tilt))
     for trial in range(2):
         q = st.q * (1 + 0.05 * rng.normal(size=st.q.size)) + 0.02 * rng.normal(size=st.q.size) * np.abs(st.q).max()
         ev = solver.evaluate(q, L, g0, anchors)

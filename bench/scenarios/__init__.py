@@ -1,6 +1,6 @@
 """Registry of benchmark scenarios: name -> function(quick: bool) -> result dict."""
-from . import (circle_bending, contact_query, convergence, friction, helix_insertion, lumen, node_latency,
-               realtime_step, sphere_push_pull)
+from . import (circle_bending, contact_query, convergence, friction, friction_twist, helix_insertion, lumen,
+               node_latency, realtime_step, sphere_push_pull)
 
 SCENARIOS = {
     "circle_bending": circle_bending.run,
@@ -8,6 +8,7 @@ SCENARIOS = {
     "helix_insertion": helix_insertion.run,
     "realtime_step": realtime_step.run,
     "friction_withdrawal": friction.run,
+    "friction_twist": friction_twist.run,
     "convergence": convergence.run,
     "contact_query": contact_query.run,
     "node_latency": node_latency.run,
