@@ -12,16 +12,16 @@ straight-row inversion and are then fitted, with the centres, so that the mesh v
 """
 from __future__ import annotations
 
-import base64
 import re
 import struct
-import xml.etree.ElementTree as ET
+import warnings
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from .surfaces import BlobSurface, _profile_factor
+from .vtk_xml import read_polydata
 
 __all__ = ["load_mesh", "fit_mesh", "save_stl", "save_obj", "save_ply", "save_vtp", "check_mesh",
            "load_centerline_vtp", "save_centerline_vtp"]
@@ -145,87 +145,47 @@ def _read_ply(path: Path, data: bytes):
     return verts, np.array(tris, dtype=np.int64).reshape(-1, 3)
 
 
-def _vtk_array(node, path):
-    fmt = node.get("format", "ascii")
-    dtype = {"Float32": "<f4", "Float64": "<f8", "Int32": "<i4", "Int64": "<i8", "UInt32": "<u4",
-             "UInt64": "<u8"}.get(node.get("type", ""))
-    if dtype is None:
-        _fail(path, f"DataArray type {node.get('type')!r} is not supported")
-    if fmt == "ascii":
-        return np.array((node.text or "").split(), dtype=dtype)
-    if fmt == "binary":
-        raw = base64.b64decode((node.text or "").strip())
-        header = np.dtype("<u4").itemsize
-        n = struct.unpack_from("<I", raw, 0)[0]
-        return np.frombuffer(raw, dtype=dtype, count=n // np.dtype(dtype).itemsize, offset=header)
-    _fail(path, f"DataArray format {fmt!r} is not supported (write the VTP as ascii or inline binary, "
-                f"without compression)")
-
-
-def _read_vtp(path: Path, text: str):
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError as exc:
-        _fail(path, f"malformed XML: {exc}")
-    if root.get("compressor"):
-        _fail(path, "compressed VTP is not supported (write it uncompressed)")
-    piece = root.find("./PolyData/Piece")
-    if piece is None:
-        _fail(path, "no PolyData/Piece element")
-    pts = piece.find("./Points/DataArray")
-    conn = piece.find("./Polys/DataArray[@Name='connectivity']")
-    offs = piece.find("./Polys/DataArray[@Name='offsets']")
-    if pts is None:
-        _fail(path, "no Points")
-    verts = _vtk_array(pts, path).astype(float).reshape(-1, 3)
-    tris = []
-    if conn is not None and offs is not None:
-        c = _vtk_array(conn, path).astype(np.int64)
-        start = 0
-        for stop in _vtk_array(offs, path).astype(np.int64):
-            idx = c[start:stop]
-            tris.extend([idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1))
-            start = stop
-    return verts, np.array(tris, dtype=np.int64).reshape(-1, 3)
+def _read_vtp(path: Path):
+    poly = read_polydata(path, "mesh")
+    tris = [np.stack([idx[0].repeat(len(idx) - 2), idx[1:-1], idx[2:]], axis=1) for idx in poly.polys if len(idx) >= 3]
+    return poly.points, (np.concatenate(tris) if tris else np.zeros((0, 3), dtype=np.int64)).astype(np.int64)
 
 
 def load_centerline_vtp(path, radius_array: str = "MaximumInscribedSphereRadius", scale: float = 1.0):
-    """Centrelines as VMTK writes them (``vmtkcenterlines``): a VTP PolyData whose Lines are the
-    branches and whose point array ``radius_array`` holds the radius. Returns a list of
-    :class:`~catheter_sim_ros.vessels.Branch` (coordinates and radii times ``scale``)."""
-    from .vessels import Branch
+    """Centrelines as VMTK writes them: a VTP PolyData (any encoding, see :mod:`catheter_sim_ros.vtk_xml`) whose
+    Lines are centrelines and whose point array ``radius_array`` holds the radius; coordinates and radii times
+    ``scale``. Returns a list of :class:`~catheter_sim_ros.vessels.Branch` forming a tree:
+
+    - with a ``GroupIds`` cell array (``vmtkbranchextractor``), one branch per group, named ``group_<id>``;
+    - otherwise the lines are a ``vmtkcenterlines`` network (one line from the inlet to each outlet, overlapping
+      along their shared trunks), split at the bifurcations by :func:`~catheter_sim_ros.vessels.centerline_tree`.
+    """
+    from .vessels import Branch, centerline_tree, warn_implausible_radii
     p = Path(path)
-    try:
-        root = ET.fromstring(p.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ValueError(f"centreline {str(p)!r}: cannot read ({exc.strerror or exc})") from None
-    except ET.ParseError as exc:
-        raise ValueError(f"centreline {str(p)!r}: malformed XML: {exc}") from None
-    piece = root.find("./PolyData/Piece")
-    pts = None if piece is None else piece.find("./Points/DataArray")
-    conn = None if piece is None else piece.find("./Lines/DataArray[@Name='connectivity']")
-    offs = None if piece is None else piece.find("./Lines/DataArray[@Name='offsets']")
-    rad = None if piece is None else piece.find(f"./PointData/DataArray[@Name='{radius_array}']")
-    for node, what in ((pts, "Points"), (conn, "Lines connectivity"), (offs, "Lines offsets"),
-                       (rad, f"point array {radius_array!r}")):
-        if node is None:
-            raise ValueError(f"centreline {str(p)!r}: no {what}")
-    xyz = _vtk_array(pts, p).astype(float).reshape(-1, 3) * scale
-    r = _vtk_array(rad, p).astype(float) * scale
+    poly = read_polydata(p, "centreline")
+    if not poly.lines:
+        raise ValueError(f"centreline {str(p)!r}: no Lines (a surface mesh? use vessel type 'mesh')")
+    if radius_array not in poly.point_data:
+        have = ", ".join(sorted(poly.point_data)) or "none"
+        raise ValueError(f"centreline {str(p)!r}: no point array {radius_array!r} (point arrays: {have})")
+    xyz = poly.points * scale
+    r = np.asarray(poly.point_data[radius_array], dtype=float).ravel() * scale
     if r.shape[0] != xyz.shape[0]:
         raise ValueError(f"centreline {str(p)!r}: {r.shape[0]} radii for {xyz.shape[0]} points")
-    c = _vtk_array(conn, p).astype(np.int64)
-    branches, start = [], 0
-    for k, stop in enumerate(_vtk_array(offs, p).astype(np.int64)):
-        idx = c[start:stop]
-        start = stop
-        try:
-            branches.append(Branch(f"line_{k}", xyz[idx], r[idx]))
-        except ValueError as exc:
-            raise ValueError(f"centreline {str(p)!r}: {exc}") from None
-    if not branches:
-        raise ValueError(f"centreline {str(p)!r}: no lines")
-    return branches
+    warn_implausible_radii(r, f"centreline {str(p)!r}", scale)
+    try:
+        groups = poly.cell_data.get("GroupIds")
+        if groups is not None and len(groups) == len(poly.lines):
+            branches, seen = [], set()
+            for idx, gid in zip(poly.lines, np.asarray(groups).ravel().astype(int)):
+                if gid in seen or len(idx) < 2:
+                    continue
+                seen.add(gid)
+                branches.append(Branch(f"group_{gid}", xyz[idx], r[idx]))
+            return branches
+        return centerline_tree([(xyz[idx], r[idx]) for idx in poly.lines if len(idx) >= 2])
+    except ValueError as exc:
+        raise ValueError(f"centreline {str(p)!r}: {exc}") from None
 
 
 def save_centerline_vtp(path, branches, radius_array: str = "MaximumInscribedSphereRadius") -> None:
@@ -273,7 +233,8 @@ def check_mesh(vertices, triangles, path="mesh") -> tuple[np.ndarray, np.ndarray
 
 def load_mesh(path, scale: float = 1.0):
     """Vertices (V, 3) in m (times ``scale``, e.g. 1e-3 for a mesh in mm) and triangles (T, 3) of an STL
-    (ASCII or binary), OBJ, PLY (ASCII or binary) or VTP (ASCII or inline binary) file."""
+    (ASCII or binary), OBJ, PLY (ASCII or binary) or VTP (every VTK XML encoding, VMTK's appended and compressed
+    one included) file. A mesh over 0.5 m across or under 1 mm is warned about (units)."""
     p = Path(path)
     try:
         data = p.read_bytes()
@@ -287,12 +248,16 @@ def load_mesh(path, scale: float = 1.0):
     elif suffix == ".ply":
         v, t = _read_ply(p, data)
     elif suffix == ".vtp":
-        v, t = _read_vtp(p, data.decode("utf-8", errors="replace"))
+        v, t = _read_vtp(p)
     else:
         _fail(p, f"unknown format {suffix!r} (use .stl, .obj, .ply or .vtp)")
     if not (np.isfinite(scale) and scale > 0):
         _fail(p, f"scale must be > 0 (got {scale!r})")
     v, t = check_mesh(v, t, p)
+    extent = float(np.ptp(v * scale, axis=0).max())
+    if not 1e-3 <= extent <= 0.5:
+        warnings.warn(f"mesh {str(p)!r}: {extent:.3g} m across after scale {scale:g}, not a blood vessel's size; "
+                      f"are the units right? (a mesh in mm needs scale: 0.001)", UserWarning, stacklevel=2)
     return v * scale, t
 
 

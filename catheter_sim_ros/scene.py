@@ -258,8 +258,9 @@ def _parse_vessel(raw, key: str = "vessel", base_dir: Path | None = None):
         # import made `python -m catheter_sim_ros.vessels` warn about a double import
         from . import vessels
     if kind == "centerline":
-        # a CSV (x, y, z, radius rows: one branch) or a VMTK centreline VTP (one branch per line);
-        # fitted so the wall sits at the nominal radius also in tight bends (fit: false skips it)
+        # a CSV (x, y, z, radius rows: one line, or several one after the other) or a VMTK centreline VTP,
+        # split into a tree where the lines share trunks; fitted so the wall sits at the nominal radius also
+        # in tight bends (fit: false skips it)
         _check_keys(raw, ("type", "path", "width_ratio", "spacing_ratio", "fit", "scale"), key)
         path = _file_key(raw, key, base_dir, "a centreline CSV (x, y, z, radius rows) or VTP")
         kw = {}
@@ -277,7 +278,9 @@ def _parse_vessel(raw, key: str = "vessel", base_dir: Path | None = None):
                 branches = load_centerline_vtp(path, scale=scale)
             else:
                 points, radii = surfaces.load_centerline_csv(path)
-                branches = [vessels.Branch(path.stem, points * scale, radii * scale)]
+                vessels.warn_implausible_radii(radii * scale, f"centreline {str(path)!r}", scale)
+                lines = vessels.split_concatenated(points * scale, radii * scale)
+                branches = vessels.centerline_tree(lines, name=path.stem)
             wall, _ = vessels.vessel_tree(branches, fit=fit, name=path.name, **kw)
             return wall, dict(raw)
         except ValueError as exc:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,7 +26,17 @@ from .surfaces import BlobSurface, _cutoff_window, _profile_factor, ball_pairs, 
 
 __all__ = ["Branch", "FitReport", "vessel_tree", "fit_blobs", "check_vessel", "ring_points",
            "y_bifurcation", "carotid_bifurcation", "aortic_arch", "ANATOMY_BUILDERS",
-           "named_branches"]
+           "named_branches", "centerline_tree", "split_concatenated", "warn_implausible_radii",
+           "SHARED_TRUNK_FRACTION", "PLAUSIBLE_RADII"]
+
+#: A point of an inlet-to-outlet centreline within this fraction of its radius of a line already in the tree
+#: lies on their shared trunk: VMTK's lines of one network run within a few per cent of the radius of each
+#: other there, and part at a bifurcation by about a radius.
+SHARED_TRUNK_FRACTION = 0.5
+#: Vessel radii (m) outside this range are warned about: most likely a file in mm read without ``scale``.
+PLAUSIBLE_RADII = (1e-4, 2e-2)
+#: In a CSV of concatenated centrelines, a step this many times the median point spacing starts a new line.
+LINE_BREAK_SPACINGS = 5.0
 
 
 @dataclass(frozen=True)
@@ -207,6 +218,59 @@ def fit_blobs(wall: BlobSurface, targets: np.ndarray, radius: np.ndarray, move_c
     err = np.abs(res)
     return cur, FitReport(float(err.mean()), float(err.max()), float(first.mean()), float(first.max()),
                           done, time.perf_counter() - start, P.shape[0], n)
+
+
+def warn_implausible_radii(radii, what: str, scale: float = 1.0) -> None:
+    """Warn (``UserWarning``) when radii (m) leave ``PLAUSIBLE_RADII``: the units are most likely wrong."""
+    r = np.asarray(radii, dtype=float)
+    low, high = PLAUSIBLE_RADII
+    if r.size and (r.max() > high or r.min() < low):
+        hint = " (data in mm needs scale: 0.001)" if r.max() > high else ""
+        warnings.warn(f"{what}: radii {r.min():.3g}-{r.max():.3g} m after scale {scale:g}, outside the "
+                      f"{low * 1e3:g}-{high * 1e3:g} mm of blood vessels; are the units right?{hint}",
+                      UserWarning, stacklevel=3)
+
+
+def split_concatenated(points, radii) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Centrelines written one after the other in one table (VMTK's CSV export of a network: every line from
+    the inlet to one outlet): a new line starts where a step exceeds ``LINE_BREAK_SPACINGS`` times the median
+    point spacing. Returns (points (n, 3), radii (n,)) per line."""
+    p = np.asarray(points, dtype=float)
+    r = np.asarray(radii, dtype=float)
+    if p.shape[0] < 3:
+        return [(p, r)]
+    step = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    breaks = np.flatnonzero(step > LINE_BREAK_SPACINGS * np.median(step)) + 1
+    bounds = np.concatenate(([0], breaks, [p.shape[0]]))
+    return [(p[a:b], r[a:b]) for a, b in zip(bounds[:-1], bounds[1:]) if b - a >= 2]
+
+
+def centerline_tree(lines, name: str = "line") -> list[Branch]:
+    """Branches of a vessel tree from centrelines that share their trunks (``vmtkcenterlines`` gives one line
+    from the inlet to each outlet, all overlapping from the inlet). The first line is kept whole; each later
+    one keeps only the part after it leaves the lines already taken for good (its points beyond
+    ``SHARED_TRUNK_FRACTION`` of the local radius from them), starting at its last shared point, so the
+    branch joins its parent. A line wholly on earlier ones is dropped; one that never touches them is kept
+    whole (a separate vessel). Branches are named ``<name>_<k>``, k the line's index."""
+    branches: list[Branch] = []
+    taken = None
+    for k, (p, r) in enumerate(lines):
+        p = np.asarray(p, dtype=float)
+        r = np.broadcast_to(np.asarray(r, dtype=float), (p.shape[0],))
+        keep = slice(0, None)
+        if taken is not None:
+            d, _ = taken.query(p)
+            shared = np.flatnonzero(d <= SHARED_TRUNK_FRACTION * r)
+            if shared.size == p.shape[0] or (shared.size and shared[-1] == p.shape[0] - 1):
+                continue                                        # on earlier lines to its end
+            if shared.size:
+                keep = slice(int(shared[-1]), None)
+        branch = Branch(f"{name}_{k}", p[keep], r[keep])
+        branches.append(branch)
+        taken = cKDTree(np.concatenate([b.points for b in branches]))
+    if not branches:
+        raise ValueError("no centreline with at least two points")
+    return branches
 
 
 def vessel_tree(branches, width_ratio: float = 0.2, spacing_ratio: float = 2.5, fit: bool = True,
