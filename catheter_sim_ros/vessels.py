@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import sparse
+from scipy.linalg import cho_factor, cho_solve
 from scipy.sparse.linalg import spsolve
 from scipy.spatial import cKDTree
 
@@ -37,6 +38,11 @@ SHARED_TRUNK_FRACTION = 0.5
 PLAUSIBLE_RADII = (1e-4, 2e-2)
 #: In a CSV of concatenated centrelines, a step this many times the median point spacing starts a new line.
 LINE_BREAK_SPACINGS = 5.0
+#: Up to this many unknowns (4 per blob) the fit forms its normal matrix densely with BLAS: every target point
+#: touches about 100 blobs, so J^T J is nearly full, and the dense product is 16-50 times faster than the
+#: sparse one for the 100-300 blobs of the builders and VMTK trees (measured). Beyond it (large mesh fits)
+#: the dense matrices would not fit in memory, and the sparse path is used.
+DENSE_NORMAL_UNKNOWNS = 2500
 
 
 @dataclass(frozen=True)
@@ -145,6 +151,15 @@ def _pairs_and_terms(wall: BlobSurface, P: np.ndarray):
     return pi, bj, dzeta_dlogrho, dzeta_dc
 
 
+def _solve_damped(A: np.ndarray, damping: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """(A + diag(damping)) x = rhs for the symmetric positive (semi-)definite normal matrix A."""
+    M = A + np.diag(damping)
+    try:
+        return cho_solve(cho_factor(M, check_finite=False), rhs, check_finite=False)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(M, rhs, rcond=None)[0]
+
+
 def fit_blobs(wall: BlobSurface, targets: np.ndarray, radius: np.ndarray, move_centers: bool = True,
               iterations: int = 30, center_weight: float = 0.05, tol: float = 1e-4, name: str | None = None):
     """Fit blob widths (and centres) so that ``targets`` lie on ζ = 0 (§4.7.3), by Levenberg-Marquardt on
@@ -189,15 +204,25 @@ def fit_blobs(wall: BlobSurface, targets: np.ndarray, radius: np.ndarray, move_c
             penalty = np.concatenate([wpen * (centers[:, k] - c0[:, k]) for k in range(3)])
             Jp = sparse.diags(np.concatenate([np.zeros(n)] + [wpen] * 3))
         cost = float(res @ res + penalty @ penalty)
-        JtJ = (J.T @ J).tocsc()
-        rhs = J.T @ res
+        dense = J.shape[1] <= DENSE_NORMAL_UNKNOWNS
+        if dense:
+            Jd = J.toarray()
+            JtJ = Jd.T @ Jd
+            rhs = Jd.T @ res
+        else:
+            JtJ = (J.T @ J).tocsc()
+            rhs = J.T @ res
         if move_centers:
-            JtJ = JtJ + (Jp.T @ Jp)
+            wp2 = np.concatenate([np.zeros(n)] + [wpen ** 2] * 3)
+            JtJ = JtJ + (np.diag(wp2) if dense else sparse.diags(wp2))
             rhs = rhs + Jp.T @ np.concatenate([np.zeros(n), penalty])
         diag = JtJ.diagonal() + 1e-12
         accepted = False
         for _ in range(8):
-            step = -spsolve((JtJ + sparse.diags(mu * diag)).tocsc(), rhs)
+            if dense:
+                step = -_solve_damped(JtJ, mu * diag, rhs)
+            else:
+                step = -spsolve((JtJ + sparse.diags(mu * diag)).tocsc(), rhs)
             dl = np.clip(step[:n], -0.3, 0.3)
             dcent = step[n:].reshape(3, n).T if move_centers else 0.0
             if move_centers:
