@@ -39,7 +39,8 @@ VESSEL_BUILDERS = {
 #: The built-in solver names (steppers registered later are accepted too: steppers.stepper_names()).
 SOLVER_NAMES = ("newton", "bdf", "radau", "rk45")
 #: branching anatomy builders of catheter_sim_ros.vessels (imported on use)
-_ANATOMY = ("y_bifurcation", "carotid_bifurcation", "aortic_arch")
+_ANATOMY = ("y_bifurcation", "carotid_bifurcation", "aortic_arch", "carotid_siphon")
+_ANATOMY_OPTIONS = {"aortic_arch": ("arch_type",), "carotid_siphon": ("tortuosity",)}
 
 
 def _fail(key: str, message: str):
@@ -299,8 +300,10 @@ def _parse_vessel(raw, key: str = "vessel", base_dir: Path | None = None):
     if kind in _ANATOMY:
         # branching anatomy: built from its centrelines and fitted at load (seconds; the shipped
         # scenes load the fitted blob files instead)
-        _check_keys(raw, ("type", "arch_type") if kind == "aortic_arch" else ("type",), key)
+        _check_keys(raw, ("type", *_ANATOMY_OPTIONS.get(kind, ())), key)
         kw = {"arch_type": str(raw["arch_type"])} if "arch_type" in raw else {}
+        if "tortuosity" in raw:
+            kw["tortuosity"] = _number(raw, "tortuosity", key, low=0.5, high=1.25, low_open=False)
         try:
             wall, _ = vessels.vessel_tree(vessels.ANATOMY_BUILDERS[kind](**kw), name=kind)
         except ValueError as exc:

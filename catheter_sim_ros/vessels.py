@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 from .surfaces import BlobSurface, _cutoff_window, _profile_factor, ball_pairs, blob_row, cauchy_profile
 
 __all__ = ["Branch", "FitReport", "vessel_tree", "fit_blobs", "check_vessel", "ring_points",
-           "y_bifurcation", "carotid_bifurcation", "aortic_arch", "ANATOMY_BUILDERS",
+           "y_bifurcation", "carotid_bifurcation", "aortic_arch", "carotid_siphon", "ANATOMY_BUILDERS",
            "named_branches", "centerline_tree", "split_concatenated", "warn_implausible_radii",
            "SHARED_TRUNK_FRACTION", "PLAUSIBLE_RADII"]
 
@@ -338,7 +338,8 @@ def check_vessel(wall: BlobSurface, branches, junction_factor: float = 1.25, dir
             cc, tt, rr = c[keep], t[keep], r[keep]
             dirs = _perpendiculars(tt, directions)                   # (n, d, 3)
             lo = np.zeros(dirs.shape[:2])
-            hi = np.broadcast_to(2.0 * rr[:, None], lo.shape).copy()
+            # 1.6 radii, not more: in a tight C-turn the far end of a longer ray lies in the other limb's lumen
+            hi = np.broadcast_to(1.6 * rr[:, None], lo.shape).copy()
             base = np.repeat(cc[:, None, :], directions, axis=1)
             outside = wall.zeta((base + hi[..., None] * dirs).reshape(-1, 3)).reshape(lo.shape) > 0
             for _ in range(40):                                     # bisection on zeta along each ray
@@ -346,7 +347,7 @@ def check_vessel(wall: BlobSurface, branches, junction_factor: float = 1.25, dir
                 z = wall.zeta((base + mid[..., None] * dirs).reshape(-1, 3)).reshape(lo.shape)
                 lo = np.where(z < 0, mid, lo)
                 hi = np.where(z < 0, hi, mid)
-            radius = np.where(outside, 0.5 * (lo + hi), np.inf)      # no wall within 2 radii: swelling
+            radius = np.where(outside, 0.5 * (lo + hi), np.inf)      # no wall within 1.6 radii: swelling
             nominal = (base + rr[:, None, None] * dirs).reshape(-1, 3)
             open_ray = _near_other_branch(nominal, branches, k, 1.5).reshape(lo.shape)
             rel = np.where(open_ray, 0.0, np.abs(radius - rr[:, None]) / rr[:, None])
@@ -439,6 +440,45 @@ def carotid_bifurcation(back: float = 0.005):
     return [cca, ica, eca]
 
 
+def carotid_siphon(tortuosity: float = 1.0, back: float = 0.005):
+    """Procedural internal carotid artery with a tortuous siphon, from the cervical segment (insertion at the
+    origin along +x) to the terminal ICA: the kind of bends our gentle builders never have.
+
+    Segments (Bouthillier's C1-C7 naming): cervical, straight 40 mm; petrous, a 90 deg bend up (8 mm centreline
+    radius), 10 mm vertical, a 90 deg bend forward-medial (6 mm), 15 mm horizontal; cavernous, the posterior
+    genu (90 deg up, 5 mm / ``tortuosity``), 8 mm, the anterior genu (a 180 deg C-turn backwards, 3.5 mm /
+    ``tortuosity``, out of the petrous plane); supraclinoid, rising 45 deg (5 mm) then 10 mm. Lumen radius
+    2.45 mm cervical (ICA diameter 4.9 mm, West Indian Med J 2015, CTA of 92 subjects) narrowing to 2.2 mm
+    petrous, 1.9 mm cavernous and 1.7 mm supraclinoid (our choice, within the 3.2-3.8 mm C6-C7 diameters
+    reported in CTA series). The genu
+    radii are our choice for a tortuous siphon: at ``tortuosity = 1`` the anterior genu has kappa a = 0.54
+    (lumen radius over bend radius); ``tortuosity`` up to 1.25 tightens both genua (kappa a = 0.68; beyond, the
+    limbs of the C-turn come closer than a blobby wall can separate). Returns one branch."""
+    if not (isinstance(tortuosity, (int, float)) and 0.5 <= tortuosity <= 1.25):
+        raise ValueError(f"tortuosity: must be in [0.5, 1.25] (got {tortuosity!r})")
+    x, y, z = np.eye(3)
+    cervical = _line([-back, 0, 0], x, 0.04 + back, 30)
+    petrous_up = _arc(cervical[-1], x, z, 0.008, math.pi / 2, 40)
+    vertical = _line(petrous_up[-1], _end_tangent(petrous_up), 0.010, 10)
+    forward = _rotate(x, z, math.radians(30.0))                  # forward and medial
+    petrous_turn = _arc(vertical[-1], _end_tangent(vertical), forward, 0.006, math.pi / 2, 40)
+    horizontal = _line(petrous_turn[-1], _end_tangent(petrous_turn), 0.015, 12)
+    posterior = _arc(horizontal[-1], _end_tangent(horizontal), z, 0.005 / tortuosity, math.pi / 2, 40)
+    cavernous = _line(posterior[-1], _end_tangent(posterior), 0.008, 8)
+    back_out = -_end_tangent(horizontal) + 0.5 * np.cross(_end_tangent(cavernous), _end_tangent(horizontal))
+    anterior = _arc(cavernous[-1], _end_tangent(cavernous), back_out, 0.0035 / tortuosity, math.pi, 80)
+    rise = _arc(anterior[-1], _end_tangent(anterior), z, 0.005, math.pi / 4, 20)     # up, clear of the petrous
+    supraclinoid = _line(rise[-1], _end_tangent(rise), 0.010, 10)
+    pieces = (cervical, petrous_up, vertical, petrous_turn, horizontal, posterior, cavernous, anterior, rise,
+              supraclinoid)
+    pts = _polyline(*pieces)
+    s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))))
+    ends = np.cumsum([len(p) - 1 for p in pieces])               # index where each piece ends in pts
+    knots = [0.0, s[ends[0]], s[ends[4]], s[ends[6]], s[-1]]     # cervical, petrous, cavernous, terminal
+    radius = np.interp(s, knots, [2.45e-3, 2.45e-3, 2.2e-3, 1.9e-3, 1.7e-3])
+    return [Branch("internal_carotid", pts, radius)]
+
+
 #: Aortic arch type by the height of the arch top above the brachiocephalic-trunk origin, in left
 #: common carotid diameters: type I < 1, type II 1-2, type III > 2 (the classification used in carotid
 #: stenting; see Tayal et al., J Cardiol Curr Res 2016;6(1):00191).
@@ -490,7 +530,7 @@ def aortic_arch(arch_type: str = "II", back: float = 0.01):
 
 
 ANATOMY_BUILDERS = {"y_bifurcation": y_bifurcation, "carotid_bifurcation": carotid_bifurcation,
-                    "aortic_arch": aortic_arch}
+                    "aortic_arch": aortic_arch, "carotid_siphon": carotid_siphon}
 
 
 def named_branches(name: str) -> list[Branch]:

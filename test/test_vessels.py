@@ -18,7 +18,8 @@ def _tube_branches():
 
 BUILDERS = {"y_bifurcation": vessels.y_bifurcation, "carotid_bifurcation": vessels.carotid_bifurcation,
             "aortic_arch_I": lambda: vessels.aortic_arch("I"), "aortic_arch_II": lambda: vessels.aortic_arch("II"),
-            "aortic_arch_III": lambda: vessels.aortic_arch("III"),
+            "aortic_arch_III": lambda: vessels.aortic_arch("III"), "carotid_siphon": vessels.carotid_siphon,
+            "carotid_siphon_tortuous": lambda: vessels.carotid_siphon(1.25),
             **{k: (lambda v=v: v) for k, v in _tube_branches().items()}}
 
 
@@ -94,3 +95,26 @@ def test_carotid_branch_is_chosen_by_base_rotation(rotation, expected):
     ev = sim.scene.wall.evaluate(st.positions, hessian=False)
     distance = ev.zeta / np.linalg.norm(ev.gradient, axis=1)
     assert distance.max() < 0.01 * 2.15e-3 and worst < 0.01 * 2.15e-3
+
+
+@pytest.mark.parametrize("tortuosity", [0.5, 1.0, 1.25])
+def test_siphon_is_tortuous_but_does_not_touch_itself(tortuosity):
+    """The anterior genu has kappa a = 0.54 x tortuosity (the petrous turn, 0.38, is the tightest below 0.7),
+    while no two parts of the vessel more than 12 mm apart along it overlap."""
+    (branch,) = vessels.carotid_siphon(tortuosity)
+    p, r, s = branch.points, branch.radii, branch.arc
+    t = np.diff(p, axis=0)
+    ds = np.linalg.norm(t, axis=1)
+    t /= ds[:, None]
+    kappa = np.linalg.norm(np.diff(t, axis=0), axis=1) / (0.5 * (ds[1:] + ds[:-1]))
+    assert (kappa * r[1:-1]).max() == pytest.approx(max(1.9e-3 * tortuosity / 3.5e-3, 0.38), rel=0.05)
+    gap = np.linalg.norm(p[:, None] - p[None, :], axis=2) - (r[:, None] + r[None, :])
+    far = np.abs(s[:, None] - s[None, :]) > 0.012
+    assert gap[far].min() > 0.0
+
+
+def test_siphon_scene_type_checks_its_tortuosity():
+    from catheter_sim_ros.scene import scene_from_dict
+    cat = {"sections": [{"length": 0.05, "outer_radius": 2.8e-4, "youngs_modulus": 3e8}]}
+    with pytest.raises(ValueError, match=r"vessel\.tortuosity: must be"):
+        scene_from_dict({"catheter": cat, "vessel": {"type": "carotid_siphon", "tortuosity": 3}})

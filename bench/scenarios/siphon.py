@@ -1,0 +1,116 @@
+"""Tortuous anatomy: J-tip devices advanced through the procedural carotid siphon, straight and steered."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from catheter_sim_ros import Simulation
+from catheter_sim_ros.vessels import carotid_siphon
+
+SPEED = 0.01           # m/s
+DT = 0.01              # s, one 100 Hz tick
+TARGET = 0.08          # m inserted, or the end of the vessel
+#: J tip of the default scene (carotid.yaml), on both devices.
+J_TIP = {"shape": "j", "radius": 0.008, "angle": 0.8, "plane_angle": float(np.pi)}
+DEVICES = {"thesis_catheter_j": "thesis_catheter", "diagnostic_5fr_j": "diagnostic_5fr"}
+#: Steering: base rotation rate (rad/s) per rad of angle between the J's bend and the route ahead, capped.
+STEER_GAIN, STEER_MAX = 4.0, 2.0
+#: Route look-ahead (m) from the centreline point nearest the tip.
+LOOK_AHEAD = 0.006
+#: A run stops after this many consecutive failed ticks (the catheter is jammed) or this much wall time (s).
+JAM_TICKS, RUN_WALL_LIMIT = 100, 240.0
+
+
+def _scene(preset: str, tortuosity: float) -> dict:
+    return {"catheter": {"preset": preset, "length": 0.12, "tip": J_TIP},
+            "model": {"strains": "kirchhoff", "modes": 8},
+            "vessel": {"type": "carotid_siphon", "tortuosity": tortuosity},
+            "insertion": {"point": [0, 0, 0], "direction": [1, 0, 0], "up": [0, 0, 1], "initial_length": 0.005,
+                          "max_speed": 0.05},
+            "contact": {"nodes": 50, "stiffness": 1000.0, "activation": 0.65e7}}
+
+
+def _steer(st, route, tree, s_route) -> float:
+    """Rotation rate turning the J's bend towards the route ahead of the tip (signed angle about the shaft)."""
+    pts = st.positions
+    tip = pts[-1]
+    shaft = pts[-1] - pts[max(len(pts) - 8, 0)]
+    shaft /= max(np.linalg.norm(shaft), 1e-12)
+    i = tree.query(tip)[1]
+    ahead = route[min(np.searchsorted(s_route, s_route[i] + LOOK_AHEAD), len(route) - 1)] - tip
+    bend = st.rotations[-1][:, 0]                      # the tip's tangent
+    a = ahead - (ahead @ shaft) * shaft
+    b = bend - (bend @ shaft) * shaft
+    if np.linalg.norm(a) < 1e-9 or np.linalg.norm(b) < 1e-9:
+        return 0.0
+    angle = np.arctan2(np.cross(b, a) @ shaft, a @ b)
+    return float(np.clip(STEER_GAIN * angle, -STEER_MAX, STEER_MAX))
+
+
+def _run(preset: str, tortuosity: float, steered: bool, sim_cache: dict):
+    key = (preset, tortuosity)
+    if key not in sim_cache:
+        sim_cache[key] = Simulation.from_dict(_scene(preset, tortuosity))
+    sim = sim_cache[key]
+    sim.reset()
+    branch = carotid_siphon(tortuosity)[0]
+    route, s_route = branch.points, branch.arc
+    tree = cKDTree(route)
+    end = min(TARGET, s_route[-1] - 0.005)
+    times, conv, streak, start = [], [], 0, time.perf_counter()
+    ahead_of_catheter = 0.0
+    while True:
+        st = sim.state
+        rate = _steer(st, route, tree, s_route) if steered else 0.0
+        sim.command(insertion_rate=SPEED, rotation_rate=rate)
+        st = sim.step(DT)
+        times.append(st.wall_time)
+        conv.append(st.converged)
+        streak = 0 if st.converged else streak + 1
+        ahead_of_catheter = max(ahead_of_catheter, abs(sim._device[0] - st.inserted_length))
+        if st.inserted_length >= end - 1e-9:
+            why = "reached"
+            break
+        if streak >= JAM_TICKS:
+            why = f"jammed ({JAM_TICKS} failed ticks in a row)"
+            break
+        if time.perf_counter() - start > RUN_WALL_LIMIT:
+            why = f"stopped after {RUN_WALL_LIMIT:g} s of wall time"
+            break
+    ms = np.array(times) * 1e3
+    return dict(inserted=float(st.inserted_length), target=float(end), why=why, ticks=len(ms),
+                converged=int(np.sum(conv)), median_ms=float(np.median(ms)), p99_ms=float(np.percentile(ms, 99)),
+                max_ms=float(ms.max()), device_lead_m=float(ahead_of_catheter), message=st.message[:120])
+
+
+def run(quick: bool = False) -> dict:
+    """The thesis catheter and the 5 Fr preset, both with the default scene's J tip, advanced at 10 mm/s from
+    the inlet of the procedural carotid siphon (tortuosity 1; also 1.25 unless quick) until 80 mm inserted or the
+    end of the vessel, straight and steered (base turned so the J points along the route). Per run: inserted
+    length, converged ticks, tick times; a run stops when jammed (100 failed ticks in a row)."""
+    tortuosities = (1.0,) if quick else (1.0, 1.25)
+    metrics, ok, cache = {}, True, {}
+    print(f"{'device':18} {'tort':>4} {'mode':>8} {'inserted':>9} {'conv':>11} {'median':>8} {'p99':>8} "
+          f"{'max':>8}  outcome")
+    for tort in tortuosities:
+        for name, preset in DEVICES.items():
+            for steered in (False, True):
+                r = _run(preset, tort, steered, cache)
+                mode = "steered" if steered else "straight"
+                frac = r["converged"] / r["ticks"]
+                print(f"{name:18} {tort:4.1f} {mode:>8} {r['inserted'] * 1e3:7.1f}mm "
+                      f"{r['converged']:5d}/{r['ticks']:<5d} {r['median_ms']:7.2f}ms {r['p99_ms']:7.2f}ms "
+                      f"{r['max_ms']:7.1f}ms  {r['why']}"
+                      + (f": {r['message']}" if r["why"] != "reached" else ""))
+                key = f"{name}_t{tort:g}_{mode}"
+                metrics.update({f"{key}_inserted_m": r["inserted"], f"{key}_converged_fraction": frac,
+                                f"{key}_p99_ms": r["p99_ms"], f"{key}_max_ms": r["max_ms"],
+                                f"{key}_median_ms": r["median_ms"], f"{key}_device_lead_m": r["device_lead_m"]})
+                ok = ok and r["why"] == "reached" and frac >= 0.999 and r["p99_ms"] <= 20.0
+                assert r["device_lead_m"] <= SPEED * DT + 1e-12, "the device ran ahead of the catheter"
+    return {"scenario": "siphon", "solver": "newton",
+            "params": {"speed_m_s": SPEED, "target_m": TARGET, "tortuosity": list(tortuosities), "tip": J_TIP},
+            "sim_time_s": sum(v for k, v in metrics.items() if k.endswith("_inserted_m")) / SPEED,
+            "steps": None, "samples": {}, "metrics": metrics, "passed": bool(ok)}
