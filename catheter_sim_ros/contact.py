@@ -47,11 +47,14 @@ from scipy.special import expit
 
 from .surfaces import BlobSurface
 
-__all__ = ["ContactParams", "ContactResponse", "SURFACES", "silu", "contact_forces", "contact_response",
+__all__ = ["ContactParams", "ContactResponse", "SURFACES", "GRIDS", "silu", "contact_forces", "contact_response",
            "friction_profile", "return_map"]
 
 #: ``contact.surface`` values: the gap at the centreline (thesis 5.14) or at the catheter's outer surface.
 SURFACES = ("centerline", "catheter")
+#: ``contact.grid`` values: nodes at fixed fractions of the inserted length (thesis 5.36) or at fixed distances
+#: from the insertion point.
+GRIDS = ("fractional", "fixed")
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,9 @@ class ContactParams:
         slip_length: friction's elastic slip eps (m), > 0: a node slides once its slip exceeds it.
         surface: where the gap is measured, one of ``SURFACES``: ``centerline`` (the thesis' (5.14)) or
             ``catheter`` (the outer surface of the section at each node: the lumen the catheter really has).
+        grid: where the contact nodes are, one of ``GRIDS``: ``fractional`` (the thesis' (5.36): fixed fractions
+            of the inserted length, one full penalty each) or ``fixed`` (every catheter length / (nodes - 1) from
+            the insertion point, trapezoid-weighted: no force sawtooth as the catheter advances).
     """
 
     nodes: int = 100
@@ -74,10 +80,13 @@ class ContactParams:
     friction: float = 0.0
     slip_length: float = 1e-5
     surface: str = "centerline"
+    grid: str = "fractional"
 
     def __post_init__(self) -> None:
         if self.surface not in SURFACES:
             raise ValueError(f"contact.surface: must be one of {', '.join(SURFACES)} (got {self.surface!r})")
+        if self.grid not in GRIDS:
+            raise ValueError(f"contact.grid: must be one of {', '.join(GRIDS)} (got {self.grid!r})")
         if not (isinstance(self.nodes, int) and 2 <= self.nodes <= 2000):
             raise ValueError(f"contact.nodes: must be an integer in [2, 2000] (got {self.nodes!r})")
         for key, low in (("stiffness", 0.0), ("activation", 0.0), ("slip_length", 0.0)):

@@ -56,6 +56,10 @@ class Grid:
         X: node material coordinates, (n+1,), ``X[0] = s``, ``X[-1] = l``.
         h: segment lengths, (n,).
         contact: indices into X of the m_c contact nodes (5.36).
+        contact_weight: each contact node's share of the rod length in units of the node spacing (the
+            trapezoid rule; 1 inside, 1/2 at the ends) for contact nodes at fixed distances from the insertion
+            point, or None for the thesis' nodes at fixed fractions of the inserted length (one full penalty
+            each).
         Phi_g: strain basis at the two Gauss points of every segment, (n, 2, 6, k).
         xi_o: reference strain on every segment, (n, 6) (constant per segment).
         pieces: (start, end) of the sub-intervals with constant H, for the stiffness quadrature.
@@ -68,6 +72,7 @@ class Grid:
     Phi_g: np.ndarray
     xi_o: np.ndarray
     length: float
+    contact_weight: np.ndarray | None = None
 
     @property
     def n_segments(self) -> int:
@@ -78,18 +83,54 @@ class Grid:
         return self.length - self.s
 
 
-def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_contact: int) -> Grid:
-    """Nodes for ``inserted_length`` (m, > 0): the m_c uniform contact nodes plus the breakpoints."""
+#: With contact nodes at fixed distances (``build_grid(fixed=True)``), each contact segment is integrated in this
+#: many kinematic segments.
+KINEMATIC_SUBDIVISION = 1
+
+
+def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_contact: int,
+               fixed: bool = False) -> Grid:
+    """Nodes for ``inserted_length`` (m, > 0): the contact nodes plus the breakpoints.
+
+    The contact nodes are m_c = ``n_contact`` nodes at fixed fractions of the inserted length (5.36), or with
+    ``fixed`` nodes every ``l / (m_c - 1)`` from the insertion point and one at the tip: they do not slide
+    along the vessel as the catheter advances (each keeps its place in the lumen while the catheter slides
+    through it), and a node is born at the tip, where the last segment has grown to a full spacing, so the
+    trapezoid weights (``Grid.contact_weight``) change continuously with the inserted length."""
     l = rod.length
     L = float(inserted_length)
     if not (0.0 < L <= l * (1 + 1e-12)):
         raise ValueError(f"inserted_length must be in (0, {l}] m (got {L!r})")
     L = min(L, l)
     s = l - L
-    uniform = s + np.linspace(0.0, 1.0, n_contact) * L
+    weight = None
+    if fixed:
+        spacing = l / max(n_contact - 1, 1)
+        d = np.arange(0.0, L, spacing)
+        if L - d[-1] <= 1e-9 * l:                         # the tip is (at) a node
+            d = d[:-1]
+        d = np.append(d, L)
+        # trapezoid weights, except at the distal end: the tip keeps half a spacing and the youngest node
+        # takes the rest, growing from 0 at its birth (at the tip) to a full spacing, so no weight jumps and
+        # a tip pressing on the wall is not modulated by the node births
+        weight = np.ones(d.size)
+        if d.size == 2:
+            weight[:] = 0.5 * L / spacing
+        else:
+            weight[0] = weight[-1] = 0.5
+            weight[-2] = (L - d[-2]) / spacing
+        uniform = s + d
+    else:
+        uniform = s + np.linspace(0.0, 1.0, n_contact) * L
     uniform[-1] = l
     bps = rod.breakpoints()
     bps = bps[(bps > s) & (bps < l)]
+    if fixed and KINEMATIC_SUBDIVISION > 1:
+        # kinematic nodes between the contact nodes: the last segment grows from 0 to a full spacing with every
+        # node birth, and the integration error of a coarse one would come back as a force ripple of that period
+        frac = np.arange(1, KINEMATIC_SUBDIVISION) / KINEMATIC_SUBDIVISION
+        inner = (uniform[:-1, None] + np.diff(uniform)[:, None] * frac[None, :]).ravel()
+        bps = np.concatenate((bps, inner))
     tol = 1e-9 * L
     if bps.size:
         gap = np.min(np.abs(bps[:, None] - uniform[None, :]), axis=1)
@@ -103,7 +144,7 @@ def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_cont
     mid = 0.5 * (X[:-1] + X[1:])
     Phi_g *= compliance_weights(rod, mid)[:, None, :, None]
     xi_o = rod.reference_strain(mid)
-    return Grid(s, X, h, contact, Phi_g, xi_o, l)
+    return Grid(s, X, h, contact, Phi_g, xi_o, l, weight)
 
 
 def compliance_weights(rod: RodModel, X: np.ndarray) -> np.ndarray:

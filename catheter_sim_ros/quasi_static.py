@@ -150,7 +150,8 @@ class QuasiStaticRod:
         hit = self._grid_cache.get(key)
         if hit is not None:
             return hit
-        grid = build_grid(self.rod, self.basis, inserted_length, self.contact.nodes)
+        grid = build_grid(self.rod, self.basis, inserted_length, self.contact.nodes,
+                          fixed=self.contact.grid == "fixed")
         K = stiffness_matrix(self.rod, self.basis, inserted_length)
         chol = cho_factor(K)
         # applied nodal forces: weight by trapezoidal lumping, tip force on the last node
@@ -228,9 +229,18 @@ class QuasiStaticRod:
         lever = None
         if frames is not None and self.contact.friction > 0.0:
             lever = self.rod.contact_radius_at(grid.X[c])
-        return contact_response(kin.positions[c], self.wall, self.contact, positions, derivatives=derivatives,
-                                offset=self.contact_offset(grid), rotations=kin.rotations[c],
-                                anchor_rotations=frames, lever=lever)
+        res = contact_response(kin.positions[c], self.wall, self.contact, positions, derivatives=derivatives,
+                               offset=self.contact_offset(grid), rotations=kin.rotations[c],
+                               anchor_rotations=frames, lever=lever)
+        if grid.contact_weight is not None:          # each node carries its share of the rod length
+            w = grid.contact_weight
+            res.force = res.force * w[:, None]
+            res.moment = res.moment * w[:, None]
+            for name in ("D", "D_rot", "M_r", "M_rot"):
+                value = getattr(res, name)
+                if value is not None:
+                    setattr(res, name, value * w[:, None, None])
+        return res
 
     def add_jacobian(self, ev: Evaluation) -> Evaluation:
         """Fill ``ev.jacobian`` (dG/dq) for an evaluation made without it, reusing its kinematics

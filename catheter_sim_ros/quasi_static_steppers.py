@@ -188,7 +188,7 @@ class NewtonStepper(_QuasiStaticStepper):
         and the rotation change below ``SUBSTEP_ROTATION``; a substep that does not converge is bisected (down
         to ``MIN_SUBSTEP_FRACTION`` of its length) until the tick's budget of ``TICK_BUDGET_FACTOR`` x
         max_iterations is spent, then relaxed along the damped flow (:meth:`_relax`)."""
-        spacing = L / max(self._contact.nodes - 1, 1)
+        spacing = (self.rod.rod.length if self._contact.grid == "fixed" else L) / max(self._contact.nodes - 1, 1)
         n_sub = max(1, int(math.ceil(abs(L - L0) / (SUBSTEP_NODE_FRACTION * spacing))),
                     int(math.ceil(abs(th - th0) / SUBSTEP_ROTATION)))
         nominal = 1.0 / n_sub

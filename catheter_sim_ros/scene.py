@@ -17,7 +17,7 @@ import yaml
 
 from . import surfaces
 from .bases import ACTIVE_STRAIN_SETS, StrainBasis
-from .contact import SURFACES, ContactParams
+from .contact import GRIDS, SURFACES, ContactParams
 from .quasi_static import Loads, SolverSettings
 from .resources import builtin_files
 from .steppers import stepper_names
@@ -399,14 +399,15 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
         initial_rotation=_number(ins, "initial_rotation", "insertion", default=0.0))
 
     con = _mapping(data.get("contact"), "contact")
-    _check_keys(con, ("nodes", "stiffness", "activation", "friction", "slip_length", "surface"), "contact")
+    _check_keys(con, ("nodes", "stiffness", "activation", "friction", "slip_length", "surface", "grid"), "contact")
     contact = ContactParams(
         nodes=_number(con, "nodes", "contact", default=50, low=2, high=2000, low_open=False, integer=True),
         stiffness=_number(con, "stiffness", "contact", default=1000.0, low=0.0),
         activation=_number(con, "activation", "contact", default=1e6, low=0.0),
         friction=_number(con, "friction", "contact", default=0.0, low=0.0, low_open=False, high=10.0),
         slip_length=_number(con, "slip_length", "contact", default=1e-5, low=0.0),
-        surface=_choice(con, "surface", "contact", SURFACES, default="centerline"))
+        surface=_choice(con, "surface", "contact", SURFACES, default="centerline"),
+        grid=_choice(con, "grid", "contact", GRIDS, default="fractional"))
 
     ld = _mapping(data.get("loads"), "loads")
     _check_keys(ld, ("gravity", "tip_force", "tip_moment"), "loads")

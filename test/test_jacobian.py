@@ -51,6 +51,9 @@ CASES = {
         "contact.surface": "catheter", "contact.friction": 0.2, "catheter.sections": [
             {"length": 0.08, "outer_radius": 4.0e-4, "youngs_modulus": 3e8, "poissons_ratio": 0.49},
             {"length": 0.02, "outer_radius": 2.5e-4, "youngs_modulus": 5e7, "poissons_ratio": 0.45}]}),
+    # contact nodes at fixed distances from the insertion point (trapezoid weights), lumen contact, friction
+    "catheter_fixed_contact_grid": dict(name="catheter_tube", inserted=0.09, changes={
+        "contact.grid": "fixed", "contact.surface": "catheter", "contact.friction": 0.2}),
     "catheter_jtip_friction": dict(name="catheter_tube", inserted=0.06, changes={
         "catheter.tip": {"shape": "j", "radius": 0.006, "angle": 1.2},
         "contact.friction": 0.2, "loads.tip_force": [0.0, 1e-4, 0.0]}),

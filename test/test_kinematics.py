@@ -93,3 +93,27 @@ def test_preshaped_tip_at_rest_reproduces_its_reference_shape(tip, rng):
         # zero internal stress: H (xi - xi_o) = H Phi q = 0
         stress = rod.hookean(grid.X[:-1])[:, None, :] * (grid.Phi_g @ res.q)
         assert np.abs(stress).max() <= 1e-9 * rod.sections[0].hookean_diagonal().max()
+
+
+def test_fixed_contact_grid_weights_are_continuous_across_node_births():
+    """Contact nodes every l/(m_c - 1) from the insertion point: their weights sum to the inserted length in
+    spacings, the tip keeps half a spacing, and a node born at the tip starts with zero weight, so the nodes'
+    positions from the insertion point and their weights change continuously with the inserted length."""
+    from catheter_sim_ros import Simulation
+
+    sim = Simulation.from_yaml("catheter_tube")
+    rod, basis = sim.scene.rod, sim.scene.basis
+    spacing = rod.length / 49
+    for L in (0.004, 0.013, 0.05, 0.0999):
+        g = build_grid(rod, basis, L, 50, fixed=True)
+        assert g.contact_weight.sum() * spacing == pytest.approx(L, rel=1e-12)
+        d = g.X[g.contact] - g.s
+        assert d[0] == 0.0 and d[-1] == pytest.approx(L)
+        np.testing.assert_allclose(np.diff(d[:-1]), spacing, rtol=1e-9)
+    birth = 20 * spacing
+    before = build_grid(rod, basis, birth - 1e-10, 50, fixed=True)
+    after = build_grid(rod, basis, birth + 1e-10, 50, fixed=True)
+    assert after.contact.size == before.contact.size + 1
+    assert before.contact_weight[-1] == after.contact_weight[-1] == 0.5
+    assert after.contact_weight[-2] == pytest.approx(0.0, abs=1e-7)              # the newborn node
+    np.testing.assert_allclose(before.contact_weight[:-1], after.contact_weight[:-2], atol=1e-7)

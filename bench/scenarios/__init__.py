@@ -1,6 +1,6 @@
 """Registry of benchmark scenarios: name -> function(quick: bool) -> result dict."""
 from . import (circle_bending, contact_query, convergence, friction, friction_twist, helix_insertion, lumen,
-               node_latency, realtime_step, siphon, sphere_push_pull)
+               node_latency, realtime_step, sawtooth, siphon, sphere_push_pull)
 
 SCENARIOS = {
     "circle_bending": circle_bending.run,
@@ -14,4 +14,5 @@ SCENARIOS = {
     "node_latency": node_latency.run,
     "lumen": lumen.run,
     "siphon": siphon.run,
+    "sawtooth": sawtooth.run,
 }

@@ -100,7 +100,7 @@ def run(quick: bool = False) -> dict:
                 r = _run(preset, tort, steered, cache)
                 mode = "steered" if steered else "straight"
                 frac = r["converged"] / r["ticks"]
-                print(f"{name:18} {tort:4.1f} {mode:>8} {r['inserted'] * 1e3:7.1f}mm "
+                print(f"{name:18} {tort:4.2f} {mode:>8} {r['inserted'] * 1e3:7.1f}mm "
                       f"{r['converged']:5d}/{r['ticks']:<5d} {r['median_ms']:7.2f}ms {r['p99_ms']:7.2f}ms "
                       f"{r['max_ms']:7.1f}ms  {r['why']}"
                       + (f": {r['message']}" if r["why"] != "reached" else ""))
