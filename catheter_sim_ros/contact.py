@@ -74,7 +74,7 @@ class ContactParams:
             the insertion point, trapezoid-weighted: no force sawtooth as the catheter advances).
     """
 
-    nodes: int = 100
+    nodes: int = 50
     stiffness: float = 1000.0
     activation: float = 1e6
     friction: float = 0.0

@@ -12,15 +12,18 @@ depend on the tick rate) and implement :class:`~catheter_sim_ros.steppers.Steppe
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from .config_checks import check_keys, choice, number
 from .contact import return_map
 from .kinematics import base_pose
-from .quasi_static import QuasiStaticRod
+from .quasi_static import QuasiStaticRod, SolverSettings
 from .steppers import DevicePose, StepOutcome
 
-__all__ = ["NewtonStepper", "FlowStepper", "RELAX_EVALUATIONS", "SUBSTEP_NODE_FRACTION", "SUBSTEP_ROTATION",
+__all__ = ["NewtonStepper", "FlowStepper", "QuasiStaticSettings", "parse_settings", "RELAX_EVALUATIONS",
+           "SUBSTEP_NODE_FRACTION", "SUBSTEP_ROTATION",
            "MIN_SUBSTEP_FRACTION", "TICK_BUDGET_FACTOR"]
 
 #: Budget of the fold relaxation in residual evaluations (a Jacobian counts 5). A count, not a wall-clock
@@ -38,6 +41,38 @@ TICK_BUDGET_FACTOR = 4
 #: Time scale (s) the secant predictor's insertion rate is measured in (one 100 Hz tick): it weighs an
 #: insertion change against a rotation change (rad) when comparing two device motions.
 _PREDICTOR_TICK = 0.01
+
+
+@dataclass(frozen=True)
+class QuasiStaticSettings:
+    """``solver:`` settings of the quasi-static steppers: ``newton`` (per-tick equilibrium, the real-time
+    default) or the thesis' fictitious-time integration with ``bdf`` / ``radau`` (implicit) or ``rk45``
+    (explicit); ``jacobian`` ``analytic`` or ``numerical`` for the implicit ones; ``damping`` mu~ (5.13);
+    ``rtol`` / ``atol`` the integrators' tolerances; ``equilibrium`` the Newton solve's settings."""
+
+    name: str = "newton"
+    jacobian: str = "analytic"
+    damping: float = 1e-3
+    equilibrium: SolverSettings = field(default_factory=SolverSettings)
+    rtol: float = 1e-3
+    atol: float = 1e-6
+
+
+def parse_settings(name: str, raw: dict) -> QuasiStaticSettings:
+    """The scene's ``solver:`` mapping for the quasi-static steppers, validated (errors name the key and the
+    allowed range)."""
+    check_keys(raw, ("name", "jacobian", "damping", "max_iterations", "tolerance", "pseudo_step", "rtol", "atol"),
+               "solver")
+    jac = choice(raw, "jacobian", "solver", ("analytic", "numerical"), "analytic")
+    eq = SolverSettings(
+        max_iterations=number(raw, "max_iterations", "solver", default=12, low=1, high=1000, low_open=False,
+                              integer=True),
+        tolerance=number(raw, "tolerance", "solver", default=1e-8, low=0.0, high=1e-2),
+        pseudo_step=number(raw, "pseudo_step", "solver", default=1e3, low=0.0))
+    return QuasiStaticSettings(
+        name=name, jacobian=jac, damping=number(raw, "damping", "solver", default=1e-3, low=0.0), equilibrium=eq,
+        rtol=number(raw, "rtol", "solver", default=1e-3, low=0.0, high=1.0),
+        atol=number(raw, "atol", "solver", default=1e-6, low=0.0, high=1.0))
 
 
 class _Equilibrium:

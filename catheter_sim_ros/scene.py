@@ -9,21 +9,27 @@ from __future__ import annotations
 
 import inspect
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import yaml
 
 from . import surfaces
+from .config_checks import check_keys as _check_keys
+from .config_checks import choice as _choice
+from .config_checks import fail as _fail
+from .config_checks import mapping as _mapping
+from .config_checks import number as _number
+from .config_checks import yaml_float as _yaml_float
 from .bases import ACTIVE_STRAIN_SETS, StrainBasis
 from .contact import GRIDS, SURFACES, ContactParams
-from .quasi_static import Loads, SolverSettings
+from .quasi_static import Loads
 from .resources import builtin_files
-from .steppers import stepper_names
+from .steppers import parse_solver_settings
 from .rod import RodModel, Section, TipShape
 
-__all__ = ["Scene", "InsertionSettings", "IntegratorSettings", "load_scene", "scene_from_dict",
+__all__ = ["Scene", "InsertionSettings", "load_scene", "scene_from_dict",
            "builtin_scenes", "find_scene", "VESSEL_BUILDERS", "SOLVER_NAMES", "DEFAULT_SCENE"]
 
 #: The scene sim_node, ``python -m catheter_sim_ros`` and the demo use when none is named: the thesis
@@ -41,68 +47,6 @@ SOLVER_NAMES = ("newton", "bdf", "radau", "rk45")
 #: branching anatomy builders of catheter_sim_ros.vessels (imported on use)
 _ANATOMY = ("y_bifurcation", "carotid_bifurcation", "aortic_arch", "carotid_siphon")
 _ANATOMY_OPTIONS = {"aortic_arch": ("arch_type",), "carotid_siphon": ("tortuosity",)}
-
-
-def _fail(key: str, message: str):
-    raise ValueError(f"{key}: {message}")
-
-
-def _mapping(value, key: str) -> dict:
-    if value is None:
-        return {}
-    if not isinstance(value, dict):
-        _fail(key, f"must be a mapping (got {type(value).__name__})")
-    return value
-
-
-def _check_keys(d: dict, allowed, key: str) -> None:
-    unknown = sorted(set(d) - set(allowed))
-    if unknown:
-        _fail(f"{key}.{unknown[0]}" if key else unknown[0],
-              f"unknown key (allowed: {', '.join(sorted(allowed))})")
-
-
-def _number(d: dict, name: str, key: str, default=None, low=None, high=None, low_open=True,
-            high_open=False, integer=False):
-    full = f"{key}.{name}" if key else name
-    v = d.get(name, default)
-    if v is None:
-        if default is None and name not in d:
-            _fail(full, "is required")
-        return None
-    v = _yaml_float(v)
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        _fail(full, f"must be a number (got {v!r})")
-    if integer and int(v) != v:
-        _fail(full, f"must be an integer (got {v!r})")
-    if not math.isfinite(v):
-        _fail(full, f"must be finite (got {v!r})")
-    lo_txt = "(" if low_open else "["
-    hi_txt = ")" if high_open else "]"
-    rng = f"{lo_txt}{low if low is not None else '-inf'}, {high if high is not None else 'inf'}{hi_txt}"
-    if low is not None and (v <= low if low_open else v < low):
-        _fail(full, f"must be in {rng} (got {v!r})")
-    if high is not None and (v >= high if high_open else v > high):
-        _fail(full, f"must be in {rng} (got {v!r})")
-    return int(v) if integer else float(v)
-
-
-def _choice(d: dict, name: str, key: str, allowed, default):
-    """``d[name]`` (default ``default``), which must be one of ``allowed``."""
-    value = d.get(name, default)
-    if value not in allowed:
-        _fail(f"{key}.{name}", f"must be one of {', '.join(allowed)} (got {value!r})")
-    return value
-
-
-def _yaml_float(v):
-    """PyYAML follows YAML 1.1, which reads ``5.0e6`` (no exponent sign) as a string; accept it."""
-    if isinstance(v, str):
-        try:
-            return float(v)
-        except ValueError:
-            return v
-    return v
 
 
 def _vector(d: dict, name: str, key: str, default, unit: bool = False) -> np.ndarray:
@@ -148,20 +92,6 @@ class InsertionSettings:
 
 
 @dataclass(frozen=True)
-class IntegratorSettings:
-    """Which solver steps the rod: ``newton`` (per-tick equilibrium, the real-time default) or the
-    thesis' fictitious-time integration with ``bdf`` / ``radau`` (implicit) or ``rk45`` (explicit);
-    ``jacobian`` ``analytic`` or ``numerical`` for the implicit ones; ``damping`` mu~ (5.13)."""
-
-    name: str = "newton"
-    jacobian: str = "analytic"
-    damping: float = 1e-3
-    equilibrium: SolverSettings = field(default_factory=SolverSettings)
-    rtol: float = 1e-3
-    atol: float = 1e-6
-
-
-@dataclass(frozen=True)
 class Scene:
     name: str
     rod: RodModel
@@ -171,7 +101,7 @@ class Scene:
     insertion: InsertionSettings
     contact: ContactParams
     loads: Loads
-    solver: IntegratorSettings
+    solver: object                  # the stepper's settings (steppers.parse_solver_settings), with .name
     source: dict
 
 
@@ -415,26 +345,8 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
                   tuple(_vector(ld, "tip_force", "loads", [0, 0, 0])),
                   tuple(_vector(ld, "tip_moment", "loads", [0, 0, 0])))
 
-    sol = _mapping(data.get("solver"), "solver")
-    _check_keys(sol, ("name", "jacobian", "damping", "max_iterations", "tolerance", "pseudo_step",
-                      "rtol", "atol"), "solver")
-    sname = sol.get("name", "newton")
-    if sname not in stepper_names():
-        _fail("solver.name", f"must be one of {', '.join(stepper_names())} (got {sname!r})")
-    jac = sol.get("jacobian", "analytic")
-    if jac not in ("analytic", "numerical"):
-        _fail("solver.jacobian", f"must be 'analytic' or 'numerical' (got {jac!r})")
-    eq = SolverSettings(
-        max_iterations=_number(sol, "max_iterations", "solver", default=12, low=1, high=1000,
-                               low_open=False, integer=True),
-        tolerance=_number(sol, "tolerance", "solver", default=1e-8, low=0.0, high=1e-2),
-        pseudo_step=_number(sol, "pseudo_step", "solver", default=1e3, low=0.0))
-    solver = IntegratorSettings(
-        name=sname, jacobian=jac,
-        damping=_number(sol, "damping", "solver", default=1e-3, low=0.0),
-        equilibrium=eq,
-        rtol=_number(sol, "rtol", "solver", default=1e-3, low=0.0, high=1.0),
-        atol=_number(sol, "atol", "solver", default=1e-6, low=0.0, high=1.0))
+    # each solver parses its own settings (steppers.register_stepper)
+    solver = parse_solver_settings(_mapping(data.get("solver"), "solver"))
     return Scene(name, rod, basis, wall, vessel, insertion, contact, loads, solver, data)
 
 

@@ -15,7 +15,7 @@ import math
 
 from .scene import load_scene, scene_from_dict
 from .simulation import Simulation, State, _finite_number
-from .steppers import stepper_names
+from .steppers import parse_solver_settings, stepper_names
 
 __all__ = ["CommandError", "Limits", "Session", "REJECT_FACTOR", "MAX_ROTATION_TARGET"]
 
@@ -61,7 +61,9 @@ def build_simulation(scene, solver: str = "", base_dir=None) -> Simulation:
         if solver not in stepper_names():
             raise ValueError(f"solver: must be one of {', '.join(stepper_names())} or '' for the scene's "
                              f"(got {solver!r})")
-        sc = dataclasses.replace(sc, solver=dataclasses.replace(sc.solver, name=solver))
+        # the scene's solver settings, parsed again by the other solver's own module
+        raw = dict(sc.source.get("solver") or {}) if isinstance(sc.source, dict) else {}
+        sc = dataclasses.replace(sc, solver=parse_solver_settings({**raw, "name": solver}))
     return Simulation(sc)
 
 

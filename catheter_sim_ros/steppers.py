@@ -13,7 +13,8 @@ last good state, whose device pose (``outcome.pose``) is where the catheter actu
 the device there instead of running ahead of a frozen catheter.
 
 A new solver is a class with ``name``, ``reset`` and ``advance`` registered under a name (see
-:func:`register_stepper`); its settings are parsed and validated by its own module.
+:func:`register_stepper`), with the function of its own module that parses and validates its ``solver:``
+settings (:func:`parse_solver_settings` hands it the mapping).
 """
 from __future__ import annotations
 
@@ -23,7 +24,8 @@ from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["DevicePose", "StepOutcome", "Stepper", "register_stepper", "make_stepper", "stepper_names"]
+__all__ = ["DevicePose", "StepOutcome", "Stepper", "SolverOptions", "register_stepper", "make_stepper",
+           "stepper_names", "parse_solver_settings"]
 
 
 @dataclass(frozen=True)
@@ -76,23 +78,33 @@ class Stepper(Protocol):
         ...
 
 
-#: Built-in steppers by solver name: (module, class), imported on first use so that a scene only loads the
-#: solver it runs.
+@dataclass(frozen=True)
+class SolverOptions:
+    """Settings of a stepper registered without a parser: its ``name`` and the scene's ``solver:`` mapping."""
+
+    name: str
+    options: dict = field(default_factory=dict)
+
+
+#: Built-in steppers by solver name: (module, class, settings parser), imported on first use so that a scene
+#: only loads the solver it runs.
 _BUILTIN = {
-    "newton": ("catheter_sim_ros.quasi_static_steppers", "NewtonStepper"),
-    "bdf": ("catheter_sim_ros.quasi_static_steppers", "FlowStepper"),
-    "radau": ("catheter_sim_ros.quasi_static_steppers", "FlowStepper"),
-    "rk45": ("catheter_sim_ros.quasi_static_steppers", "FlowStepper"),
+    "newton": ("catheter_sim_ros.quasi_static_steppers", "NewtonStepper", "parse_settings"),
+    "bdf": ("catheter_sim_ros.quasi_static_steppers", "FlowStepper", "parse_settings"),
+    "radau": ("catheter_sim_ros.quasi_static_steppers", "FlowStepper", "parse_settings"),
+    "rk45": ("catheter_sim_ros.quasi_static_steppers", "FlowStepper", "parse_settings"),
 }
-_REGISTERED: dict[str, Callable] = {}
+_REGISTERED: dict[str, tuple[Callable, Callable | None]] = {}
 
 
-def register_stepper(name: str, factory: Callable) -> None:
+def register_stepper(name: str, factory: Callable, parse_settings: Callable | None = None) -> None:
     """Make ``factory(scene) -> Stepper`` available as ``solver.name: <name>`` (a later registration of the same
-    name replaces the earlier one, built-ins included)."""
+    name replaces the earlier one, built-ins included). ``parse_settings(name, mapping)`` validates the scene's
+    ``solver:`` mapping and returns the settings the stepper finds as ``scene.solver`` (with ``.name``);
+    without it the stepper gets a :class:`SolverOptions`."""
     if not isinstance(name, str) or not name.isidentifier():
         raise ValueError(f"stepper name: must be an identifier (got {name!r})")
-    _REGISTERED[name] = factory
+    _REGISTERED[name] = (factory, parse_settings)
 
 
 def stepper_names() -> tuple[str, ...]:
@@ -100,13 +112,29 @@ def stepper_names() -> tuple[str, ...]:
     return tuple(dict.fromkeys([*_BUILTIN, *_REGISTERED]))
 
 
+def _lookup(name: str):
+    if name in _REGISTERED:
+        return _REGISTERED[name]
+    if name in _BUILTIN:
+        module, cls, parser = _BUILTIN[name]
+        mod = importlib.import_module(module)
+        return getattr(mod, cls), getattr(mod, parser)
+    raise ValueError(f"solver.name: must be one of {', '.join(stepper_names())} (got {name!r})")
+
+
+def parse_solver_settings(raw: dict):
+    """The settings of the solver a scene's ``solver:`` mapping names (default ``newton``), parsed by that
+    solver's own module; ``ValueError`` names the key and the allowed values."""
+    name = raw.get("name", "newton")
+    if not isinstance(name, str):
+        raise ValueError(f"solver.name: must be one of {', '.join(stepper_names())} (got {name!r})")
+    _, parser = _lookup(name)
+    if parser is None:
+        return SolverOptions(name, dict(raw))
+    return parser(name, raw)
+
+
 def make_stepper(scene) -> Stepper:
     """The stepper for ``scene.solver.name``; ``ValueError`` names the allowed solvers."""
-    name = scene.solver.name
-    factory = _REGISTERED.get(name)
-    if factory is None and name in _BUILTIN:
-        module, cls = _BUILTIN[name]
-        factory = getattr(importlib.import_module(module), cls)
-    if factory is None:
-        raise ValueError(f"solver.name: must be one of {', '.join(stepper_names())} (got {name!r})")
+    factory, _ = _lookup(scene.solver.name)
     return factory(scene)

@@ -47,7 +47,7 @@ def _with(path, value):
     (("contact", "friction"), -0.1, r"contact\.friction: must be in \[0.0, 10.0\]"),
     (("contact", "nodes"), 1, r"contact\.nodes: must be in \[2, 2000\]"),
     (("solver", "name"), "magic", r"solver\.name: must be one of newton, bdf, radau, rk45"),
-    (("solver", "jacobian"), "guess", r"solver\.jacobian: must be 'analytic' or 'numerical'"),
+    (("solver", "jacobian"), "guess", r"solver\.jacobian: must be one of analytic, numerical"),
     (("insertion", "direction"), [0, 0, 0], r"insertion\.direction: must be a non-zero vector"),
     (("insertion", "initial_length"), 5.0, r"insertion\.initial_length: must be in \[0.0, 0.1\]"),
     (("loads", "gravity"), [0, 0], r"loads\.gravity: must be a list of 3 finite numbers"),

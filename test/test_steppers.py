@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from catheter_sim_ros import Simulation, steppers
-from catheter_sim_ros.quasi_static_steppers import FlowStepper, NewtonStepper
+from catheter_sim_ros.quasi_static_steppers import FlowStepper, NewtonStepper, QuasiStaticSettings, parse_settings
 from catheter_sim_ros.scene import find_scene, load_scene
 from catheter_sim_ros.steppers import DevicePose, StepOutcome, Stepper, make_stepper, register_stepper
 from test_simulation import _sim          # catheter_tube with solver settings changed
@@ -35,7 +35,7 @@ def test_a_registered_stepper_runs_through_the_facade_and_the_scene(monkeypatch)
             return super().advance(start, end, dt)
 
     monkeypatch.setattr(steppers, "_REGISTERED", {})
-    register_stepper("counting", Counting)
+    register_stepper("counting", Counting, parse_settings)
     sim = _sim(name="counting")                       # the scene parser accepts registered names
     sim.command(insertion_rate=0.01)
     a = [sim.step(0.01) for _ in range(3)]
@@ -43,6 +43,29 @@ def test_a_registered_stepper_runs_through_the_facade_and_the_scene(monkeypatch)
     # start is the pose the catheter reached, end the device pose of the tick
     assert calls[1][0] == DevicePose(a[0].inserted_length, a[0].base_rotation)
     assert calls[1][1].inserted_length == pytest.approx(a[0].inserted_length + 1e-4)
+
+
+def test_each_solver_parses_its_own_settings(monkeypatch):
+    """The scene hands the ``solver:`` mapping to the named solver's module: the quasi-static one checks its
+    keys and ranges; a stepper registered without a parser gets the mapping as it is."""
+    data = yaml.safe_load(open(find_scene("catheter_tube")))
+    scene = Simulation.from_dict(data).scene
+    assert isinstance(scene.solver, QuasiStaticSettings) and scene.solver.equilibrium.max_iterations == 12
+    data["solver"]["max_iterations"] = 0
+    with pytest.raises(ValueError, match=r"solver\.max_iterations: must be in \[1, 1000\]"):
+        Simulation.from_dict(data)
+    seen = []
+
+    class Custom(NewtonStepper):
+        def __init__(self, scene):
+            seen.append(scene.solver)
+            super().__init__(dataclasses.replace(scene, solver=QuasiStaticSettings(name="custom")))
+
+    monkeypatch.setattr(steppers, "_REGISTERED", {})
+    register_stepper("custom", Custom)
+    data["solver"] = {"name": "custom", "horizon": 3}
+    Simulation.from_dict(data)
+    assert seen == [steppers.SolverOptions("custom", {"name": "custom", "horizon": 3})]
 
 
 def test_outcome_carries_the_state_the_facade_publishes():

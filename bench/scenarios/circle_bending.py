@@ -6,6 +6,7 @@ import time
 import numpy as np
 
 from catheter_sim_ros.bases import StrainBasis
+from catheter_sim_ros.contact import ContactParams
 from catheter_sim_ros.quasi_static import Loads, QuasiStaticRod, SolverSettings
 from catheter_sim_ros.rod import RodModel
 
@@ -19,7 +20,8 @@ def _run(n_modes: int, steps: int):
     start = time.perf_counter()
     for i in range(1, steps + 1):
         M = 5.0 * i / steps
-        solver = QuasiStaticRod(rod, basis, None, loads=Loads(tip_moment=(0.0, M, 0.0)))
+        # 100 integration nodes, as in the published figure (the default grid is 50)
+        solver = QuasiStaticRod(rod, basis, None, ContactParams(nodes=100), loads=Loads(tip_moment=(0.0, M, 0.0)))
         res = solver.equilibrium(q, 1.0, np.eye(4), settings=SolverSettings(tolerance=1e-12, max_iterations=50))
         if not res.converged:
             raise RuntimeError(f"load step {i} did not converge: {res.message}")
