@@ -83,11 +83,6 @@ class Grid:
         return self.length - self.s
 
 
-#: With contact nodes at fixed distances (``build_grid(fixed=True)``), each contact segment is integrated in this
-#: many kinematic segments.
-KINEMATIC_SUBDIVISION = 1
-
-
 def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_contact: int,
                fixed: bool = False) -> Grid:
     """Nodes for ``inserted_length`` (m, > 0): the contact nodes plus the breakpoints.
@@ -125,12 +120,6 @@ def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_cont
     uniform[-1] = l
     bps = rod.breakpoints()
     bps = bps[(bps > s) & (bps < l)]
-    if fixed and KINEMATIC_SUBDIVISION > 1:
-        # kinematic nodes between the contact nodes: the last segment grows from 0 to a full spacing with every
-        # node birth, and the integration error of a coarse one would come back as a force ripple of that period
-        frac = np.arange(1, KINEMATIC_SUBDIVISION) / KINEMATIC_SUBDIVISION
-        inner = (uniform[:-1, None] + np.diff(uniform)[:, None] * frac[None, :]).ravel()
-        bps = np.concatenate((bps, inner))
     tol = 1e-9 * L
     if bps.size:
         gap = np.min(np.abs(bps[:, None] - uniform[None, :]), axis=1)

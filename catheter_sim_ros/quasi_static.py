@@ -197,7 +197,7 @@ class QuasiStaticRod:
             contact = self._contact_response(kin, grid, anchors, jacobian or keep_contact_derivatives)
             fc, gap = contact.force, contact.gap
             force[grid.contact] += fc
-            if contact.M_r is not None or np.any(contact.moment):
+            if contact.moment.any():                     # friction in twist
                 moment = moment.copy()
                 moment[grid.contact] += contact.moment
         else:
