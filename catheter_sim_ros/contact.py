@@ -40,11 +40,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .lie import hat3
-
 import numpy as np
 from scipy.special import expit
 
+from .lie import hat3
 from .surfaces import BlobSurface
 
 __all__ = ["ContactParams", "ContactResponse", "SURFACES", "GRIDS", "silu", "contact_forces", "contact_response",
@@ -131,7 +130,8 @@ def return_map(r: np.ndarray, anchors: np.ndarray, normal: np.ndarray, gap: np.n
     the law reaches the Coulomb limit): the rest of the slip is plastic and forgotten, so a sliding node
     starts its next tick at exactly ``mu |n_n|``. Nodes out of contact (gap <= 0) forget all their slip:
     landing again, they must not push against a motion made in the air."""
-    u = _slip(r, anchors, normal, rotations, anchor_rotations, lever)
+    ARt = _relative_frames(rotations, anchor_rotations) if lever is not None else None
+    u = _slip(r, anchors, normal, ARt, lever)
     u -= np.einsum("mi,mi->m", u, normal)[:, None] * normal
     norm = np.linalg.norm(u, axis=1)
     scale = np.where(norm > slip_length, slip_length / np.maximum(norm, 1e-300), 1.0)
@@ -139,11 +139,18 @@ def return_map(r: np.ndarray, anchors: np.ndarray, normal: np.ndarray, gap: np.n
     return r - u * scale[:, None]
 
 
-def _slip(r, anchors, w, rotations, anchor_rotations, lever):
-    """Displacement of the contact's material point since its anchor, before the tangential projection."""
+def _relative_frames(rotations, anchor_rotations):
+    """``A R^T`` (M, 3, 3): the section's turn back from now to its anchor, or None without frames."""
+    if rotations is None or anchor_rotations is None:
+        return None
+    return anchor_rotations @ np.swapaxes(rotations, 1, 2)
+
+
+def _slip(r, anchors, w, ARt, lever):
+    """Displacement of the contact's material point since its anchor, before the tangential projection; with
+    ``ARt`` (see :func:`_relative_frames`) and ``lever``, of the surface point ``lever`` out towards the wall."""
     delta = r - anchors
-    if lever is not None and rotations is not None and anchor_rotations is not None:
-        ARt = anchor_rotations @ np.swapaxes(rotations, 1, 2)
+    if ARt is not None and lever is not None:
         delta = delta - lever[:, None] * (w - np.einsum("mij,mj->mi", ARt, w))
     return delta
 
@@ -195,8 +202,8 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
         lever: (M,) m from the centreline to the surface where the wall touches: friction acts on that surface
             point's slip and has a moment about the centreline.
     """
-    twist = (lever is not None and rotations is not None and anchor_rotations is not None
-             and params.friction > 0.0 and anchors is not None)
+    ARt = _relative_frames(rotations, anchor_rotations)
+    twist = lever is not None and ARt is not None and params.friction > 0.0 and anchors is not None
 
     # below z gap = -40 the activation and its slope are < 1e-16 of their contact values: those
     # nodes contribute nothing to D, so their Hessian is not computed
@@ -220,7 +227,7 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
     if use_friction:
         pressing = a > 0.0                   # a > 0 exactly where phi > 0
         a_plus = np.where(pressing, a, 0.0)
-        delta = _slip(r, anchors, w, rotations, anchor_rotations, lever if twist else None)
+        delta = _slip(r, anchors, w, ARt, lever if twist else None)
         wd = np.einsum("mi,mi->m", w, delta)
         u = delta - wd[:, None] * w
         rho = np.sqrt(np.einsum("mi,mi->m", u, u))
@@ -243,7 +250,6 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
         P = eye - ww
         ddelta = eye
         if twist:
-            ARt = anchor_rotations @ np.swapaxes(rotations, 1, 2)
             ddelta = eye - lever[:, None, None] * ((eye - ARt) @ dw)
         du = P @ ddelta - wd[:, None, None] * dw - w[:, :, None] * np.einsum("mji,mj->mi", dw, delta)[:, None, :]
         # d(ratio u)/du = ratio I + ratio'(|u|) u u^T / |u|  (-> ratio I at u = 0)

@@ -169,13 +169,6 @@ class QuasiStaticRod:
         self._grid_cache[key] = entry
         return entry
 
-    def contact_offset(self, grid) -> np.ndarray | None:
-        """What the contact law adds to each contact node's Taubin distance: the outer radius of its section
-        for contact at the catheter's surface (``contact.surface: catheter``), None at the centreline."""
-        if self.contact.surface != "catheter":
-            return None
-        return self.rod.contact_radius_at(grid.X[grid.contact])
-
     # -- residual and Jacobian --------------------------------------------------------------------
     def evaluate(self, q: np.ndarray, inserted_length: float, g0: np.ndarray,
                  anchors: np.ndarray | None = None, jacobian: bool = True,
@@ -226,12 +219,14 @@ class QuasiStaticRod:
         (positions, frames (M, 3, 3)) for friction in twist (lever: the section's outer radius)."""
         positions, frames = anchors if isinstance(anchors, tuple) else (anchors, None)
         c = grid.contact
-        lever = None
-        if frames is not None and self.contact.friction > 0.0:
-            lever = self.rod.contact_radius_at(grid.X[c])
+        surface = self.contact.surface == "catheter"
+        twist = frames is not None and self.contact.friction > 0.0
+        # the outer radius of each node's section: added to the gap at the catheter's surface, and the lever
+        # of friction in twist
+        radii = self.rod.contact_radius_at(grid.X[c]) if surface or twist else None
         res = contact_response(kin.positions[c], self.wall, self.contact, positions, derivatives=derivatives,
-                               offset=self.contact_offset(grid), rotations=kin.rotations[c],
-                               anchor_rotations=frames, lever=lever)
+                               offset=radii if surface else None, rotations=kin.rotations[c],
+                               anchor_rotations=frames, lever=radii if twist else None)
         if grid.contact_weight is not None:          # each node carries its share of the rod length
             w = grid.contact_weight
             res.force = res.force * w[:, None]

@@ -167,11 +167,10 @@ class _QuasiStaticStepper:
         out[behind] = self._point + np.outer(Xc[behind] - s_prev, self._direction)
         frames[behind] = R_base
         ahead = ~behind
-        for i in range(3):
-            out[ahead, i] = np.interp(Xc[ahead], X_prev, r_prev[:, i])
-        flat = R_prev.reshape(-1, 9)
-        mixed = np.stack([np.interp(Xc[ahead], X_prev, flat[:, i]) for i in range(9)], axis=1).reshape(-1, 3, 3)
-        U, _, Vt = np.linalg.svd(mixed)               # the nearest rotation to the interpolated matrix
+        table = np.concatenate((r_prev, R_prev.reshape(-1, 9)), axis=1)        # positions, then frames
+        mixed = np.stack([np.interp(Xc[ahead], X_prev, col) for col in table.T], axis=1)
+        out[ahead] = mixed[:, :3]
+        U, _, Vt = np.linalg.svd(mixed[:, 3:].reshape(-1, 3, 3))   # the nearest rotation to the interpolated one
         frames[ahead] = U @ Vt
         return out, frames
 
