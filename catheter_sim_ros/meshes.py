@@ -21,7 +21,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .surfaces import BlobSurface, _profile_factor
-from .vtk_xml import read_polydata
+from .vtk_xml import parse_polydata, read_polydata
 
 __all__ = ["load_mesh", "fit_mesh", "save_stl", "save_obj", "save_ply", "save_vtp", "check_mesh",
            "load_centerline_vtp", "save_centerline_vtp"]
@@ -145,8 +145,8 @@ def _read_ply(path: Path, data: bytes):
     return verts, np.array(tris, dtype=np.int64).reshape(-1, 3)
 
 
-def _read_vtp(path: Path):
-    poly = read_polydata(path, "mesh")
+def _read_vtp(path: Path, data: bytes):
+    poly = parse_polydata(data, path, "mesh")
     tris = [np.stack([idx[0].repeat(len(idx) - 2), idx[1:-1], idx[2:]], axis=1) for idx in poly.polys if len(idx) >= 3]
     return poly.points, (np.concatenate(tris) if tris else np.zeros((0, 3), dtype=np.int64)).astype(np.int64)
 
@@ -248,7 +248,7 @@ def load_mesh(path, scale: float = 1.0):
     elif suffix == ".ply":
         v, t = _read_ply(p, data)
     elif suffix == ".vtp":
-        v, t = _read_vtp(p)
+        v, t = _read_vtp(p, data)
     else:
         _fail(p, f"unknown format {suffix!r} (use .stl, .obj, .ply or .vtp)")
     if not (np.isfinite(scale) and scale > 0):

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["PolyData", "read_polydata"]
+__all__ = ["PolyData", "read_polydata", "parse_polydata"]
 
 _TYPES = {"Float32": "f4", "Float64": "f8", "Int8": "i1", "UInt8": "u1", "Int16": "i2", "UInt16": "u2",
           "Int32": "i4", "UInt32": "u4", "Int64": "i8", "UInt64": "u8"}
@@ -203,4 +203,9 @@ def read_polydata(path, what: str = "VTP file") -> PolyData:
         data = p.read_bytes()
     except OSError as exc:
         raise ValueError(f"{what} {str(p)!r}: cannot read ({exc.strerror or exc})") from None
-    return _Reader(p, what, data).polydata()
+    return parse_polydata(data, p, what)
+
+
+def parse_polydata(data: bytes, path, what: str = "VTP file") -> PolyData:
+    """The first piece of a VTP file's contents ``data``, read from ``path`` (named in errors, with ``what``)."""
+    return _Reader(Path(path), what, data).polydata()
