@@ -2,7 +2,8 @@
 
 Shared by every Lagrangian solver. The inserted part ``[s, l]`` is cut into segments at the contact
 nodes (5.36) and at every breakpoint of the rod (section ends, start of a pre-shaped tip), so the
-reference strain and stiffness are constant on each segment.
+reference strain and stiffness are constant on each segment; segments longer than ``max_segment_length``
+are split, so the shape's accuracy is the kinematic grid's and does not depend on the contact nodes.
 
 Discrete kinematics (exact in SE(3), 4th order in the segment length ``h``): on segment i,
 ``g_{i+1} = g_i exp(Omega_i)`` with the two-point Gauss-Legendre Magnus expansion for ``g' = g xi^``
@@ -30,9 +31,13 @@ from .lie import Ad, Ad_inv, ad, dexp_series, exp_se3, hat3, series_terms
 from .rod import RodModel
 
 __all__ = ["Grid", "build_grid", "Kinematics", "forward", "stiffness_matrix", "MAGNUS_C",
-           "base_pose", "compliance_weights"]
+           "base_pose", "compliance_weights", "DEFAULT_MAX_SEGMENT_LENGTH"]
 
 MAGNUS_C = math.sqrt(3.0) / 12.0
+#: Default largest kinematic segment (m). The Magnus step's error falls as h^4 (helix tip error 0.29 mm at
+#: 55 mm segments, 15 um at 26 mm, 0.35 um at 10 mm); 10 mm keeps every shipped scene's grid as its contact
+#: nodes make it (their spacing is 2-5 mm) and keeps a scene with few contact nodes from degrading the shape.
+DEFAULT_MAX_SEGMENT_LENGTH = 0.01
 _GAUSS2 = np.array([0.5 - math.sqrt(3.0) / 6.0, 0.5 + math.sqrt(3.0) / 6.0])
 
 
@@ -84,8 +89,10 @@ class Grid:
 
 
 def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_contact: int,
-               fixed: bool = False) -> Grid:
-    """Nodes for ``inserted_length`` (m, > 0): the contact nodes plus the breakpoints.
+               fixed: bool = False, max_segment_length: float = DEFAULT_MAX_SEGMENT_LENGTH) -> Grid:
+    """Nodes for ``inserted_length`` (m, > 0): the contact nodes plus the breakpoints, with every segment
+    longer than ``max_segment_length`` (m, > 0) split into equal parts, so that the kinematic accuracy does
+    not depend on the number of contact nodes.
 
     The contact nodes are m_c = ``n_contact`` nodes at fixed fractions of the inserted length (5.36), or with
     ``fixed`` nodes every ``l / (m_c - 1)`` from the insertion point and one at the tip: they do not slide
@@ -125,6 +132,11 @@ def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_cont
         gap = np.min(np.abs(bps[:, None] - uniform[None, :]), axis=1)
         bps = bps[gap > tol]
     X = np.sort(np.concatenate((uniform, bps)))
+    if not (max_segment_length > 0.0):
+        raise ValueError(f"model.max_segment_length: must be > 0 m (got {max_segment_length!r})")
+    parts = np.maximum(np.ceil(np.diff(X) / max_segment_length * (1.0 - 1e-12)), 1.0).astype(int)
+    if np.any(parts > 1):
+        X = _split_segments(X, parts)
     contact = np.searchsorted(X, uniform)
     h = np.diff(X)
     Xg = X[:-1, None] + h[:, None] * _GAUSS2[None, :]
@@ -134,6 +146,15 @@ def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_cont
     Phi_g *= compliance_weights(rod, mid)[:, None, :, None]
     xi_o = rod.reference_strain(mid)
     return Grid(s, X, h, contact, Phi_g, xi_o, l, weight)
+
+
+def _split_segments(X: np.ndarray, parts: np.ndarray) -> np.ndarray:
+    """Nodes X (n+1,) with segment i split into ``parts[i]`` (>= 1) equal segments. The new nodes lie strictly
+    inside their segments, so the old nodes (contact nodes, breakpoints) keep their exact values."""
+    h = np.diff(X)
+    seg = np.repeat(np.arange(h.size), parts)
+    k = np.arange(seg.size) - np.repeat(np.cumsum(parts) - parts, parts)
+    return np.append(X[seg] + h[seg] * (k / parts[seg]), X[-1])
 
 
 def compliance_weights(rod: RodModel, X: np.ndarray) -> np.ndarray:

@@ -34,7 +34,7 @@ from scipy.linalg import cho_factor, cho_solve, lu_factor, lu_solve
 from ._blas import limit_blas_threads
 from .bases import StrainBasis
 from .contact import ContactParams, contact_response, silu
-from .kinematics import MAGNUS_C, Kinematics, build_grid, forward, stiffness_matrix
+from .kinematics import DEFAULT_MAX_SEGMENT_LENGTH, MAGNUS_C, Kinematics, build_grid, forward, stiffness_matrix
 from .lie import ad, coad_matrix, cross, hat3
 from .rod import RodModel
 from .surfaces import BlobSurface
@@ -125,11 +125,17 @@ class QuasiStaticRod:
         wall: implicit vessel wall, or None for a rod in free space.
         contact: contact / friction settings.
         loads: applied world-frame loads.
+        max_segment_length: the kinematic grid's largest segment (m), > 0 (``model.max_segment_length``).
     """
 
     def __init__(self, rod: RodModel, basis: StrainBasis, wall: BlobSurface | None = None,
-                 contact: ContactParams | None = None, loads: Loads | None = None):
+                 contact: ContactParams | None = None, loads: Loads | None = None,
+                 max_segment_length: float = DEFAULT_MAX_SEGMENT_LENGTH):
         limit_blas_threads()
+        if not (isinstance(max_segment_length, (int, float)) and math.isfinite(max_segment_length)
+                and max_segment_length > 0):
+            raise ValueError(f"model.max_segment_length: must be a finite number > 0 m (got {max_segment_length!r})")
+        self.max_segment_length = float(max_segment_length)
         self.rod = rod
         self.basis = basis
         self.wall = wall
@@ -151,7 +157,7 @@ class QuasiStaticRod:
         if hit is not None:
             return hit
         grid = build_grid(self.rod, self.basis, inserted_length, self.contact.nodes,
-                          fixed=self.contact.grid == "fixed")
+                          fixed=self.contact.grid == "fixed", max_segment_length=self.max_segment_length)
         K = stiffness_matrix(self.rod, self.basis, inserted_length)
         chol = cho_factor(K)
         # applied nodal forces: weight by trapezoidal lumping, tip force on the last node

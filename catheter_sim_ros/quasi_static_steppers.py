@@ -93,7 +93,8 @@ class _QuasiStaticStepper:
     def __init__(self, scene):
         self.name = scene.solver.name
         self.settings = scene.solver
-        self.rod = QuasiStaticRod(scene.rod, scene.basis, scene.wall, scene.contact, scene.loads)
+        self.rod = QuasiStaticRod(scene.rod, scene.basis, scene.wall, scene.contact, scene.loads,
+                                  max_segment_length=scene.max_segment_length)
         self._wall = scene.wall
         self._contact = scene.contact
         self._point = np.asarray(scene.insertion.point, dtype=float)

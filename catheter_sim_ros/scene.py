@@ -24,6 +24,7 @@ from .config_checks import number as _number
 from .config_checks import yaml_float as _yaml_float
 from .bases import ACTIVE_STRAIN_SETS, StrainBasis
 from .contact import GRIDS, SURFACES, ContactParams
+from .kinematics import DEFAULT_MAX_SEGMENT_LENGTH
 from .quasi_static import Loads
 from .resources import builtin_files
 from .steppers import parse_solver_settings
@@ -103,6 +104,7 @@ class Scene:
     loads: Loads
     solver: object                  # the stepper's settings (steppers.parse_solver_settings), with .name
     source: dict
+    max_segment_length: float = DEFAULT_MAX_SEGMENT_LENGTH   # the kinematic grid's largest segment (m)
 
 
 def _parse_sections(raw, key: str) -> tuple[Section, ...]:
@@ -295,12 +297,14 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
     rod = RodModel(sections, tip)
 
     model = _mapping(data.get("model"), "model")
-    _check_keys(model, ("strains", "modes"), "model")
+    _check_keys(model, ("strains", "modes", "max_segment_length"), "model")
     strains = model.get("strains", "cosserat")
     if strains not in ACTIVE_STRAIN_SETS:
         _fail("model.strains", f"must be one of {', '.join(ACTIVE_STRAIN_SETS)} (got {strains!r})")
     modes = _number(model, "modes", "model", default=8, low=1, high=30, low_open=False, integer=True)
     basis = StrainBasis(modes, ACTIVE_STRAIN_SETS[strains])
+    max_segment_length = _number(model, "max_segment_length", "model", default=DEFAULT_MAX_SEGMENT_LENGTH,
+                                 low=0.0, high=10.0)
 
     wall, vessel = _parse_vessel(data.get("vessel"), base_dir=Path(base_dir) if base_dir else None)
 
@@ -347,7 +351,7 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
 
     # each solver parses its own settings (steppers.register_stepper)
     solver = parse_solver_settings(_mapping(data.get("solver"), "solver"))
-    return Scene(name, rod, basis, wall, vessel, insertion, contact, loads, solver, data)
+    return Scene(name, rod, basis, wall, vessel, insertion, contact, loads, solver, data, max_segment_length)
 
 
 # -- files ------------------------------------------------------------------------------------------

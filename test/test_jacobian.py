@@ -54,6 +54,10 @@ CASES = {
     # contact nodes at fixed distances from the insertion point (trapezoid weights), lumen contact, friction
     "catheter_fixed_contact_grid": dict(name="catheter_tube", inserted=0.09, changes={
         "contact.grid": "fixed", "contact.surface": "catheter", "contact.friction": 0.2}),
+    # few contact nodes on a finer kinematic grid: segments split between contact nodes, lumen contact, friction
+    "catheter_split_kinematic_grid": dict(name="catheter_tube", inserted=0.08, changes={
+        "contact.nodes": 12, "model.max_segment_length": 2.5e-3, "contact.surface": "catheter",
+        "contact.friction": 0.2}),
     "catheter_jtip_friction": dict(name="catheter_tube", inserted=0.06, changes={
         "catheter.tip": {"shape": "j", "radius": 0.006, "angle": 1.2},
         "contact.friction": 0.2, "loads.tip_force": [0.0, 1e-4, 0.0]}),

@@ -30,12 +30,48 @@ def test_magnus_kinematics_converge_at_fourth_order(rng):
     ref = _reference_tip(rod, basis, q, 0.5)
     errs = []
     for n in (10, 20, 40):
-        kin = forward(q, build_grid(rod, basis, 0.5, n + 1), np.eye(4), derivatives=False)
+        kin = forward(q, build_grid(rod, basis, 0.5, n + 1, max_segment_length=np.inf), np.eye(4),
+                      derivatives=False)
         errs.append(np.linalg.norm(kin.g[-1, :3, 3] - ref[:3, 3]))
         R = kin.g[-1, :3, :3]
         assert np.allclose(R.T @ R, np.eye(3), atol=1e-13)     # no SO(3) drift
     orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
     assert np.all(orders > 3.5), orders
+
+
+@pytest.mark.parametrize("fixed", [False, True])
+def test_kinematic_accuracy_does_not_depend_on_the_contact_nodes(rng, fixed):
+    """The kinematic grid splits the segments between contact nodes to ``max_segment_length``: the tip error
+    is set by the segment length, not by the 3, 11 or 51 contact nodes, falls as h^4 with it, and the contact
+    nodes keep their exact places."""
+    rod = RodModel.uniform(0.5, outer_radius=1e-3, youngs_modulus=1e9)
+    basis = StrainBasis(5)
+    q = rng.normal(size=basis.size) * np.repeat([3.0, 3.0, 3.0, 0.05, 0.05, 0.05], 5)
+    L = 0.43
+    ref = _reference_tip(rod, basis, q, L)[:3, 3]
+    errors = {}
+    for n in (3, 11, 51):
+        for seg in (np.inf, 0.01, 0.005):
+            grid = build_grid(rod, basis, L, n, fixed=fixed, max_segment_length=seg)
+            kin = forward(q, grid, np.eye(4), derivatives=False)
+            errors[n, seg] = np.linalg.norm(kin.g[-1, :3, 3] - ref)
+            assert np.all(grid.h <= seg * (1 + 1e-12))
+            d = np.append(np.arange(0.0, L - 1e-9, 0.5 / (n - 1)), L) if fixed else np.linspace(0.0, L, n)
+            np.testing.assert_allclose(grid.X[grid.contact], grid.s + d, rtol=0, atol=1e-15)
+    for seg in (0.01, 0.005):
+        spread = [errors[n, seg] for n in (3, 11, 51)]
+        # the split segments are between seg / 2 and seg long, so within (1/2)^4 of each other's error
+        assert max(spread) < 5e-7 * (seg / 0.005) ** 4 and max(spread) < 2 * min(spread), spread
+    assert errors[11, np.inf] > 100 * errors[11, 0.01]          # what splitting buys at few contact nodes
+    assert 12 < errors[3, 0.01] / errors[3, 0.005] < 20          # fourth order in the segment length
+
+
+def test_max_segment_length_is_validated():
+    rod = RodModel.uniform(0.5, outer_radius=1e-3, youngs_modulus=1e9)
+    with pytest.raises(ValueError, match="max_segment_length"):
+        build_grid(rod, StrainBasis(3), 0.3, 10, max_segment_length=0.0)
+    with pytest.raises(ValueError, match="max_segment_length"):
+        QuasiStaticRod(rod, StrainBasis(3), max_segment_length=float("nan"))
 
 
 def test_spatial_jacobian_matches_finite_differences(rng):

@@ -39,6 +39,7 @@ def _with(path, value):
     (("catheter", "tip"), {"shape": "simmons", "radius": 0.01, "angle": 3.0},
      r"catheter\.tip\.reverse_radius: is required"),
     (("model", "modes"), 0, r"model\.modes: must be in \[1"),
+    (("model", "max_segment_length"), 0.0, r"model\.max_segment_length: must be in \(0.0, 10.0\]"),
     (("model", "strains"), "timoshenko", r"model\.strains: must be one of cosserat, kirchhoff"),
     (("vessel", "type"), "aorta9", r"vessel\.type: must be one of"),
     (("vessel", "radius"), -2e-3, r"vessel\.radius: must be > 0"),

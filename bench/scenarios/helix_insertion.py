@@ -16,7 +16,8 @@ def run(quick: bool = False) -> dict:
     scene = load_scene("helix_tube")
     l = scene.rod.length
     T, mu = (300.0, 3.0) if quick else (3000.0, 3.0)
-    solver = QuasiStaticRod(scene.rod, scene.basis, scene.wall, scene.contact, scene.loads)
+    solver = QuasiStaticRod(scene.rod, scene.basis, scene.wall, scene.contact, scene.loads,
+                            max_segment_length=scene.max_segment_length)
     L_min = 1e-3 * l
     g0 = np.eye(4)
 

@@ -80,7 +80,8 @@ def run(quick: bool = False) -> dict:
     """Table 5.1 (implicit analytic / numerical Jacobian, explicit) and the T / mu~ invariance."""
     scene = load_scene("sphere")
     l = scene.rod.length
-    solver = QuasiStaticRod(scene.rod, scene.basis, scene.wall, scene.contact, scene.loads)
+    solver = QuasiStaticRod(scene.rod, scene.basis, scene.wall, scene.contact, scene.loads,
+                            max_segment_length=scene.max_segment_length)
     mus = [1.0, 0.1, 0.01] if quick else [1.0, 0.1, 0.01, 0.001]
     rows, metrics, samples = [], {}, {}
     print(f"{'mu~':>6} {'method':>20} {'wall':>10} {'nfev':>9} {'njev':>6}   thesis (time, nfev, njev)")
