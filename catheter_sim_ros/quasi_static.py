@@ -46,6 +46,10 @@ __all__ = ["Loads", "QuasiStaticRod", "Evaluation", "EquilibriumResult", "Solver
 #: quadratically. On the carotid advance-and-twist it removes 16 % of the iterations and the 0.5 s
 #: ticks; using it to convergence instead doubled the iterations of a rod lying along a bend.
 CONVEXIFY_ABOVE = 1e-2
+#: Newton gives up after this many consecutive line-search failures (each one 8 trial evaluations and a tenfold
+#: cut of the pseudo-time step). On the carotid demo a failed full-tick step went on for 12 iterations of 8
+#: trials each (95 ms) and failed all the same; the caller's bisection converges from the half step.
+LINE_SEARCH_FAILURES = 2
 
 
 @dataclass(frozen=True)
@@ -454,6 +458,7 @@ class QuasiStaticRod:
         norm_of = lambda e: self.residual_norms(e, inserted_length)  # noqa: E731
         gn, rel = norm_of(ev)
         it = 0
+        failures = 0
         message = ""
         while rel > settings.tolerance and it < settings.max_iterations:
             it += 1
@@ -482,10 +487,12 @@ class QuasiStaticRod:
                 step *= 0.5
             if not accepted:
                 tau *= 0.1          # more pseudo-time damping: closer to a gradient step
-                if tau < 1e-8:
+                failures += 1
+                if tau < 1e-8 or failures >= LINE_SEARCH_FAILURES:
                     message = "line search failed"
                     break
                 continue
+            failures = 0
             q = trial.q
             if tgn > 0.5 * gn and step < 0.5:
                 # stagnation (typically a fold: the branch ends as contact moves between nodes):
