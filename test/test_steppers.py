@@ -126,3 +126,24 @@ def test_from_dict_resolves_relative_files_against_base_dir(tmp_path):
         Simulation.from_dict(data)                    # relative to the working folder: not there
     sim = Simulation.from_dict(data, base_dir=find_scene("carotid").parent)
     assert sim.scene.wall is not None and sim.scene.wall.n_blobs > 100
+
+
+def test_a_hard_tick_costs_tens_of_evaluations_not_hundreds():
+    """Twisting the J tip onto the carotid's branch wall (the README demo, ticks 1000-1100): the secant
+    predictor starts some ticks with the tip deep in the wall, where no Newton direction decreases the residual.
+    Newton gives up after two line-search failures and restarts from the last equilibrium (it used to spend
+    12 iterations of 8 trial evaluations, 110 evaluations in one tick); the states are those of a solve that
+    converges from there."""
+    from catheter_sim_ros.profile import DEMO_PROFILE, load_profile
+
+    sim = Simulation.from_yaml("carotid")
+    profile = load_profile(DEMO_PROFILE)
+    rod = sim.stepper.rod
+    worst = 0
+    for k in range(1100):
+        seg = profile.at((k + 0.5) * 0.01)[1]
+        sim.command(insertion_rate=seg.insertion_rate or 0.0, rotation_rate=seg.rotation_rate or 0.0)
+        before = rod.nfev
+        assert sim.step(0.01).converged
+        worst = max(worst, rod.nfev - before)
+    assert 10 < worst <= 50, worst
