@@ -106,6 +106,18 @@ class Section:
         return 0.140577 * self.side ** 4
 
     @property
+    def polar_moment(self) -> float:
+        """Polar area moment about the centreline (m^4), I_y + I_z: the rotary inertia of the section per unit
+        density and length (not the torsion constant, which is smaller for a square)."""
+        return 2.0 * self.second_moment
+
+    def inertia_diagonal(self) -> np.ndarray:
+        """Diagonal of the cross-section inertia M (2.8), per unit length: (rho J, rho I, rho I, rho A, rho A,
+        rho A) in (kg m, kg m, kg m, kg/m, kg/m, kg/m), J the polar moment."""
+        rho, A, I = self.density, self.area, self.second_moment
+        return np.array([rho * self.polar_moment, rho * I, rho * I, rho * A, rho * A, rho * A])
+
+    @property
     def contact_radius(self) -> float:
         return self.outer_radius if self.shape == "circular" else self.side / 2.0
 
@@ -251,6 +263,11 @@ class RodModel:
             xi[X >= start, :3] = K                    # later (more distal) pieces overwrite
             start += length
         return xi
+
+    def inertia(self, X: np.ndarray) -> np.ndarray:
+        """Diagonal cross-section inertia M at X (the dynamic solvers' (2.8)): ``(n,) -> (n, 6)``."""
+        table = np.array([s.inertia_diagonal() for s in self.sections])
+        return table[self.section_index(np.asarray(X, dtype=float))]
 
     def linear_density(self, X: np.ndarray) -> np.ndarray:
         """Mass per unit length rho A at X (kg/m)."""
