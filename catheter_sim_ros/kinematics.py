@@ -31,14 +31,15 @@ from .lie import Ad, Ad_inv, ad, dexp_series, exp_se3, hat3, series_terms
 from .rod import RodModel
 
 __all__ = ["Grid", "build_grid", "Kinematics", "forward", "stiffness_matrix", "MAGNUS_C",
-           "base_pose", "compliance_weights", "DEFAULT_MAX_SEGMENT_LENGTH"]
+           "base_pose", "compliance_weights", "DEFAULT_MAX_SEGMENT_LENGTH", "split_to_length"]
 
 MAGNUS_C = math.sqrt(3.0) / 12.0
 #: Default largest kinematic segment (m). The Magnus step's error falls as h^4 (helix tip error 0.29 mm at
 #: 55 mm segments, 15 um at 26 mm, 0.35 um at 10 mm); 10 mm keeps every shipped scene's grid as its contact
 #: nodes make it (their spacing is 2-5 mm) and keeps a scene with few contact nodes from degrading the shape.
 DEFAULT_MAX_SEGMENT_LENGTH = 0.01
-_GAUSS2 = np.array([0.5 - math.sqrt(3.0) / 6.0, 0.5 + math.sqrt(3.0) / 6.0])
+#: The two Gauss-Legendre points of a segment, as fractions of its length (the Magnus step).
+GAUSS_FRACTIONS = np.array([0.5 - math.sqrt(3.0) / 6.0, 0.5 + math.sqrt(3.0) / 6.0])
 
 
 def base_pose(point, frame, rotation: float) -> np.ndarray:
@@ -131,15 +132,10 @@ def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_cont
     if bps.size:
         gap = np.min(np.abs(bps[:, None] - uniform[None, :]), axis=1)
         bps = bps[gap > tol]
-    X = np.sort(np.concatenate((uniform, bps)))
-    if not (max_segment_length > 0.0):
-        raise ValueError(f"model.max_segment_length: must be > 0 m (got {max_segment_length!r})")
-    parts = np.maximum(np.ceil(np.diff(X) / max_segment_length * (1.0 - 1e-12)), 1.0).astype(int)
-    if np.any(parts > 1):
-        X = _split_segments(X, parts)
+    X = split_to_length(np.sort(np.concatenate((uniform, bps))), max_segment_length)
     contact = np.searchsorted(X, uniform)
     h = np.diff(X)
-    Xg = X[:-1, None] + h[:, None] * _GAUSS2[None, :]
+    Xg = X[:-1, None] + h[:, None] * GAUSS_FRACTIONS[None, :]
     u = (Xg - s) / L
     Phi_g = basis.matrix(u.ravel()).reshape(h.shape[0], 2, 6, basis.size)
     mid = 0.5 * (X[:-1] + X[1:])
@@ -148,10 +144,17 @@ def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_cont
     return Grid(s, X, h, contact, Phi_g, xi_o, l, weight)
 
 
-def _split_segments(X: np.ndarray, parts: np.ndarray) -> np.ndarray:
-    """Nodes X (n+1,) with segment i split into ``parts[i]`` (>= 1) equal segments. The new nodes lie strictly
-    inside their segments, so the old nodes (contact nodes, breakpoints) keep their exact values."""
+def split_to_length(X: np.ndarray, max_segment_length: float) -> np.ndarray:
+    """Ascending nodes X (n+1,) with every segment longer than ``max_segment_length`` (m, > 0) split into equal
+    parts. The new nodes lie strictly inside their segments, so the given nodes (contact or collocation nodes,
+    breakpoints) keep their exact values."""
+    if not (max_segment_length > 0.0):
+        raise ValueError(f"model.max_segment_length: must be > 0 m (got {max_segment_length!r})")
+    X = np.asarray(X, dtype=float)
     h = np.diff(X)
+    parts = np.maximum(np.ceil(h / max_segment_length * (1.0 - 1e-12)), 1.0).astype(int)
+    if np.all(parts == 1):
+        return X
     seg = np.repeat(np.arange(h.size), parts)
     k = np.arange(seg.size) - np.repeat(np.cumsum(parts) - parts, parts)
     return np.append(X[seg] + h[seg] * (k / parts[seg]), X[-1])
