@@ -1,5 +1,5 @@
 """Registry of benchmark scenarios: name -> function(quick: bool) -> result dict."""
-from . import (circle_bending, contact_query, convergence, friction, friction_twist, helix_insertion, lumen,
+from . import (ch3_static, circle_bending, contact_query, convergence, friction, friction_twist, helix_insertion, lumen,
                node_latency, realtime_step, sawtooth, siphon, sphere_push_pull)
 
 SCENARIOS = {
@@ -15,4 +15,5 @@ SCENARIOS = {
     "lumen": lumen.run,
     "siphon": siphon.run,
     "sawtooth": sawtooth.run,
+    "ch3_static": ch3_static.run,
 }
