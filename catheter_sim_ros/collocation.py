@@ -31,8 +31,10 @@ from .chebyshev import ChebyshevGrid
 from .kinematics import DEFAULT_MAX_SEGMENT_LENGTH, GAUSS_FRACTIONS, Grid, forward, split_to_length
 from .lie import ad, coad_matrix, hat3
 from .rod import RodModel
+from .steppers import StepOutcome
 
-__all__ = ["CollocationLoads", "StaticCollocation", "CollocationEvaluation", "CollocationResult"]
+__all__ = ["CollocationLoads", "StaticCollocation", "CollocationEvaluation", "CollocationResult", "CollocationSettings",
+           "StaticCollocationStepper", "parse_settings"]
 
 
 def _vector(value, n: int, key: str) -> np.ndarray:
@@ -128,8 +130,10 @@ class StaticCollocation:
         rod: sections (stiffness, density) and pre-shaped tip (reference strain).
         points: Chebyshev nodes m per piece, in [2, 200].
         loads: applied loads.
-        base: clamp pose g(0) (4, 4).
+        base: clamp pose (4, 4), the pose of the section at ``start``.
         max_segment_length: largest segment of the kinematic grid (m), > 0.
+        start: material coordinate of the clamp (m), in [0, l): the rod from there to the tip is free (a catheter
+            inserted by l - start).
     """
 
     rod: RodModel
@@ -137,6 +141,7 @@ class StaticCollocation:
     loads: CollocationLoads = field(default_factory=CollocationLoads)
     base: np.ndarray = field(default_factory=lambda: np.eye(4))
     max_segment_length: float = DEFAULT_MAX_SEGMENT_LENGTH
+    start: float = 0.0
     pieces: tuple = field(init=False, repr=False)
     nodes: np.ndarray = field(init=False, repr=False)
     grid: Grid = field(init=False, repr=False)
@@ -149,7 +154,11 @@ class StaticCollocation:
             raise ValueError("collocation base: must be a 4x4 homogeneous transform with a rotation block")
         object.__setattr__(self, "base", base)
         l = self.rod.length
-        ends = np.concatenate(([0.0], self.rod.breakpoints(), [l]))
+        s0 = float(self.start)
+        if not (math.isfinite(s0) and 0.0 <= s0 < l):
+            raise ValueError(f"collocation start: must be in [0, {l}) m (got {self.start!r})")
+        bps = self.rod.breakpoints()
+        ends = np.concatenate(([s0], bps[bps > s0 + 1e-12 * l], [l]))
         m = int(self.points)
         pieces = tuple((float(a), ChebyshevGrid(m, float(b - a))) for a, b in zip(ends[:-1], ends[1:]))
         object.__setattr__(self, "pieces", pieces)
@@ -174,7 +183,7 @@ class StaticCollocation:
         Phi_g = np.zeros((h.size, 2, 6, len(pieces) * m, 6))
         for c in range(6):                                                 # xi_c = H_c^-1 sum_j Lambda_m[c, j] Phi_j
             Phi_g[:, :, c, :, c] = compliance[:, None, c, None] * P
-        grid = Grid(0.0, X, h, np.searchsorted(X, nodes), Phi_g.reshape(h.size, 2, 6, 6 * len(pieces) * m),
+        grid = Grid(s0, X, h, np.searchsorted(X, nodes), Phi_g.reshape(h.size, 2, 6, 6 * len(pieces) * m),
                     self.rod.reference_strain(mid), l)
         object.__setattr__(self, "grid", grid)
         # the node equations: balance, except at the last node of each piece (continuity / the tip condition)
@@ -185,11 +194,32 @@ class StaticCollocation:
         last = np.arange(1, len(pieces) + 1) * m - 1
         object.__setattr__(self, "_interface", last[:-1])
         object.__setattr__(self, "_balance", np.setdiff1d(np.arange(nodes.size), last))
+        # dimensionless rows: a balance row (a stress rate) times its piece's length, moments over the free length.
+        # A piece a few micrometres long (the clamp just past a breakpoint) has a differentiation matrix of order
+        # m^2 / length; unscaled, its rounding noise set a residual floor above the tolerance.
+        per_node = np.ones(nodes.size)
+        per_node[self._balance] = np.repeat([cheb.length for _, cheb in pieces], m)[self._balance]
+        units = np.array([1.0 / (l - s0)] * 3 + [1.0] * 3)
+        object.__setattr__(self, "_row_scale", (per_node[:, None] * units[None, :]).ravel())
 
     @property
     def size(self) -> int:
         """6 m (number of pieces) unknowns."""
         return 6 * self.nodes.size
+
+    def stress_at(self, x: np.ndarray, X) -> np.ndarray:
+        """The stress Lambda(X) (n, 6) of the unknowns x at material coordinates X (n,), each X clamped to the
+        rod's free part and interpolated on its piece (3.16)."""
+        X = np.clip(np.atleast_1d(np.asarray(X, dtype=float)), self.pieces[0][0], self.rod.length)
+        lam = np.asarray(x, dtype=float).reshape(len(self.pieces), -1, 6)
+        ends = np.array([a for a, _ in self.pieces[1:]])
+        which = np.searchsorted(ends, X, side="right")
+        out = np.empty((X.size, 6))
+        for p, (a, cheb) in enumerate(self.pieces):
+            sel = which == p
+            if np.any(sel):
+                out[sel] = cheb.basis(X[sel] - a) @ lam[p]
+        return out
 
     def evaluate(self, x: np.ndarray, loads: CollocationLoads | None = None, jacobian: bool = True
                  ) -> CollocationEvaluation:
@@ -241,8 +271,8 @@ class StaticCollocation:
     def _scale(self, loads: CollocationLoads) -> float:
         """Force scale (N) of the loads for the convergence test (moments divided by the rod length); for an
         unloaded rod a floor of 1e-12 EI / l^2, so that zero loads converge at x = 0."""
-        l = self.rod.length
         mass = float(np.sum(self.rod.linear_density(0.5 * (self.grid.X[1:] + self.grid.X[:-1])) * self.grid.h))
+        l = self.rod.length - self.grid.s
         w = [np.linalg.norm(loads.tip_moment) / l, np.linalg.norm(loads.tip_force),
              mass * np.linalg.norm(loads.gravity), np.linalg.norm(loads.follower_tip_wrench[:3]) / l,
              np.linalg.norm(loads.follower_tip_wrench[3:]), np.linalg.norm(loads.follower_distributed_wrench) * l]
@@ -251,11 +281,11 @@ class StaticCollocation:
     def solve(self, x0: np.ndarray | None = None, loads: CollocationLoads | None = None, tolerance: float = 1e-10,
               max_iterations: int = 50) -> CollocationResult:
         """Newton's method with a backtracking line search on |R| from ``x0`` (default: no stress). The
-        residual is made dimensionless row by row (moments / l, forces) with the load scale; never raises."""
+        residual is made dimensionless row by row (balance rows times their piece's length, moments over the free
+        length, all over the load scale); never raises."""
         loads = loads or self.loads
         x = np.zeros(self.size) if x0 is None else np.array(x0, dtype=float)
-        l = self.rod.length
-        row_scale = np.tile(np.array([1.0 / l] * 3 + [1.0] * 3), self.nodes.size) / self._scale(loads)
+        row_scale = self._row_scale / self._scale(loads)
         ev = self.evaluate(x, loads)
         norm = float(np.linalg.norm(ev.residual * row_scale))
         it, message = 0, ""
@@ -300,3 +330,118 @@ class StaticCollocation:
                 return result
             x = result.x
         return result
+
+
+# -- the stepper (solver.name: collocation) --------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class CollocationSettings:
+    """``solver:`` settings of the static collocation stepper: ``points`` Chebyshev nodes per piece, Newton's
+    ``tolerance`` (dimensionless residual) and ``max_iterations``, and ``load_steps`` for the first solve."""
+
+    name: str = "collocation"
+    points: int = 12
+    tolerance: float = 1e-10
+    max_iterations: int = 50
+    load_steps: int = 5
+
+
+def parse_settings(name: str, raw: dict) -> CollocationSettings:
+    """The scene's ``solver:`` mapping for ``collocation``, validated (errors name the key and the range)."""
+    from .config_checks import check_keys, number
+
+    check_keys(raw, ("name", "points", "tolerance", "max_iterations", "load_steps"), "solver")
+    return CollocationSettings(
+        name=name,
+        points=number(raw, "points", "solver", default=12, low=2, high=200, low_open=False, integer=True),
+        tolerance=number(raw, "tolerance", "solver", default=1e-10, low=0.0, high=1e-2),
+        max_iterations=number(raw, "max_iterations", "solver", default=50, low=1, high=1000, low_open=False,
+                              integer=True),
+        load_steps=number(raw, "load_steps", "solver", default=5, low=1, high=1000, low_open=False, integer=True))
+
+
+class StaticCollocationStepper:
+    """``solver.name: collocation``: the static clamped-free rod of §3.4 behind the stepper interface, for scenes
+    without a vessel (a rod clamped at the insertion point, under the scene's loads). The device's inserted length
+    is the free length and its rotation turns the clamp; each tick solves the equilibrium at the end pose,
+    warm-started from the previous stress interpolated onto the new nodes. Contact is the dynamic solvers' (ch. 4)."""
+
+    _CACHE = 4
+
+    def __init__(self, scene):
+        from .kinematics import base_pose
+
+        if scene.wall is not None:
+            raise ValueError("solver.name: collocation solves a clamped rod without a vessel (vessel: {type: none}); "
+                             "for contact use newton")
+        self.name = scene.solver.name
+        self.settings = scene.solver
+        self._scene = scene
+        self._base_pose = base_pose
+        self._loads = CollocationLoads(scene.loads.gravity, scene.loads.tip_force, scene.loads.tip_moment)
+        self._solvers: dict = {}
+        self._good = None                    # (solver, result, pose) of the last converged state
+
+    @property
+    def size(self) -> int:
+        return 0 if self._good is None else self._good[0].size
+
+    def pose(self, rotation: float) -> np.ndarray:
+        """The clamp pose (4, 4) for a base ``rotation`` (rad)."""
+        ins = self._scene.insertion
+        return self._base_pose(ins.point, ins.frame, rotation)
+
+    def _solver(self, pose) -> StaticCollocation:
+        key = (round(pose.inserted_length, 15), round(pose.rotation, 15))
+        solver = self._solvers.get(key)
+        if solver is None:
+            l = self._scene.rod.length
+            solver = StaticCollocation(self._scene.rod, self.settings.points, self._loads, self.pose(pose.rotation),
+                                       self._scene.max_segment_length, start=max(l - pose.inserted_length, 0.0))
+            if len(self._solvers) >= self._CACHE:
+                self._solvers.pop(next(iter(self._solvers)))
+            self._solvers[key] = solver
+        return solver
+
+    def _outcome(self, solver, result, pose, converged=True, message="") -> StepOutcome:
+        g = result.evaluation.poses
+        w = result.base_wrench
+        empty = np.zeros((0, 3))
+        return StepOutcome(converged=converged, pose=pose, iterations=result.iterations, residual=result.residual,
+                           message=message or result.message, q=result.x.copy(),
+                           arc_length=solver.grid.X - solver.grid.s,
+                           positions=g[:, :3, 3].copy(), rotations=g[:, :3, :3].copy(), contact_points=empty,
+                           contact_forces=empty, contact_gaps=np.zeros(0), base_wrench=np.concatenate((w[3:], w[:3])),
+                           tip_wrench=np.zeros(6))
+
+    def reset(self, pose) -> StepOutcome:
+        self._good = None
+        try:
+            solver = self._solver(pose)
+            x = np.zeros(solver.size)
+            result = None
+            for k in range(1, self.settings.load_steps + 1):
+                result = solver.solve(x, self._loads.scaled(k / self.settings.load_steps), self.settings.tolerance,
+                                      self.settings.max_iterations)
+                x = result.x
+                if not result.converged:
+                    break
+        except Exception as exc:  # noqa: BLE001 - a failed solve must never escape
+            raise ValueError(f"collocation: the initial state could not be built: {exc}") from exc
+        self._good = (solver, result, pose)                # the initial state is the first good one, as newton's
+        return self._outcome(solver, result, pose, converged=result.converged)
+
+    def advance(self, start, end, dt: float) -> StepOutcome:
+        old_solver, old_result, old_pose = self._good
+        try:
+            solver = self._solver(end)
+            x0 = old_result.x if solver is old_solver else old_solver.stress_at(old_result.x, solver.nodes).ravel()
+            result = solver.solve(x0, None, self.settings.tolerance, self.settings.max_iterations)
+        except Exception as exc:  # noqa: BLE001 - a failed solve must never escape a tick
+            out = self._outcome(old_solver, old_result, old_pose, converged=False,
+                                message=f"solver error: {type(exc).__name__}: {exc}")
+            return out
+        if not result.converged:
+            return self._outcome(old_solver, old_result, old_pose, converged=False, message=result.message)
+        self._good = (solver, result, end)
+        return self._outcome(solver, result, end)

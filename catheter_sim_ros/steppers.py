@@ -93,6 +93,7 @@ _BUILTIN = {
     "bdf": ("catheter_sim_ros.quasi_static_steppers", "FlowStepper", "parse_settings"),
     "radau": ("catheter_sim_ros.quasi_static_steppers", "FlowStepper", "parse_settings"),
     "rk45": ("catheter_sim_ros.quasi_static_steppers", "FlowStepper", "parse_settings"),
+    "collocation": ("catheter_sim_ros.collocation", "StaticCollocationStepper", "parse_settings"),
 }
 _REGISTERED: dict[str, tuple[Callable, Callable | None]] = {}
 

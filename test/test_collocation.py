@@ -99,3 +99,63 @@ def test_bad_loads_are_refused():
         CollocationLoads(tip_force=(0.0, float("nan"), 0.0))
     with pytest.raises(ValueError, match=r"loads\.follower_tip_wrench: must be a list of 6"):
         CollocationLoads(follower_tip_wrench=(0.0, 1.0, 0.0))
+
+
+def _clamped_scene(solver):
+    import yaml
+
+    from catheter_sim_ros.scene import find_scene
+
+    data = yaml.safe_load(open(find_scene("catheter_tube")))
+    data["vessel"] = {"type": "none"}
+    data["catheter"]["tip"] = {"shape": "j", "radius": 0.01, "angle": 1.0}
+    data["model"] = {"strains": "cosserat", "modes": 12, "max_segment_length": 0.0025}
+    data["loads"] = {"gravity": [0.0, 0.0, -9.81], "tip_force": [0.0, 1e-3, 0.0]}
+    data["solver"] = solver
+    return data
+
+
+def test_the_collocation_stepper_runs_a_scene_and_agrees_with_newton():
+    """``solver: collocation`` on a clamped J-tipped catheter under gravity and a tip force, driven through the
+    façade: insertion and rotation give the same tips and base wrenches as the Lagrangian Newton path."""
+    from catheter_sim_ros import Simulation
+
+    col = Simulation.from_dict(_clamped_scene({"name": "collocation", "points": 14}))
+    new = Simulation.from_dict(_clamped_scene({"name": "newton", "tolerance": 1e-10}))
+    for insertion, rotation in ((0.04, 0.0), (0.07, 0.6), (0.09, -0.4)):
+        a = col.move_to(insertion=insertion, rotation=rotation)
+        b = new.move_to(insertion=insertion, rotation=rotation)
+        assert a.converged and b.converged
+        assert a.inserted_length == pytest.approx(insertion) and a.base_rotation == pytest.approx(rotation)
+        # 5-9e-6 of the inserted length, falling to 2e-6 as the Lagrangian's modes and segments are refined
+        assert np.linalg.norm(a.tip_position - b.tip_position) < 1.5e-5 * insertion
+        np.testing.assert_allclose(a.base_wrench, b.base_wrench, rtol=0, atol=1e-4 * np.abs(b.base_wrench).max())
+
+
+def test_the_collocation_stepper_refuses_a_vessel_and_bad_settings():
+    import yaml
+
+    from catheter_sim_ros import Simulation
+    from catheter_sim_ros.scene import find_scene
+
+    data = yaml.safe_load(open(find_scene("catheter_tube")))
+    data["solver"] = {"name": "collocation"}
+    with pytest.raises(ValueError, match="collocation solves a clamped rod without a vessel"):
+        Simulation.from_dict(data)
+    with pytest.raises(ValueError, match=r"solver\.points: must be in \[2, 200\]"):
+        Simulation.from_dict(_clamped_scene({"name": "collocation", "points": 1}))
+    with pytest.raises(ValueError, match=r"solver\.damping: unknown key"):
+        Simulation.from_dict(_clamped_scene({"name": "collocation", "damping": 1e-3}))
+
+
+@pytest.mark.parametrize("past", [1e-7, 4e-5, 1e-3])
+def test_a_clamp_just_past_a_breakpoint_converges(past):
+    """The clamp a little proximal of the J tip's start leaves a piece ``past`` long whose differentiation matrix
+    is of order m^2 / past: the row scaling keeps its rounding noise below the tolerance (it stalled at 2.5e-10
+    with 40 um before)."""
+    rod = RodModel.uniform(0.1, tip=TipShape("j", radius=0.01, angle=1.0), outer_radius=2.8e-4, youngs_modulus=3e8,
+                           poissons_ratio=0.49, density=1998.0)
+    solver = StaticCollocation(rod, 12, CollocationLoads(**WORLD), start=rod.tip_start - past)
+    assert solver.pieces[0][1].length == pytest.approx(past, rel=1e-6)
+    result = solver.solve(tolerance=1e-10)
+    assert result.converged and result.iterations <= 6, (result.iterations, result.residual, result.message)

@@ -20,7 +20,7 @@ def test_registry_builds_the_stepper_the_scene_names():
         st = make_stepper(dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, name=name)))
         assert isinstance(st, FlowStepper) and st.name == name and isinstance(st, Stepper)
     bad = dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, name="euler"))
-    with pytest.raises(ValueError, match="solver.name: must be one of newton, bdf, radau, rk45"):
+    with pytest.raises(ValueError, match="solver.name: must be one of newton, bdf, radau, rk45, collocation"):
         make_stepper(bad)
     with pytest.raises(ValueError, match="stepper name: must be an identifier"):
         register_stepper("not a name", NewtonStepper)
