@@ -162,7 +162,9 @@ class StaticCollocation:
         m = int(self.points)
         pieces = tuple((float(a), ChebyshevGrid(m, float(b - a))) for a, b in zip(ends[:-1], ends[1:]))
         object.__setattr__(self, "pieces", pieces)
-        nodes = np.concatenate([a + cheb.nodes for a, cheb in pieces])
+        # a + (b - a) need not round to b: put each piece's last node exactly on the next piece's first, so that the
+        # two share one kinematic node instead of leaving a segment of rounding length between them
+        nodes = np.concatenate([np.append(a + cheb.nodes[:-1], b) for (a, cheb), b in zip(pieces, ends[1:])])
         object.__setattr__(self, "nodes", nodes)
         # H, xi_o and rho A are constant on a piece: take them at its middle (a node on a breakpoint is ambiguous)
         mids = np.repeat([a + 0.5 * cheb.length for a, cheb in pieces], m)
