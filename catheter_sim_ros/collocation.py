@@ -389,7 +389,7 @@ class StaticCollocationStepper:
         return 0 if self._good is None else self._good[0].size
 
     def pose(self, rotation: float) -> np.ndarray:
-        """The clamp pose (4, 4) for a base ``rotation`` (rad)."""
+        """Pose of the clamp for a base ``rotation`` (rad): a 4x4 homogeneous transform."""
         ins = self._scene.insertion
         return self._base_pose(ins.point, ins.frame, rotation)
 
