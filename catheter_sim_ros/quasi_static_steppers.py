@@ -234,13 +234,13 @@ class NewtonStepper(_QuasiStaticStepper):
         while frac < 1.0 - 1e-12:
             f = min(frac + width, 1.0)
             Li, thi = L0 + (L - L0) * f, th0 + (th - th0) * f
-            start = self._predict(Li, thi)
-            result = self._solve(Li, thi, start, self._anchors_for(Li))
+            start, anchors = self._predict(Li, thi), self._anchors_for(Li)
+            result = self._solve(Li, thi, start, anchors)
             used += result.iterations
             if not result.converged and start is not self._good.q:
                 # the secant step can carry a node deep into the wall, where the residual is all penalty force and
                 # no Newton direction decreases it; the last equilibrium is an unbiased start
-                result = self._solve(Li, thi, self._good.q, self._anchors_for(Li))
+                result = self._solve(Li, thi, self._good.q, anchors)
                 used += result.iterations
             if result.converged:
                 self._commit(result)
