@@ -1,5 +1,6 @@
 """Registry of benchmark scenarios: name -> function(quick: bool) -> result dict."""
-from . import (ch3_static, circle_bending, contact_query, convergence, friction, friction_twist, helix_insertion, lumen,
+from . import (ch3_circle, ch3_follower, ch3_sections, circle_bending, contact_query, convergence, friction,
+               friction_twist, helix_insertion, lumen,
                node_latency, realtime_step, sawtooth, siphon, sphere_push_pull)
 
 SCENARIOS = {
@@ -15,5 +16,7 @@ SCENARIOS = {
     "lumen": lumen.run,
     "siphon": siphon.run,
     "sawtooth": sawtooth.run,
-    "ch3_static": ch3_static.run,
+    "ch3_circle": ch3_circle.run,
+    "ch3_follower": ch3_follower.run,
+    "ch3_sections": ch3_sections.run,
 }

@@ -14,3 +14,20 @@ def mirror_error(t: np.ndarray, y: np.ndarray, T: float) -> float:
 
 def fmt_time(s: float) -> str:
     return f"{s:.2f} s" if s < 120 else f"{s / 60:.1f} min"
+
+
+def collocation_load_path(solver, loads, steps: int, tolerance: float = 1e-10):
+    """Solve a :class:`~catheter_sim_ros.collocation.StaticCollocation` at k/steps of ``loads`` for k = 1..steps,
+    each warm-started from the last: the results and the wall time (s)."""
+    import time
+
+    x = np.zeros(solver.size)
+    results = []
+    start = time.perf_counter()
+    for k in range(1, steps + 1):
+        res = solver.solve(x, loads.scaled(k / steps), tolerance=tolerance)
+        if not res.converged:
+            raise RuntimeError(f"load step {k}/{steps}: {res.message}")
+        x = res.x
+        results.append(res)
+    return results, time.perf_counter() - start
