@@ -40,6 +40,9 @@ class Section:
         poissons_ratio: nu in (-1, 0.5]; used for G = E / (2 (1 + nu)) unless ``shear_modulus`` is set.
         shear_modulus: G (Pa), > 0, optional.
         density: rho (kg/m^3), > 0 (only used for weight / inertia).
+        stiffness: optional Hookean diagonal (GJ, EI, EI, EA, GA, GA) (N m^2, N) that replaces the one of the
+            material and shape, for benchmark rods given by their stiffness (thesis §3.5.1's helix); the shape
+            still gives the contact radius, the weight and the inertia.
     """
 
     length: float
@@ -52,6 +55,7 @@ class Section:
     shear_modulus: float | None = None
     density: float = 1000.0
     name: str = "section"
+    stiffness: tuple | None = None
 
     def __post_init__(self) -> None:
         key = self.name
@@ -70,6 +74,14 @@ class Section:
         else:
             _require(math.isfinite(self.side) and self.side > 0, f"{key}.side",
                      f"must be > 0 (got {self.side!r})")
+        if self.stiffness is not None:
+            try:
+                H = np.asarray(self.stiffness, dtype=float)
+            except (TypeError, ValueError):
+                H = np.zeros(0)
+            _require(H.shape == (6,) and bool(np.all(np.isfinite(H))) and bool(np.all(H > 0)), f"{key}.stiffness",
+                     f"must be 6 finite numbers > 0 (GJ, EI, EI, EA, GA, GA) (got {self.stiffness!r})")
+            object.__setattr__(self, "stiffness", tuple(float(v) for v in H))
         if self.shear_modulus is not None:
             _require(math.isfinite(self.shear_modulus) and self.shear_modulus > 0, f"{key}.shear_modulus",
                      f"must be > 0 (got {self.shear_modulus!r})")
@@ -122,7 +134,9 @@ class Section:
         return self.outer_radius if self.shape == "circular" else self.side / 2.0
 
     def hookean_diagonal(self) -> np.ndarray:
-        """Diagonal of H (2.6): (G J, E I, E I, E A, G A, G A)."""
+        """Diagonal of H (2.6): (G J, E I, E I, E A, G A, G A), or ``stiffness`` where given."""
+        if self.stiffness is not None:
+            return np.array(self.stiffness)
         E, G, A, I = self.youngs_modulus, self.G, self.area, self.second_moment
         return np.array([G * self.torsion_constant, E * I, E * I, E * A, G * A, G * A])
 

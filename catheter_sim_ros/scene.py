@@ -111,7 +111,7 @@ def _parse_sections(raw, key: str) -> tuple[Section, ...]:
     if not isinstance(raw, list) or not raw:
         _fail(key, "must be a non-empty list of sections")
     allowed = ("length", "shape", "outer_radius", "inner_radius", "side", "youngs_modulus",
-               "poissons_ratio", "shear_modulus", "density", "name")
+               "poissons_ratio", "shear_modulus", "density", "name", "stiffness")
     out = []
     for i, sec in enumerate(raw):
         k = f"{key}[{i}]"
@@ -135,6 +135,9 @@ def _parse_sections(raw, key: str) -> tuple[Section, ...]:
             kw["poissons_ratio"] = None
         else:
             kw["poissons_ratio"] = _number(sec, "poissons_ratio", k, default=0.5, low=-1.0, high=0.5)
+        if "stiffness" in sec:                      # Section checks it: 6 finite numbers > 0
+            value = sec["stiffness"]
+            kw["stiffness"] = tuple(value) if isinstance(value, (list, tuple)) else value
         out.append(Section(**kw))
     return tuple(out)
 

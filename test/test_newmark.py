@@ -63,3 +63,13 @@ def test_cross_section_inertia():
     np.testing.assert_allclose(sec.inertia_diagonal(), 1500.0 * np.array([2 * I, I, I, A, A, A]), rtol=1e-12)
     square = Section(length=0.1, shape="square", side=2e-3, youngs_modulus=1e9, density=1000.0)
     assert square.inertia_diagonal()[0] == pytest.approx(1000.0 * 2e-3 ** 4 / 6, rel=1e-12)
+
+
+def test_a_stiffness_override_replaces_the_material_hookean():
+    sec = Section(length=10.0, youngs_modulus=1e6, outer_radius=0.1, stiffness=(1e2, 1e2, 1e2, 1e4, 1e4, 1e4))
+    np.testing.assert_array_equal(sec.hookean_diagonal(), [1e2, 1e2, 1e2, 1e4, 1e4, 1e4])
+    assert sec.inertia_diagonal()[3] == pytest.approx(1000.0 * math.pi * 0.01)       # the shape still gives mass
+    with pytest.raises(ValueError, match=r"section\.stiffness: must be 6 finite numbers > 0"):
+        Section(length=1.0, youngs_modulus=1e6, outer_radius=0.1, stiffness=(1.0, 2.0))
+    with pytest.raises(ValueError, match=r"section\.stiffness: must be 6 finite numbers > 0"):
+        Section(length=1.0, youngs_modulus=1e6, outer_radius=0.1, stiffness=(1.0, 1.0, 1.0, 1.0, 1.0, -1.0))

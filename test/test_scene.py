@@ -30,6 +30,7 @@ def _with(path, value):
     (("catheter", "sections", 0, "poissons_ratio"), -1.0, r"poissons_ratio: must be in \(-1.0, 0.5\]"),
     (("catheter", "sections", 0, "outer_radius"), "thick", r"outer_radius: must be a number"),
     (("catheter", "sections", 0, "inner_radius"), 1e-3, r"inner_radius: must be in \[0.0, 0.00028\)"),
+    (("catheter", "sections", 0, "stiffness"), [1.0, 2.0], r"catheter\.sections\[0\]\.stiffness: must be 6 finite"),
     (("catheter", "sections", 0, "colour"), "red", r"catheter\.sections\[0\]\.colour: unknown key"),
     (("catheter", "tip"), {"shape": "j", "radius": 0.01, "angle": 7.0}, r"catheter\.tip\.angle: must be in"),
     (("catheter", "tip"), {"shape": "pigtail"},

@@ -1,5 +1,5 @@
 """Registry of benchmark scenarios: name -> function(quick: bool) -> result dict."""
-from . import (ch3_circle, ch3_follower, ch3_sections, circle_bending, contact_query, convergence, friction,
+from . import (ch3_circle, ch3_follower, ch3_helix, ch3_sections, circle_bending, contact_query, convergence, friction,
                friction_twist, helix_insertion, lumen,
                node_latency, realtime_step, sawtooth, siphon, sphere_push_pull)
 
@@ -18,5 +18,6 @@ SCENARIOS = {
     "sawtooth": sawtooth.run,
     "ch3_circle": ch3_circle.run,
     "ch3_follower": ch3_follower.run,
+    "ch3_helix": ch3_helix.run,
     "ch3_sections": ch3_sections.run,
 }
