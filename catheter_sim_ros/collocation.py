@@ -318,15 +318,16 @@ class StaticCollocation:
             message = f"no convergence in {max_iterations} iterations (residual {norm:.3g})"
         return CollocationResult(x, ev, converged, it, norm, message)
 
-    def solve_with_load_steps(self, steps: int = 10, tolerance: float = 1e-10) -> CollocationResult:
+    def solve_with_load_steps(self, steps: int = 10, tolerance: float = 1e-10,
+                              max_iterations: int = 50) -> CollocationResult:
         """Continuation in the load (the thesis' loading steps, §3.5): solve at k/steps of the loads for k = 1 ..
-        steps, each warm-started from the previous solution."""
+        steps, each warm-started from the previous solution; a step that fails ends it (its result is returned)."""
         if not (isinstance(steps, int) and steps >= 1):
             raise ValueError(f"steps: must be an integer >= 1 (got {steps!r})")
         x = np.zeros(self.size)
         result = None
         for k in range(1, steps + 1):
-            result = self.solve(x, self.loads.scaled(k / steps), tolerance)
+            result = self.solve(x, self.loads.scaled(k / steps), tolerance, max_iterations)
             if not result.converged:
                 result.message = f"load step {k}/{steps}: {result.message}"
                 return result
@@ -420,14 +421,8 @@ class StaticCollocationStepper:
         self._good = None
         try:
             solver = self._solver(pose)
-            x = np.zeros(solver.size)
-            result = None
-            for k in range(1, self.settings.load_steps + 1):
-                result = solver.solve(x, self._loads.scaled(k / self.settings.load_steps), self.settings.tolerance,
-                                      self.settings.max_iterations)
-                x = result.x
-                if not result.converged:
-                    break
+            result = solver.solve_with_load_steps(self.settings.load_steps, self.settings.tolerance,
+                                                  self.settings.max_iterations)
         except Exception as exc:  # noqa: BLE001 - a failed solve must never escape
             raise ValueError(f"collocation: the initial state could not be built: {exc}") from exc
         self._good = (solver, result, pose)                # the initial state is the first good one, as newton's
