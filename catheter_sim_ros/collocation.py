@@ -30,10 +30,12 @@ from scipy.linalg import lu_factor, lu_solve
 from .chebyshev import ChebyshevGrid
 from .kinematics import DEFAULT_MAX_SEGMENT_LENGTH, GAUSS_FRACTIONS, Grid, forward, split_to_length
 from .lie import ad, coad_matrix, hat3
+from .newmark import Newmark, NewmarkState
 from .rod import RodModel
+from .rod_motion import EndBasis, inertial_wrench, rod_motion
 from .steppers import StepOutcome
 
-__all__ = ["CollocationLoads", "StaticCollocation", "CollocationEvaluation", "CollocationResult", "CollocationSettings",
+__all__ = ["CollocationLoads", "StaticCollocation", "DynamicCollocation", "JacobianReuse", "CollocationEvaluation", "CollocationResult", "CollocationSettings",
            "StaticCollocationStepper", "parse_settings"]
 
 
@@ -226,12 +228,16 @@ class StaticCollocation:
     def evaluate(self, x: np.ndarray, loads: CollocationLoads | None = None, jacobian: bool = True
                  ) -> CollocationEvaluation:
         """R(x) (3.20) and, if asked, dR/dx, for x = vec(Lambda_m) (6 m P,), node after node, piece after piece."""
-        loads = loads or self.loads
+        return self._evaluate(x, loads or self.loads, jacobian, None)
+
+    def _evaluate(self, x: np.ndarray, loads: CollocationLoads, jacobian: bool, motion) -> CollocationEvaluation:
+        """The residual of the static rod, or with ``motion = (x_dot, x_ddot, c_v, c_a)`` of the dynamic one (the
+        inertial term of (2.8) at the balance nodes, see :class:`DynamicCollocation`)."""
         n = self.nodes.size
         x = np.asarray(x, dtype=float)
         lam = x.reshape(n, 6)                                           # node k: Lambda(tau_k)
         world = any(np.any(np.asarray(v) != 0) for v in (loads.gravity, loads.tip_force, loads.tip_moment))
-        kin = forward(x, self.grid, self.base, derivatives=jacobian and world)
+        kin = forward(x, self.grid, self.base, derivatives=jacobian and (world or motion is not None))
         idx = self.grid.contact
         R = kin.g[idx, :3, :3]                                         # (n, 3, 3) section frames at the nodes
         Hinv = self._node_compliance
@@ -241,6 +247,14 @@ class StaticCollocation:
         Fbar = np.tile(np.asarray(loads.follower_distributed_wrench, dtype=float), (n, 1))
         Fbar[:, 3:] += np.einsum("kji,kj->ki", R, weight)
         res = np.einsum("kji,kj->ki", ad(xi), lam) - Fbar - (lam.T @ self._differentiation).T
+        d_inertial = None
+        if motion is not None:
+            # (2.8): Lambda' = M eta_dot - ad_eta^T M eta + ad_xi^T Lambda - Fbar
+            x_dot, x_ddot, c_v, c_a = motion
+            mo = rod_motion(kin.g, kin.J, self._end_basis, x, x_dot, x_ddot, c_v, c_a, derivatives=jacobian)
+            eta, eta_dot, d_eta, d_eta_dot = mo.body(kin.g[idx], None if kin.J is None else kin.J[idx], idx)
+            inertial, d_inertial = inertial_wrench(self._node_inertia, eta, eta_dot, d_eta, d_eta_dot)
+            res += inertial
         tip_world = np.concatenate((np.asarray(loads.tip_moment, dtype=float), np.asarray(loads.tip_force, float)))
         Rl = R[-1]
         F_plus = np.asarray(loads.follower_tip_wrench, dtype=float) + np.concatenate(
@@ -258,6 +272,8 @@ class StaticCollocation:
             if world:
                 Jw = kin.J[idx, :3, :]                                  # (n, 3, 6n) spatial angular Jacobian
                 jac[:, 3:, :, :] -= (np.swapaxes(R, 1, 2) @ hat3(weight) @ Jw).reshape(n, 3, n, 6)
+            if d_inertial is not None:
+                jac += d_inertial.reshape(n, 6, n, 6)
             jac[i] = 0.0
             jac[i, :, i, :] = np.eye(6)
             jac[i, :, i + 1, :] = -np.eye(6)
@@ -287,36 +303,8 @@ class StaticCollocation:
         length, all over the load scale); never raises."""
         loads = loads or self.loads
         x = np.zeros(self.size) if x0 is None else np.array(x0, dtype=float)
-        row_scale = self._row_scale / self._scale(loads)
-        ev = self.evaluate(x, loads)
-        norm = float(np.linalg.norm(ev.residual * row_scale))
-        it, message = 0, ""
-        while norm > tolerance and it < max_iterations:
-            it += 1
-            if not np.all(np.isfinite(ev.jacobian)):
-                message = "non-finite Jacobian"
-                break
-            try:
-                dx = -lu_solve(lu_factor(ev.jacobian, check_finite=False), ev.residual, check_finite=False)
-            except (ValueError, np.linalg.LinAlgError):
-                message = "singular Jacobian"
-                break
-            step, accepted = 1.0, False
-            for _ in range(30):
-                trial = self.evaluate(x + step * dx, loads)
-                tnorm = float(np.linalg.norm(trial.residual * row_scale))
-                if math.isfinite(tnorm) and tnorm <= (1.0 - 1e-4 * step) * norm:
-                    accepted = True
-                    break
-                step *= 0.5
-            if not accepted:
-                message = "line search failed"
-                break
-            x, ev, norm = trial.x, trial, tnorm
-        converged = norm <= tolerance
-        if not converged and not message:
-            message = f"no convergence in {max_iterations} iterations (residual {norm:.3g})"
-        return CollocationResult(x, ev, converged, it, norm, message)
+        return _newton(lambda y, jacobian=True: self._evaluate(y, loads, jacobian, None), x,
+                       self._row_scale / self._scale(loads), tolerance, max_iterations)
 
     def solve_with_load_steps(self, steps: int = 10, tolerance: float = 1e-10,
                               max_iterations: int = 50) -> CollocationResult:
@@ -333,6 +321,189 @@ class StaticCollocation:
                 return result
             x = result.x
         return result
+
+
+@dataclass(frozen=True)
+class DynamicCollocation(StaticCollocation):
+    """The dynamic clamped-free rod of thesis §3.4: the collocation of :class:`StaticCollocation` with the inertial
+    term of (2.8) at the balance nodes and the Newmark scheme (3.2)-(3.3) in time.
+
+    The strain is affine in x = vec(Lambda_m) with constant coefficients, so the Newmark scheme on xi is the same
+    scheme on x: a step solves for x_{j+1} alone, with ``x_ddot = (x - f_j) / a`` and ``x_dot = b x_ddot + h_j``.
+    The clamp is at rest (eta(0) = eta_dot(0) = 0, (2.18)). The velocity and acceleration of the sections are the
+    quadratures of :mod:`catheter_sim_ros.rod_motion` on the kinematic grid, with their exact derivatives, so the
+    Jacobian (3.21)-(3.31) is analytic and exact for the discrete map.
+
+    Args (beyond :class:`StaticCollocation`'s):
+        time_step: Delta t (s), > 0.
+        beta, gamma: Newmark parameters (default 1/4, 1/2: no numerical damping, the thesis' choice).
+    """
+
+    time_step: float = 1e-3
+    beta: float = 0.25
+    gamma: float = 0.5
+    newmark: Newmark = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "newmark", Newmark(self.time_step, self.beta, self.gamma))
+        m = int(self.points)
+        mids = np.repeat([a + 0.5 * cheb.length for a, cheb in self.pieces], m)
+        object.__setattr__(self, "_node_inertia", self.rod.inertia(mids))
+        # the strain basis at both ends of every kinematic segment, with the segment's own piece and material
+        X, h = self.grid.X, self.grid.h
+        ends = np.array([a for a, _ in self.pieces[1:]])
+        mid = 0.5 * (X[:-1] + X[1:])
+        piece_of = np.searchsorted(ends, mid, side="right")
+        n_nodes = len(self.pieces) * m
+        P = np.zeros((h.size, 2, n_nodes))
+        dP = np.zeros((h.size, 2, n_nodes))
+        for p, (a, cheb) in enumerate(self.pieces):
+            sel = piece_of == p
+            at = np.stack((X[:-1][sel], X[1:][sel]), axis=1).ravel() - a
+            P[sel, :, p * m:(p + 1) * m] = cheb.basis(at).reshape(-1, 2, m)
+            dP[sel, :, p * m:(p + 1) * m] = cheb.basis_derivative(at).reshape(-1, 2, m)
+        # unknown k * 6 + c is Lambda_c at node k: its shape function is H_c^-1 Phi_k on the node's own piece
+        compliance = 1.0 / self.rod.hookean(mid)                           # (n, 6)
+        component = np.tile(np.arange(6), n_nodes)
+        value = (P[..., :, None] * compliance[:, None, None, :]).reshape(h.size, 2, 6 * n_nodes)
+        slope = (dP[..., :, None] * compliance[:, None, None, :]).reshape(h.size, 2, 6 * n_nodes)
+        object.__setattr__(self, "_end_basis", EndBasis(h, component, value, slope, self.grid.xi_o))
+
+    def rest(self, x: np.ndarray) -> NewmarkState:
+        """The state at rest with stress x: zero rates (the thesis' start from a static solution)."""
+        x = np.asarray(x, dtype=float)
+        return NewmarkState(x.copy(), np.zeros_like(x), np.zeros_like(x))
+
+    def evaluate_step(self, x: np.ndarray, state: NewmarkState, loads: CollocationLoads | None = None,
+                      jacobian: bool = True) -> CollocationEvaluation:
+        """R(x_{j+1}) (3.20) of the step from ``state`` (step j) and, if asked, its Jacobian (3.21)."""
+        f, hist = self.newmark.history(state)
+        x_dot, x_ddot = self.newmark.rates(x, f, hist)
+        nm = self.newmark
+        return self._evaluate(x, loads or self.loads, jacobian, (x_dot, x_ddot, nm.b / nm.a, 1.0 / nm.a))
+
+    def _stress_scale(self, x: np.ndarray) -> float:
+        """Force scale (N) of a stress state: its largest force, or moment over the free length."""
+        lam = np.asarray(x, dtype=float).reshape(-1, 6)
+        l = self.rod.length - self.grid.s
+        return float(max(np.abs(lam[:, 3:]).max(initial=0.0), np.abs(lam[:, :3]).max(initial=0.0) / l))
+
+    def step(self, state: NewmarkState, loads: CollocationLoads | None = None, tolerance: float = 1e-10,
+             max_iterations: int = 50, reuse: "JacobianReuse | None" = None) -> tuple[CollocationResult, NewmarkState]:
+        """One time step from ``state``, warm-started from its stress (the thesis' initial guess; extrapolating
+        at constant velocity starts 1.4x closer on the cantilever, at constant acceleration 60x farther). Returns the
+        Newton result and the new state (the old one when the solve failed). The residual is scaled by the loads
+        or by the stress of the state, whichever is larger (a released rod has no load left).
+
+        With ``reuse`` the factorised Jacobian of an earlier step is kept and refreshed only when an iteration
+        contracts the residual by less than :data:`REFRESH_CONTRACTION` (a simplified Newton, as implicit ODE
+        integrators do): a Jacobian costs 17x a residual at m = 30. A step that still fails falls back to the full
+        Newton with line search."""
+        loads = loads or self.loads
+        row_scale = self._row_scale / max(self._scale(loads), self._stress_scale(state.x))
+
+        def evaluate(y, jacobian=True):
+            return self.evaluate_step(y, state, loads, jacobian)
+
+        result = None
+        if reuse is not None:
+            result = _simplified_newton(evaluate, state.x.copy(), row_scale, tolerance, max_iterations, reuse)
+        if result is None or not result.converged:
+            result = _newton(evaluate, state.x.copy(), row_scale, tolerance, max_iterations)
+            if reuse is not None:
+                reuse.lu = None
+        if not result.converged:
+            return result, state
+        return result, self.newmark.advance(state, result.x)
+
+
+#: A simplified-Newton iteration that contracts the residual by less than this refreshes the Jacobian (it has gone
+#: stale). At Delta t = 2 ms on the thesis' cantilever the reused Jacobian contracts by 1e-3 .. 1e-2 per iteration.
+REFRESH_CONTRACTION = 0.2
+
+
+@dataclass
+class JacobianReuse:
+    """The LU factors a simplified Newton keeps from step to step (see :meth:`DynamicCollocation.step`), and
+    counters of what it did: Jacobians ``factorisations`` and residual ``evaluations``."""
+
+    lu: tuple | None = None
+    factorisations: int = 0
+    evaluations: int = 0
+
+
+def _simplified_newton(evaluate, x, row_scale, tolerance, max_iterations, reuse: JacobianReuse):
+    """Newton with a kept factorisation: refreshed at the start if there is none, and whenever an iteration
+    contracts the scaled residual by less than REFRESH_CONTRACTION; None if it cannot factorise."""
+    ev = evaluate(x, jacobian=False)
+    reuse.evaluations += 1
+    norm = float(np.linalg.norm(ev.residual * row_scale))
+    fresh = False
+    it = 0
+    while norm > tolerance and it < max_iterations:
+        if reuse.lu is None:
+            ev = evaluate(x, jacobian=True)
+            reuse.evaluations += 1
+            if not np.all(np.isfinite(ev.jacobian)):
+                return None
+            try:
+                reuse.lu = lu_factor(ev.jacobian, check_finite=False)
+            except (ValueError, np.linalg.LinAlgError):
+                return None
+            reuse.factorisations += 1
+            fresh = True
+        it += 1
+        dx = -lu_solve(reuse.lu, ev.residual, check_finite=False)
+        trial = evaluate(x + dx, jacobian=False)
+        reuse.evaluations += 1
+        tnorm = float(np.linalg.norm(trial.residual * row_scale))
+        if not math.isfinite(tnorm) or tnorm > REFRESH_CONTRACTION * norm:
+            if fresh and not (math.isfinite(tnorm) and tnorm < norm):
+                return CollocationResult(x, ev, False, it, norm, "simplified Newton diverged")
+            reuse.lu = None                                  # stale: refresh at the current point
+            if math.isfinite(tnorm) and tnorm < norm:
+                x, ev, norm = trial.x, trial, tnorm
+            fresh = False
+            continue
+        x, ev, norm = trial.x, trial, tnorm
+    converged = norm <= tolerance
+    return CollocationResult(x, ev, converged, it, norm, "" if converged else
+                             f"no convergence in {max_iterations} iterations (residual {norm:.3g})")
+
+
+def _newton(evaluate, x: np.ndarray, row_scale: np.ndarray, tolerance: float, max_iterations: int
+            ) -> CollocationResult:
+    """Newton's method with a backtracking line search on |row_scale * R| (Armijo), from x; never raises."""
+    ev = evaluate(x)
+    norm = float(np.linalg.norm(ev.residual * row_scale))
+    it, message = 0, ""
+    while norm > tolerance and it < max_iterations:
+        it += 1
+        if not np.all(np.isfinite(ev.jacobian)):
+            message = "non-finite Jacobian"
+            break
+        try:
+            dx = -lu_solve(lu_factor(ev.jacobian, check_finite=False), ev.residual, check_finite=False)
+        except (ValueError, np.linalg.LinAlgError):
+            message = "singular Jacobian"
+            break
+        step, accepted = 1.0, False
+        for _ in range(30):
+            trial = evaluate(x + step * dx)
+            tnorm = float(np.linalg.norm(trial.residual * row_scale))
+            if math.isfinite(tnorm) and tnorm <= (1.0 - 1e-4 * step) * norm:
+                accepted = True
+                break
+            step *= 0.5
+        if not accepted:
+            message = "line search failed"
+            break
+        x, ev, norm = trial.x, trial, tnorm
+    converged = norm <= tolerance
+    if not converged and not message:
+        message = f"no convergence in {max_iterations} iterations (residual {norm:.3g})"
+    return CollocationResult(x, ev, converged, it, norm, message)
 
 
 # -- the stepper (solver.name: collocation) --------------------------------------------------------------------

@@ -1,0 +1,190 @@
+"""Velocity and acceleration of a rod's cross-sections, and their exact derivatives (thesis (2.11)-(2.12), (3.29)).
+
+Shared by the dynamic solvers whose strain is affine in their unknowns x (Chebyshev stress collocation, ch. 3;
+strain modes, (2.27)): ``xi(X) = P(X) x + xi_o(X)``, so ``xi_dot = P x_dot`` and ``xi_ddot = P x_ddot``.
+
+Instead of the body-frame ODEs (2.11)-(2.12), which must be integrated one after the other, the motion is written in
+the spatial (world) frame, where it is a quadrature. With ``eta_s = Ad_g eta`` the spatial velocity of a section and
+``a_s = d eta_s / dt = Ad_g eta_dot`` (the body acceleration of (2.8) seen in the world frame),
+
+    eta_s' = Ad_g xi_dot                                   ((2.11) times Ad_g)
+    a_s'   = ad_{eta_s} Ad_g xi_dot + Ad_g xi_ddot         ((2.12) times Ad_g)
+
+from ``eta_s(0) = a_s(0) = 0`` at a clamped base. Both integrands are smooth within a segment of the kinematic grid
+(the grid has a node at every breakpoint), and their X-derivatives are known in closed form,
+
+    (Ad_g u)' = Ad_g (ad_xi u + u'),    (ad_{eta_s} Ad_g u)' = ad_{eta_s} (Ad_g u)'   (ad_f f = 0),
+
+so each segment uses the end-corrected trapezoid rule ``h/2 (f_0 + f_1) + h^2/12 (f_0' - f_1')``, fourth order
+like the Magnus step of :mod:`catheter_sim_ros.kinematics` that gives the poses.
+
+Derivatives with respect to x need only the first derivative of the poses, the spatial Jacobian
+``zeta = J_s dx`` (``delta Ad_g = ad_zeta Ad_g``): this is (3.29) in the world frame, and every column is one
+vectorised cumulative sum instead of the m x 3 x 6 separate integrations of §3.6. Time derivatives enter through
+the Newmark factors, ``d x_dot / dx = c_v`` and ``d x_ddot / dx = c_a`` ((3.30): b/a and 1/a).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .lie import Ad, Ad_inv, ad, coad_matrix
+
+__all__ = ["EndBasis", "Motion", "rod_motion", "inertial_wrench"]
+
+
+@dataclass(frozen=True)
+class EndBasis:
+    """The strain basis at both ends of every segment of a kinematic grid, in the form both dynamic solvers share:
+    every unknown drives one strain component with a scalar shape function (a Chebyshev node's stress times the
+    compliance, or a Legendre mode), ``P[i, e, c, k] = value[i, e, k]`` if ``c == component[k]`` else 0.
+
+    Attributes:
+        h: segment lengths (n,) (m).
+        component: the strain component (0..5) of every unknown, (N,).
+        value: the shape functions at the segment's start and end, (n, 2, N), each end with the segment's own
+            material (at a breakpoint the two sides differ).
+        slope: their X-derivatives there, (n, 2, N) (1/m).
+        xi_o: reference strain per segment, (n, 6) (constant on a segment).
+    """
+
+    h: np.ndarray
+    component: np.ndarray
+    value: np.ndarray
+    slope: np.ndarray
+    xi_o: np.ndarray
+
+    def __post_init__(self) -> None:
+        comp = np.asarray(self.component)
+        object.__setattr__(self, "_one_hot", np.eye(6)[comp])                             # (N, 6)
+        # the two layouts of the solvers, for a product by broadcasting instead of a gather: unknowns node after
+        # node with the 6 components each (collocation), or component after component with k modes each
+        layout = None
+        if comp.size % 6 == 0 and np.array_equal(comp, np.tile(np.arange(6), comp.size // 6)):
+            layout = ("node", comp.size // 6)
+        else:
+            active, counts = np.unique(comp, return_counts=True)
+            if np.all(counts == counts[0]) and np.array_equal(comp, np.repeat(active, counts[0])):
+                layout = ("component", active, int(counts[0]))
+        object.__setattr__(self, "_layout", layout)
+
+    def apply(self, y: np.ndarray, slope: bool = False) -> np.ndarray:
+        """``P @ y`` (or ``P' @ y``) at both ends of every segment: (N,) -> (n, 2, 6)."""
+        return ((self.slope if slope else self.value) * y) @ self._one_hot
+
+    def times(self, M: np.ndarray, slope: bool = False) -> np.ndarray:
+        """``M @ P`` (or ``M @ P'``) for matrices M (n, 2, r, 6) at the segment ends: (n, 2, r, N), by a gather
+        (P has one non-zero per column)."""
+        w = self.slope if slope else self.value
+        n, r = w.shape[0], M.shape[2]
+        layout = self._layout
+        if layout is None:
+            return M[..., :, self.component] * w[:, :, None, :]
+        if layout[0] == "node":
+            out = M[:, :, :, None, :] * w.reshape(n, 2, 1, layout[1], 6)
+        else:
+            out = M[:, :, :, layout[1], None] * w.reshape(n, 2, 1, layout[1].size, layout[2])
+        return out.reshape(n, 2, r, -1)
+
+
+@dataclass
+class Motion:
+    """Spatial velocity ``eta_s`` and acceleration ``a_s = d eta_s/dt`` at the kinematic nodes, (n+1, 6) each
+    (rad/s, m/s; rad/s^2, m/s^2), and, when asked, their derivatives with respect to x, (n+1, 6, N)."""
+
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    d_velocity: np.ndarray | None = None
+    d_acceleration: np.ndarray | None = None
+
+    def body(self, g: np.ndarray, J: np.ndarray | None, nodes) -> tuple:
+        """Body velocity eta and acceleration eta_dot (2.8) at the nodes ``nodes`` with poses ``g`` (k, 4, 4) and
+        spatial Jacobians ``J`` (k, 6, N): ``(eta, eta_dot, d eta/dx, d eta_dot/dx)``, the last two None without
+        derivatives. ``delta(Ad_g^-1 u) = Ad_g^-1 (delta u + ad_u zeta)``."""
+        Ai = Ad_inv(g)
+        v, a = self.velocity[nodes], self.acceleration[nodes]
+        eta = (Ai @ v[..., None])[..., 0]
+        eta_dot = (Ai @ a[..., None])[..., 0]
+        if self.d_velocity is None or J is None:
+            return eta, eta_dot, None, None
+        d_eta = Ai @ (self.d_velocity[nodes] + ad(v) @ J)
+        d_eta_dot = Ai @ (self.d_acceleration[nodes] + ad(a) @ J)
+        return eta, eta_dot, d_eta, d_eta_dot
+
+
+def _corrected_trapezoid(h: np.ndarray, f: np.ndarray, df: np.ndarray) -> np.ndarray:
+    """Cumulative integral over the segments from values f (n, 2, ...) and X-derivatives df at both ends:
+    (n+1, ...), starting at 0."""
+    hh = h.reshape((-1,) + (1,) * (f.ndim - 2))
+    inc = 0.5 * hh * (f[:, 0] + f[:, 1]) + (hh * hh / 12.0) * (df[:, 0] - df[:, 1])
+    out = np.zeros((inc.shape[0] + 1,) + inc.shape[1:])
+    np.cumsum(inc, axis=0, out=out[1:])
+    return out
+
+
+def rod_motion(g: np.ndarray, J: np.ndarray | None, basis: EndBasis, x: np.ndarray, x_dot: np.ndarray,
+               x_ddot: np.ndarray, c_v: float = 0.0, c_a: float = 0.0, derivatives: bool = True) -> Motion:
+    """Spatial velocity and acceleration along a rod clamped at node 0 (at rest there).
+
+    Args:
+        g: node poses (n+1, 4, 4) for x (from :func:`catheter_sim_ros.kinematics.forward`).
+        J: spatial Jacobians at the nodes (n+1, 6, N), needed with ``derivatives``.
+        basis: the strain basis at the segment ends.
+        x, x_dot, x_ddot: unknowns and their time rates (N,).
+        c_v, c_a: d x_dot / dx and d x_ddot / dx (Newmark: b/a in 1/s and 1/a in 1/s^2).
+        derivatives: also return d/dx of both fields.
+    """
+    h = basis.h
+    ends = np.stack((np.arange(h.size), np.arange(1, h.size + 1)), axis=1)     # node index of each segment end
+    A = Ad(g)[ends]                                                            # (n, 2, 6, 6)
+    xi = basis.apply(x) + basis.xi_o[:, None, :]
+    xi_d, xi_dd = basis.apply(x_dot), basis.apply(x_ddot)
+    ad_xi = ad(xi)
+    f = (A @ xi_d[..., None])[..., 0]                                          # Ad_g xi_dot
+    df = (A @ ((ad_xi @ xi_d[..., None])[..., 0] + basis.apply(x_dot, slope=True))[..., None])[..., 0]
+    v = _corrected_trapezoid(h, f, df)
+    ve = v[ends]
+    ad_v = ad(ve)
+    u = (A @ xi_dd[..., None])[..., 0]                                         # Ad_g xi_ddot
+    du = (A @ ((ad_xi @ xi_dd[..., None])[..., 0] + basis.apply(x_ddot, slope=True))[..., None])[..., 0]
+    a_int = (ad_v @ f[..., None])[..., 0] + u
+    da_int = (ad_v @ df[..., None])[..., 0] + du
+    acc = _corrected_trapezoid(h, a_int, da_int)
+    if not derivatives:
+        return Motion(v, acc)
+    Z = J[ends]                                                                # (n, 2, 6, N)
+    ad_f, ad_df = ad(f), ad(df)
+    # delta f  = -ad_f zeta + c_v Ad_g P
+    # delta f' = -ad_f' zeta + Ad_g (-ad_{xi_dot} + c_v ad_xi) P + c_v Ad_g P'
+    # delta a  = -ad_f delta v + ad_v delta f - ad_u zeta + c_a Ad_g P
+    #          = -(ad_v ad_f + ad_u) zeta - ad_f delta v + (c_v ad_v + c_a) Ad_g P
+    # delta a' = -(ad_v ad_f' + ad_u') zeta - ad_f' delta v + [ad_v Ad_g (-ad_{xi_dot} + c_v ad_xi)
+    #            + Ad_g (-ad_{xi_ddot} + c_a ad_xi)] P + (c_v ad_v + c_a) Ad_g P'
+    # (the 6 x 6 factors first, then one stacked product with zeta and one with delta v)
+    left = np.concatenate((ad_f, ad_df, ad_v @ ad_f + ad(u), ad_v @ ad_df + ad(du)), axis=2)
+    LZ = left @ Z                                                              # (n, 2, 24, N)
+    Bv = A @ (c_v * ad_xi - ad(xi_d))
+    d_f = -LZ[:, :, 0:6] + basis.times(c_v * A)
+    d_df = -LZ[:, :, 6:12] + basis.times(Bv) + basis.times(c_v * A, slope=True)
+    d_v = _corrected_trapezoid(h, d_f, d_df)
+    FV = np.concatenate((ad_f, ad_df), axis=2) @ d_v[ends]                     # (n, 2, 12, N)
+    VA = c_v * (ad_v @ A) + c_a * A
+    d_a = -LZ[:, :, 12:18] - FV[:, :, 0:6] + basis.times(VA)
+    d_da = -LZ[:, :, 18:24] - FV[:, :, 6:12] + basis.times(ad_v @ Bv + A @ (c_a * ad_xi - ad(xi_dd))) + \
+        basis.times(VA, slope=True)
+    d_acc = _corrected_trapezoid(h, d_a, d_da)
+    return Motion(v, acc, d_v, d_acc)
+
+
+def inertial_wrench(inertia: np.ndarray, eta: np.ndarray, eta_dot: np.ndarray, d_eta=None, d_eta_dot=None):
+    """The inertial term of (2.8), ``M eta_dot - ad_eta^T M eta`` (k, 6) per unit length, for the diagonal
+    inertia ``inertia`` (k, 6); with the derivatives of eta and eta_dot (k, 6, N) also its derivative (k, 6, N)
+    (``delta(ad_eta^T p) = M(p) delta eta + ad_eta^T delta p``, :func:`catheter_sim_ros.lie.coad_matrix`)."""
+    p = inertia * eta
+    w = inertia * eta_dot - (np.swapaxes(ad(eta), -1, -2) @ p[..., None])[..., 0]
+    if d_eta is None:
+        return w, None
+    dw = inertia[..., None] * d_eta_dot - coad_matrix(p) @ d_eta - \
+        np.swapaxes(ad(eta), -1, -2) @ (inertia[..., None] * d_eta)
+    return w, dw

@@ -1,0 +1,168 @@
+"""Dynamic clamped-free Chebyshev collocation (thesis §3.1, §3.4) and the shared section motion (rod_motion): the
+analytic Jacobian against central differences, the motion against the time derivative of the poses, a cantilever
+against the Euler-Bernoulli modal solution, bad input."""
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import logm
+from scipy.optimize import brentq
+
+from catheter_sim_ros.collocation import CollocationLoads, DynamicCollocation, JacobianReuse
+from catheter_sim_ros.kinematics import forward
+from catheter_sim_ros.lie import exp_so3, vee6
+from catheter_sim_ros.newmark import NewmarkState
+from catheter_sim_ros.rod import RodModel, Section, TipShape
+from catheter_sim_ros.rod_motion import EndBasis, rod_motion
+
+
+def _three_pieces():
+    return RodModel((Section(length=0.2, outer_radius=1e-3, youngs_modulus=1e8, density=1500.0),
+                     Section(length=0.1, outer_radius=0.7e-3, youngs_modulus=3e7, density=1200.0)),
+                    TipShape("j", radius=0.03, angle=1.0))
+
+
+def _random_state(rng, size):
+    return NewmarkState(rng.normal(size=size) * 2e-4, rng.normal(size=size) * 1e-2, rng.normal(size=size) * 1.0)
+
+
+def test_dynamic_jacobian_matches_central_differences(rng):
+    loads = CollocationLoads(gravity=(0.0, 0.0, -9.81), tip_force=(0.0, 2e-3, -1e-3), tip_moment=(0.0, 1e-4, 0.0),
+                             follower_tip_wrench=(1e-5, 0.0, 2e-5, 0.0, 1e-4, 0.0))
+    base = np.eye(4)
+    base[:3, :3] = exp_so3(np.array([0.2, -0.4, 0.3]))
+    solver = DynamicCollocation(_three_pieces(), 5, loads, base=base, time_step=1e-3)
+    assert len(solver.pieces) == 3
+    state = _random_state(rng, solver.size)
+    x = state.x + rng.normal(size=solver.size) * 1e-5
+    ev = solver.evaluate_step(x, state)
+    J = np.empty_like(ev.jacobian)
+    for b in range(x.size):
+        e = np.zeros(x.size)
+        e[b] = 1e-8
+        J[:, b] = (solver.evaluate_step(x + e, state, jacobian=False).residual
+                   - solver.evaluate_step(x - e, state, jacobian=False).residual) / 2e-8
+    # the inertial part (c_a = 4e6 / s^2 times the mass) dominates; check every row block against its own scale
+    err = np.abs(ev.jacobian - J).max(axis=1) / np.maximum(np.abs(J).max(axis=1), 1e-300)
+    assert err.max() <= 1e-6, err.max()
+    # and the inertial term is really there: the static Jacobian differs
+    static = solver.evaluate(x).jacobian
+    assert np.abs(static - ev.jacobian).max() > 1e3 * np.abs(ev.jacobian - J).max()
+
+
+def _motion(solver, x, x_dot, x_ddot):
+    kin = forward(x, solver.grid, solver.base)
+    return rod_motion(kin.g, kin.J, solver._end_basis, x, x_dot, x_ddot, derivatives=False)
+
+
+def test_section_motion_is_the_time_derivative_of_the_poses_to_fourth_order(rng):
+    """eta_s and a_s from the quadratures against central differences in time of the Magnus poses along a path
+    x(t): both are fourth-order discretisations of the same field. The grid keeps the Chebyshev nodes and splits
+    only the segments longer than h, so halving h does not halve every segment: measured 22x and 6x (velocity), 9x
+    and 7.5x (acceleration) per halving here."""
+    rod = _three_pieces()
+    n = 6 * 15
+    x0, xd, xdd = (rng.normal(size=n) * 2e-4 for _ in range(3))
+    errors = []
+    for h in (0.01, 0.005, 0.0025):
+        solver = DynamicCollocation(rod, 5, max_segment_length=h)
+        path = [x0 + t * xd + 0.5 * t * t * xdd for t in (-1e-4, 1e-4)]
+        gm, gp = (forward(p, solver.grid, solver.base, derivatives=False).g for p in path)
+        velocity = np.array([vee6(np.real(logm(a @ np.linalg.inv(b)))) for a, b in zip(gp, gm)]) / 2e-4
+        acceleration = (_motion(solver, path[1], xd + 1e-4 * xdd, xdd).velocity
+                        - _motion(solver, path[0], xd - 1e-4 * xdd, xdd).velocity) / 2e-4
+        mo = _motion(solver, x0, xd, xdd)
+        errors.append((np.abs(mo.velocity - velocity).max() / np.abs(velocity).max(),
+                       np.abs(mo.acceleration - acceleration).max() / np.abs(acceleration).max()))
+    errors = np.array(errors)
+    assert errors[-1].max() < 1e-4, errors
+    assert np.all(errors[1:] < errors[:-1] / 4.0), errors
+    assert np.all(errors[-1] < errors[0] / 50.0), errors
+
+
+@pytest.mark.parametrize("component", [np.tile(np.arange(6), 4), np.repeat([1, 2, 3], 5), np.array([0, 3, 1, 1, 5])])
+def test_end_basis_products_match_the_dense_basis(rng, component):
+    n, N = 3, component.size
+    basis = EndBasis(np.ones(n), component, rng.normal(size=(n, 2, N)), rng.normal(size=(n, 2, N)), np.zeros((n, 6)))
+    P = np.zeros((n, 2, 6, N))
+    P[:, :, component, np.arange(N)] = basis.value
+    M = rng.normal(size=(n, 2, 4, 6))
+    np.testing.assert_allclose(basis.times(M), M @ P, rtol=0, atol=1e-14)
+    y = rng.normal(size=N)
+    np.testing.assert_allclose(basis.apply(y), P @ y, rtol=0, atol=1e-14)
+
+
+# -- the thesis' cantilever (§3.5.2): l = 1 m, square 10 mm, E = 210 GPa, rho = 7800 kg/m^3, nu = 0.2 -------------
+
+def _cantilever():
+    return RodModel.uniform(1.0, shape="square", side=0.01, youngs_modulus=210e9, poissons_ratio=0.2, density=7800.0)
+
+
+def euler_bernoulli_tip(force: float, t: np.ndarray, dt: float | None = None, modes: int = 40) -> np.ndarray:
+    """Tip deflection of the linear Euler-Bernoulli cantilever under a step tip force from rest: the modal series
+    sum_n 4 F / (rho A l w_n^2) (1 - cos w_n t) (unit-mean-square modes, phi_n(l)^2 = 4), or with ``dt`` each modal
+    equation integrated by the same average-acceleration Newmark scheme from zero acceleration."""
+    l, S, E, rho = 1.0, 0.01, 210e9, 7800.0
+    EI, rhoA = E * S ** 4 / 12.0, rho * S * S
+    beta_l = np.array([brentq(lambda b: 1.0 + math.cos(b) * math.cosh(b), (k - 1) * math.pi + 1e-9, k * math.pi)
+                       for k in range(1, modes + 1)])
+    w = beta_l ** 2 * math.sqrt(EI / (rhoA * l ** 4))
+    p = 4.0 * force / (rhoA * l)
+    if dt is None:
+        return (p / w[None, :] ** 2 * (1.0 - np.cos(w[None, :] * t[:, None]))).sum(axis=1)
+    y, v, a, out = np.zeros_like(w), np.zeros_like(w), np.zeros_like(w), []
+    for _ in t:
+        f, h = y + dt * v + 0.25 * dt * dt * a, v + 0.5 * dt * a
+        y_new = (f + 0.25 * dt * dt * p) / (1.0 + 0.25 * dt * dt * w ** 2)
+        a = (y_new - f) / (0.25 * dt * dt)
+        v, y = h + 0.5 * dt * a, y_new
+        out.append(y.sum())
+    return np.array(out)
+
+
+def _run(solver, steps, reuse=None):
+    state = solver.rest(np.zeros(solver.size))
+    tips = []
+    for _ in range(steps):
+        result, state = solver.step(state, reuse=reuse)
+        assert result.converged, result.message
+        tips.append(result.tip_pose[:3, 3])
+    return np.array(tips)
+
+
+def test_cantilever_follows_the_euler_bernoulli_modes():
+    """A 1 N step tip force (deflection 0.2 % of l, so the linear theory holds): the collocation's tip agrees with
+    the modal solution integrated by the same Newmark scheme to 0.2 % of the amplitude over one period (0.12 s);
+    against the exact modal solution the error (4.2 % at 2 ms, 2.0 % at 1 ms: the higher modes, w_2 dt = 0.66 at
+    2 ms, and the start from zero acceleration under a step load) halves with the time step."""
+    rod = _cantilever()
+    errors = {}
+    for dt in (0.002, 0.001):
+        steps = int(round(0.12 / dt))
+        t = dt * np.arange(1, steps + 1)
+        reuse = JacobianReuse()
+        tip = _run(DynamicCollocation(rod, 20, CollocationLoads(tip_force=(0.0, 0.0, -1.0)), time_step=dt), steps,
+                   reuse)
+        amplitude = np.abs(euler_bernoulli_tip(-1.0, t)).max()
+        assert amplitude > 3.5e-3
+        discrete = np.abs(tip[:, 2] - euler_bernoulli_tip(-1.0, t, dt)).max() / amplitude
+        assert discrete < 2e-3, (dt, discrete)
+        errors[dt] = np.abs(tip[:, 2] - euler_bernoulli_tip(-1.0, t)).max() / amplitude
+        assert reuse.factorisations < steps / 10                 # the simplified Newton keeps its Jacobian
+    assert errors[0.001] < 0.6 * errors[0.002], errors
+
+
+def test_a_failing_step_keeps_the_state_and_says_so():
+    solver = DynamicCollocation(_cantilever(), 8, CollocationLoads(tip_force=(0.0, 0.0, -10.0)), time_step=0.002)
+    state = solver.rest(np.zeros(solver.size))
+    result, after = solver.step(state, max_iterations=1)
+    assert not result.converged and result.message
+    assert after is state
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(time_step=0.0), "newmark dt"), (dict(time_step=float("nan")), "newmark dt"),
+    (dict(beta=0.7), "newmark beta"), (dict(gamma=0.3), "newmark gamma"), (dict(points=1), "collocation.points")])
+def test_bad_dynamic_settings_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        DynamicCollocation(_cantilever(), **{"points": 8, **kwargs})
