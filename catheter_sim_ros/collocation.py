@@ -35,7 +35,8 @@ from .rod import RodModel
 from .rod_motion import EndBasis, inertial_wrench, rod_motion
 from .steppers import StepOutcome
 
-__all__ = ["CollocationLoads", "StaticCollocation", "DynamicCollocation", "JacobianReuse", "CollocationEvaluation", "CollocationResult", "CollocationSettings",
+__all__ = ["CollocationLoads", "StaticCollocation", "DynamicCollocation", "JacobianReuse", "CollocationEvaluation",
+           "CollocationResult", "CollocationSettings",
            "StaticCollocationStepper", "parse_settings"]
 
 
