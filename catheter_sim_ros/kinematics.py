@@ -27,11 +27,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from .bases import StrainBasis
-from .lie import Ad, Ad_inv, ad, dexp_series, exp_se3, hat3, series_terms
+from .lie import Ad, Ad_inv, ad, coad_matrix, dexp_series, exp_se3, hat3, series_terms
 from .rod import RodModel
 
 __all__ = ["Grid", "build_grid", "Kinematics", "forward", "stiffness_matrix", "MAGNUS_C",
-           "base_pose", "compliance_weights", "DEFAULT_MAX_SEGMENT_LENGTH", "split_to_length"]
+           "base_pose", "compliance_weights", "DEFAULT_MAX_SEGMENT_LENGTH", "split_to_length", "gram",
+           "transmitted_wrench_hessian"]
 
 MAGNUS_C = math.sqrt(3.0) / 12.0
 #: Default largest kinematic segment (m). The Magnus step's error falls as h^4 (helix tip error 0.29 mm at
@@ -275,3 +276,62 @@ def forward(q: np.ndarray, grid: Grid, g0: np.ndarray, derivatives: bool = True)
     J = np.zeros((g.shape[0],) + C.shape[1:])
     np.cumsum(C, axis=0, out=J[1:])
     return Kinematics(g, Omega, S, B, C, J, xi_g, K)
+
+
+def gram(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """``sum_i X_i^T Y_i`` for stacks (n, 6, k) as one BLAS product."""
+    kx = X.shape[-1]
+    return X.reshape(-1, kx).T @ Y.reshape(-1, Y.shape[-1])
+
+
+@functools.lru_cache(maxsize=64)
+def _hankel_coefficients(K: int) -> np.ndarray:
+    """``H[r, p] = 1/(p + r + 2)!`` for ``p + r <= K - 1`` (the dexp series coefficient c_{p+r+1})."""
+    H = np.zeros((K, K))
+    for r_ in range(K):
+        for p_ in range(K - r_):
+            H[r_, p_] = 1.0 / math.factorial(p_ + r_ + 2)
+    H.setflags(write=False)
+    return H
+
+
+def _Ad_T_apply(g: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """``Ad_g^T W`` for spatial wrenches W (n, 6): the body-frame wrench."""
+    R = g[:, :3, :3]
+    r = g[:, :3, 3]
+    m, f = W[:, :3], W[:, 3:]
+    Rt = np.swapaxes(R, 1, 2)
+    # Ad^T = [[R^T, -R^T r^], [0, R^T]] -> (R^T (m - r x f), R^T f)
+    return np.concatenate(((Rt @ (m - np.cross(r, f))[..., None])[..., 0], (Rt @ f[..., None])[..., 0]), axis=1)
+
+
+def transmitted_wrench_hessian(kin: Kinematics, grid: Grid, W: np.ndarray) -> np.ndarray:
+    """``d/dq sum_i C_i^T W_i`` with the spatial wrenches W (n, 6) held fixed, (k, k): the second derivative of the
+    discrete map contracted with the wrench W_i transmitted through every segment (5.24)-(5.25). With node wrenches
+    f_j and ``W_i = sum_{j > i} f_j`` it is ``d/dq sum_j J_j^T f_j`` at fixed f, exact for the discrete map:
+
+        T1[a, b] = -sum_i (ad^T_{C_ia} W_i) . J_ib                 (variation of Ad_{g_i})
+        T2[a, b] = sum_i L_i . d(dexp)_{Omega_i}[B_ib] B_ia         (variation of dexp, L_i = Ad_{g_i}^T W_i)
+        T3[a, b] = sum_i (dexp^T L_i) . d^2 Omega_i / dq_a dq_b      (Magnus commutator term)
+
+    T2 is contracted through the dexp series with the forward map's truncation, so it is exact to rounding."""
+    C, Jn = kin.C, kin.J
+    T = -gram(coad_matrix(W) @ C, Jn[:-1])
+    Kt = kin.terms
+    L0 = _Ad_T_apply(kin.g[:-1], W)
+    adO = ad(kin.Omega)
+    adOT = np.swapaxes(adO, 1, 2)
+    Lp = np.empty((Kt, W.shape[0], 6))
+    Lp[0] = L0
+    for p in range(1, Kt):
+        Lp[p] = (adOT @ Lp[p - 1][..., None])[..., 0]
+    Lbar = (_hankel_coefficients(Kt) @ Lp.reshape(Kt, -1)).reshape(Kt, -1, 6)
+    Gam = coad_matrix(Lbar)                                                # (Kt, n, 6, 6)
+    Mtot = Gam[Kt - 1]
+    for rr in range(Kt - 2, -1, -1):
+        Mtot = Gam[rr] + Mtot @ adO
+    T -= gram(Mtot @ kin.B, kin.B)
+    V = (np.swapaxes(kin.S, 1, 2) @ L0[..., None])[..., 0]                 # dexp^T L_i
+    Phi1, Phi2 = grid.Phi_g[:, 0], grid.Phi_g[:, 1]
+    M3 = gram((MAGNUS_C * grid.h ** 2)[:, None, None] * (coad_matrix(V) @ Phi1), Phi2)
+    return T + M3 + M3.T

@@ -34,8 +34,9 @@ from scipy.linalg import cho_factor, cho_solve, lu_factor, lu_solve
 from ._blas import limit_blas_threads
 from .bases import StrainBasis
 from .contact import ContactParams, contact_response, silu
-from .kinematics import DEFAULT_MAX_SEGMENT_LENGTH, MAGNUS_C, Kinematics, build_grid, forward, stiffness_matrix
-from .lie import ad, coad_matrix, cross, hat3
+from .kinematics import (DEFAULT_MAX_SEGMENT_LENGTH, Kinematics, build_grid, forward, gram, stiffness_matrix,
+                         transmitted_wrench_hessian)
+from .lie import cross, hat3
 from .rod import RodModel
 from .surfaces import BlobSurface
 
@@ -281,31 +282,8 @@ class QuasiStaticRod:
         if dm is not None:
             dmoment += dm
         df = np.concatenate((dmoment, dn), axis=1)                             # (n+1, 6, k)
-        A = _gram(Jn, df)
-        # -- T1: variation of Ad_{g_i}:  -sum_i (ad^T_{C_ia} W_i) . J_ib
-        C = kin.C
-        T = -_gram(coad_matrix(W) @ C, Jn[:-1])
-        # -- T2: variation of dexp_{Omega_i}, through the series with the forward map's truncation:
-        #    -sum_i (sum_r M(Lbar_ir) ad_Omega^r B_ia) . B_ib
-        Kt = kin.terms
-        L0 = _Ad_T_apply(kin.g[:-1], W)                                        # body wrench Ad^T W
-        adO = ad(kin.Omega)
-        adOT = np.swapaxes(adO, 1, 2)
-        Lp = np.empty((Kt, W.shape[0], 6))
-        Lp[0] = L0
-        for p in range(1, Kt):
-            Lp[p] = (adOT @ Lp[p - 1][..., None])[..., 0]
-        Lbar = (_hankel_coefficients(Kt) @ Lp.reshape(Kt, -1)).reshape(Kt, -1, 6)
-        Gam = coad_matrix(Lbar)                                                # (Kt, n, 6, 6)
-        Mtot = Gam[Kt - 1]
-        for rr in range(Kt - 2, -1, -1):
-            Mtot = Gam[rr] + Mtot @ adO
-        T -= _gram(Mtot @ kin.B, kin.B)
-        # -- T3: second derivative of the Magnus commutator
-        V = (np.swapaxes(kin.S, 1, 2) @ L0[..., None])[..., 0]                 # dexp^T L_i
-        Phi1, Phi2 = grid.Phi_g[:, 0], grid.Phi_g[:, 1]
-        M3 = _gram((MAGNUS_C * grid.h ** 2)[:, None, None] * (coad_matrix(V) @ Phi1), Phi2)
-        T += M3 + M3.T
+        A = gram(Jn, df)
+        T = transmitted_wrench_hessian(kin, grid, W)
         ev.jacobian = K - A - T
         return ev
 
@@ -525,34 +503,3 @@ def _contact_step_limit(ev: Evaluation, dq: np.ndarray, activation: float) -> fl
         return 1.0
     alpha = np.min((allowed[grow] - gap[grow]) / rate[grow])
     return float(min(1.0, max(alpha, 1e-6)))
-
-
-def _gram(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    """``sum_i X_i^T Y_i`` for stacks (n, 6, k) as one BLAS product."""
-    k = X.shape[-1]
-    return X.reshape(-1, k).T @ Y.reshape(-1, Y.shape[-1])
-
-
-_HANKEL: dict = {}
-
-
-def _hankel_coefficients(K: int) -> np.ndarray:
-    """``H[r, p] = 1/(p + r + 2)!`` for ``p + r <= K - 1`` (the dexp series coefficient c_{p+r+1})."""
-    H = _HANKEL.get(K)
-    if H is None:
-        H = np.zeros((K, K))
-        for r_ in range(K):
-            for p_ in range(K - r_):
-                H[r_, p_] = 1.0 / math.factorial(p_ + r_ + 2)
-        _HANKEL[K] = H
-    return H
-
-
-def _Ad_T_apply(g: np.ndarray, W: np.ndarray) -> np.ndarray:
-    """``Ad_g^T W`` for spatial wrenches W (n, 6): the body-frame wrench."""
-    R = g[:, :3, :3]
-    r = g[:, :3, 3]
-    m, f = W[:, :3], W[:, 3:]
-    Rt = np.swapaxes(R, 1, 2)
-    # Ad^T = [[R^T, -R^T r^], [0, R^T]] -> (R^T (m - r x f), R^T f)
-    return np.concatenate(((Rt @ (m - cross(r, f))[..., None])[..., 0], (Rt @ f[..., None])[..., 0]), axis=1)
