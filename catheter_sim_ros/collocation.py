@@ -25,17 +25,17 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import lu_factor, lu_solve
 
 from .chebyshev import ChebyshevGrid
 from .kinematics import DEFAULT_MAX_SEGMENT_LENGTH, GAUSS_FRACTIONS, Grid, forward, split_to_length
 from .lie import ad, coad_matrix, hat3
 from .newmark import Newmark, NewmarkState
+from .newton import JacobianReuse, NewtonOutcome, newton, simplified_newton
 from .rod import RodModel
 from .rod_motion import EndBasis, inertial_wrench, rod_motion
 from .steppers import StepOutcome
 
-__all__ = ["CollocationLoads", "StaticCollocation", "DynamicCollocation", "JacobianReuse", "CollocationEvaluation",
+__all__ = ["CollocationLoads", "StaticCollocation", "DynamicCollocation", "CollocationEvaluation",
            "CollocationResult", "CollocationSettings",
            "StaticCollocationStepper", "parse_settings"]
 
@@ -89,15 +89,8 @@ class CollocationEvaluation:
 
 
 @dataclass
-class CollocationResult:
-    """A solved (or attempted) equilibrium; never raised, ``converged`` says."""
-
-    x: np.ndarray
-    evaluation: CollocationEvaluation
-    converged: bool
-    iterations: int
-    residual: float
-    message: str = ""
+class CollocationResult(NewtonOutcome):
+    """A solved (or attempted) equilibrium or time step; never raised, ``converged`` says."""
 
     @property
     def stress(self) -> np.ndarray:
@@ -304,8 +297,8 @@ class StaticCollocation:
         length, all over the load scale); never raises."""
         loads = loads or self.loads
         x = np.zeros(self.size) if x0 is None else np.array(x0, dtype=float)
-        return _newton(lambda y, jacobian=True: self._evaluate(y, loads, jacobian, None), x,
-                       self._row_scale / self._scale(loads), tolerance, max_iterations)
+        return newton(lambda y, jacobian=True: self._evaluate(y, loads, jacobian, None), x,
+                      self._row_scale / self._scale(loads), tolerance, max_iterations, CollocationResult)
 
     def solve_with_load_steps(self, steps: int = 10, tolerance: float = 1e-10,
                               max_iterations: int = 50) -> CollocationResult:
@@ -398,9 +391,9 @@ class DynamicCollocation(StaticCollocation):
         or by the stress of the state, whichever is larger (a released rod has no load left).
 
         With ``reuse`` the factorised Jacobian of an earlier step is kept and refreshed only when an iteration
-        contracts the residual by less than :data:`REFRESH_CONTRACTION` (a simplified Newton, as implicit ODE
-        integrators do): a Jacobian costs 17x a residual at m = 30. A step that still fails falls back to the full
-        Newton with line search."""
+        contracts the residual by less than :data:`catheter_sim_ros.newton.REFRESH_CONTRACTION` (a simplified
+        Newton, as implicit ODE integrators do): a Jacobian costs 17x a residual at m = 30. A step that still
+        fails falls back to the full Newton with line search."""
         loads = loads or self.loads
         row_scale = self._row_scale / max(self._scale(loads), self._stress_scale(state.x))
 
@@ -409,102 +402,15 @@ class DynamicCollocation(StaticCollocation):
 
         result = None
         if reuse is not None:
-            result = _simplified_newton(evaluate, state.x.copy(), row_scale, tolerance, max_iterations, reuse)
+            result = simplified_newton(evaluate, state.x.copy(), row_scale, tolerance, max_iterations, reuse,
+                                       CollocationResult)
         if result is None or not result.converged:
-            result = _newton(evaluate, state.x.copy(), row_scale, tolerance, max_iterations)
+            result = newton(evaluate, state.x.copy(), row_scale, tolerance, max_iterations, CollocationResult)
             if reuse is not None:
                 reuse.lu = None
         if not result.converged:
             return result, state
         return result, self.newmark.advance(state, result.x)
-
-
-#: A simplified-Newton iteration that contracts the residual by less than this refreshes the Jacobian (it has gone
-#: stale). At Delta t = 2 ms on the thesis' cantilever the reused Jacobian contracts by 1e-3 .. 1e-2 per iteration.
-REFRESH_CONTRACTION = 0.2
-
-
-@dataclass
-class JacobianReuse:
-    """The LU factors a simplified Newton keeps from step to step (see :meth:`DynamicCollocation.step`), and
-    counters of what it did: Jacobians ``factorisations`` and residual ``evaluations``."""
-
-    lu: tuple | None = None
-    factorisations: int = 0
-    evaluations: int = 0
-
-
-def _simplified_newton(evaluate, x, row_scale, tolerance, max_iterations, reuse: JacobianReuse):
-    """Newton with a kept factorisation: refreshed at the start if there is none, and whenever an iteration
-    contracts the scaled residual by less than REFRESH_CONTRACTION; None if it cannot factorise."""
-    ev = evaluate(x, jacobian=False)
-    reuse.evaluations += 1
-    norm = float(np.linalg.norm(ev.residual * row_scale))
-    fresh = False
-    it = 0
-    while norm > tolerance and it < max_iterations:
-        if reuse.lu is None:
-            ev = evaluate(x, jacobian=True)
-            reuse.evaluations += 1
-            if not np.all(np.isfinite(ev.jacobian)):
-                return None
-            try:
-                reuse.lu = lu_factor(ev.jacobian, check_finite=False)
-            except (ValueError, np.linalg.LinAlgError):
-                return None
-            reuse.factorisations += 1
-            fresh = True
-        it += 1
-        dx = -lu_solve(reuse.lu, ev.residual, check_finite=False)
-        trial = evaluate(x + dx, jacobian=False)
-        reuse.evaluations += 1
-        tnorm = float(np.linalg.norm(trial.residual * row_scale))
-        if not math.isfinite(tnorm) or tnorm > REFRESH_CONTRACTION * norm:
-            if fresh and not (math.isfinite(tnorm) and tnorm < norm):
-                return CollocationResult(x, ev, False, it, norm, "simplified Newton diverged")
-            reuse.lu = None                                  # stale: refresh at the current point
-            if math.isfinite(tnorm) and tnorm < norm:
-                x, ev, norm = trial.x, trial, tnorm
-            fresh = False
-            continue
-        x, ev, norm = trial.x, trial, tnorm
-    converged = norm <= tolerance
-    return CollocationResult(x, ev, converged, it, norm, "" if converged else
-                             f"no convergence in {max_iterations} iterations (residual {norm:.3g})")
-
-
-def _newton(evaluate, x: np.ndarray, row_scale: np.ndarray, tolerance: float, max_iterations: int
-            ) -> CollocationResult:
-    """Newton's method with a backtracking line search on |row_scale * R| (Armijo), from x; never raises."""
-    ev = evaluate(x)
-    norm = float(np.linalg.norm(ev.residual * row_scale))
-    it, message = 0, ""
-    while norm > tolerance and it < max_iterations:
-        it += 1
-        if not np.all(np.isfinite(ev.jacobian)):
-            message = "non-finite Jacobian"
-            break
-        try:
-            dx = -lu_solve(lu_factor(ev.jacobian, check_finite=False), ev.residual, check_finite=False)
-        except (ValueError, np.linalg.LinAlgError):
-            message = "singular Jacobian"
-            break
-        step, accepted = 1.0, False
-        for _ in range(30):
-            trial = evaluate(x + step * dx)
-            tnorm = float(np.linalg.norm(trial.residual * row_scale))
-            if math.isfinite(tnorm) and tnorm <= (1.0 - 1e-4 * step) * norm:
-                accepted = True
-                break
-            step *= 0.5
-        if not accepted:
-            message = "line search failed"
-            break
-        x, ev, norm = trial.x, trial, tnorm
-    converged = norm <= tolerance
-    if not converged and not message:
-        message = f"no convergence in {max_iterations} iterations (residual {norm:.3g})"
-    return CollocationResult(x, ev, converged, it, norm, message)
 
 
 # -- the stepper (solver.name: collocation) --------------------------------------------------------------------

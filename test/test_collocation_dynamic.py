@@ -8,7 +8,8 @@ import pytest
 from scipy.linalg import logm
 from scipy.optimize import brentq
 
-from catheter_sim_ros.collocation import CollocationLoads, DynamicCollocation, JacobianReuse
+from catheter_sim_ros.collocation import CollocationLoads, DynamicCollocation
+from catheter_sim_ros.newton import JacobianReuse
 from catheter_sim_ros.kinematics import forward
 from catheter_sim_ros.lie import exp_so3, vee6
 from catheter_sim_ros.newmark import NewmarkState
