@@ -1,0 +1,226 @@
+"""Dynamic Lagrangian (strain-parameterised) clamped-free rod, thesis (2.26)-(2.27), by its geometric Jacobian.
+
+Strain ``xi = Phi(X) q + xi_o`` with the compliance-weighted Legendre modes of :mod:`catheter_sim_ros.bases` (8 per
+strain, as the thesis' comparisons use). Projecting the balance (2.8) on the modes (virtual work) gives (2.27),
+
+    G(q) = K_eps q + int J^T (M eta_dot - ad_eta^T M eta - Fbar) dX - J(l)^T F_+ = 0,
+
+(mass, Coriolis and configuration-dependent forces in one residual, evaluated at q_{j+1} of the Newmark step
+(3.2)-(3.3) on q). In the world frame the inertial wrench is the rate of the spatial momentum,
+``Ad_g^{-T} (M eta_dot - ad_eta^T M eta) = d/dt (Ad_g^{-T} M eta)``, so the integral is ``sum_j J^s_j^T F_j`` over
+node wrenches F_j (the trapezoid rule on the kinematic grid, each segment's half with its own material) and the
+exact Jacobian is
+
+    dG/dq = K_eps + sum_j J^s_j^T dF_j/dq + d/dq (sum_j J^s_j^T F_j)|_F,
+
+the last term the second derivative of the discrete map contracted with the transmitted wrench
+(:func:`catheter_sim_ros.kinematics.transmitted_wrench_hessian`, shared with ch. 5); eta, eta_dot and their
+derivatives are the quadratures of :mod:`catheter_sim_ros.rod_motion`, shared with the collocation. No second
+independent integrator: the kinematics are the quasi-static path's, the dynamics the collocation's.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.polynomial import legendre
+
+from .bases import StrainBasis
+from .collocation import CollocationLoads
+from .kinematics import (DEFAULT_MAX_SEGMENT_LENGTH, build_grid, compliance_weights, forward, gram, stiffness_matrix,
+                         transmitted_wrench_hessian)
+from .lie import Ad_inv, coad_matrix, cross, hat3
+from .newmark import Newmark, NewmarkState
+from .newton import JacobianReuse, NewtonOutcome, newton, simplified_newton
+from .rod import RodModel
+from .rod_motion import EndBasis, inertial_wrench, rod_motion
+
+__all__ = ["DynamicLagrangian", "LagrangianEvaluation"]
+
+
+@dataclass
+class LagrangianEvaluation:
+    """G(q) (k,) and dG/dq (k, k) or None at one q, with the node poses (n+1, 4, 4)."""
+
+    x: np.ndarray
+    residual: np.ndarray
+    jacobian: np.ndarray | None
+    poses: np.ndarray
+
+    @property
+    def tip_pose(self) -> np.ndarray:
+        return self.poses[-1]
+
+
+@dataclass(frozen=True)
+class DynamicLagrangian:
+    """The clamped-free rod of (2.27) with Newmark time stepping.
+
+    Args:
+        rod: sections and pre-shaped tip.
+        basis: strain modes (default 8 per strain, all six strains).
+        loads: world-frame gravity, tip force and tip moment (follower loads are the collocation's).
+        base: clamp pose (4, 4).
+        time_step: Delta t (s), > 0; beta, gamma: Newmark parameters.
+        max_segment_length: kinematic and quadrature grid (m); the node quadrature is second order in it.
+    """
+
+    rod: RodModel
+    basis: StrainBasis = field(default_factory=lambda: StrainBasis(8))
+    loads: CollocationLoads = field(default_factory=CollocationLoads)
+    base: np.ndarray = field(default_factory=lambda: np.eye(4))
+    time_step: float = 1e-3
+    beta: float = 0.25
+    gamma: float = 0.5
+    max_segment_length: float = DEFAULT_MAX_SEGMENT_LENGTH
+
+    def __post_init__(self) -> None:
+        if any(np.any(np.asarray(v) != 0) for v in (self.loads.follower_tip_wrench,
+                                                    self.loads.follower_distributed_wrench)):
+            raise ValueError("lagrangian_dynamic loads: follower loads are not supported (use world-frame loads)")
+        base = np.asarray(self.base, dtype=float)
+        if base.shape != (4, 4) or not np.allclose(base[:3, :3].T @ base[:3, :3], np.eye(3), atol=1e-9):
+            raise ValueError("lagrangian_dynamic base: must be a 4x4 homogeneous transform with a rotation block")
+        object.__setattr__(self, "base", base)
+        object.__setattr__(self, "newmark", Newmark(self.time_step, self.beta, self.gamma))
+        L = self.rod.length
+        grid = build_grid(self.rod, self.basis, L, 2, max_segment_length=self.max_segment_length)
+        object.__setattr__(self, "grid", grid)
+        object.__setattr__(self, "stiffness", stiffness_matrix(self.rod, self.basis, L))
+        X, h = grid.X, grid.h
+        mid = 0.5 * (X[:-1] + X[1:])
+        # node quadrature (trapezoid), each segment's halves with the segment's inertia and density
+        inertia, density = self.rod.inertia(mid), self.rod.linear_density(mid)
+        node_inertia = np.zeros((X.size, 6))
+        node_inertia[:-1] += 0.5 * h[:, None] * inertia
+        node_inertia[1:] += 0.5 * h[:, None] * inertia
+        node_mass = np.zeros(X.size)
+        node_mass[:-1] += 0.5 * h * density
+        node_mass[1:] += 0.5 * h * density
+        object.__setattr__(self, "_node_inertia", node_inertia)
+        object.__setattr__(self, "_node_mass", node_mass)
+        # the modes at both ends of every segment, and their X-derivatives
+        nm = self.basis.n_modes
+        ends = np.stack((X[:-1], X[1:]), axis=1).ravel()
+        u = (ends - grid.s) / L
+        scale = np.sqrt(2.0 * np.arange(nm) + 1.0)
+        values = legendre.legvander(2.0 * u - 1.0, nm - 1) * scale
+        slopes = np.stack([legendre.legval(2.0 * u - 1.0, legendre.legder(np.eye(nm)[i])) for i in range(nm)],
+                          axis=1) * scale * (2.0 / L)
+        weight = compliance_weights(self.rod, mid)[:, list(self.basis.active)]          # (n, n_active)
+        value = (values.reshape(h.size, 2, 1, nm) * weight[:, None, :, None]).reshape(h.size, 2, -1)
+        slope = (slopes.reshape(h.size, 2, 1, nm) * weight[:, None, :, None]).reshape(h.size, 2, -1)
+        component = np.repeat(np.asarray(self.basis.active), nm)
+        object.__setattr__(self, "_end_basis", EndBasis(h, component, value, slope, grid.xi_o))
+
+    @property
+    def size(self) -> int:
+        return self.basis.size
+
+    def rest(self, q: np.ndarray | None = None) -> NewmarkState:
+        """The state at rest at q (default: the stress-free rod)."""
+        q = np.zeros(self.size) if q is None else np.asarray(q, dtype=float)
+        return NewmarkState(q.copy(), np.zeros_like(q), np.zeros_like(q))
+
+    def evaluate(self, q: np.ndarray, motion=None, jacobian: bool = True,
+                 loads: CollocationLoads | None = None) -> LagrangianEvaluation:
+        """G(q) of (2.27) with ``motion = (q_dot, q_ddot, c_v, c_a)``, or the static balance without it."""
+        loads = loads or self.loads
+        q = np.asarray(q, dtype=float)
+        kin = forward(q, self.grid, self.base, derivatives=True)
+        r = kin.positions
+        # external node forces: the weight, and the tip force and moment (spatial wrenches (r x f + m, f))
+        force = self._node_mass[:, None] * np.asarray(loads.gravity, dtype=float)[None, :]
+        force[-1] += np.asarray(loads.tip_force, dtype=float)
+        F = -np.concatenate((cross(r, force), force), axis=1)
+        F[-1, :3] -= np.asarray(loads.tip_moment, dtype=float)
+        d_inertial = None
+        if motion is not None:
+            q_dot, q_ddot, c_v, c_a = motion
+            mo = rod_motion(kin.g, kin.J, self._end_basis, q, q_dot, q_ddot, c_v, c_a, derivatives=jacobian)
+            nodes = np.arange(r.shape[0])
+            eta, eta_dot, d_eta, d_eta_dot = mo.body(kin.g, kin.J if jacobian else None, nodes)
+            w, dw = inertial_wrench(self._node_inertia, eta, eta_dot, d_eta, d_eta_dot)
+            AiT = np.swapaxes(Ad_inv(kin.g), 1, 2)                               # Ad_g^{-T}: body -> spatial
+            f_in = (AiT @ w[..., None])[..., 0]
+            F += f_in
+            if jacobian:
+                d_inertial = AiT @ dw - coad_matrix(f_in) @ kin.J
+        tail = np.cumsum(F[::-1], axis=0)[::-1]
+        W = tail[1:]                                                              # transmitted through segment i
+        G = self.stiffness @ q + np.einsum("iak,ia->k", kin.C, W)
+        jac = None
+        if jacobian:
+            P = kin.position_jacobian()
+            dF = np.zeros_like(kin.J)
+            dF[:, :3] = hat3(force) @ P                   # d(-r x f) = f x dr (weight and tip force fixed)
+            if d_inertial is not None:
+                dF += d_inertial
+            jac = self.stiffness + gram(kin.J, dF) + transmitted_wrench_hessian(kin, self.grid, W)
+        return LagrangianEvaluation(q, G, jac, kin.g)
+
+    def evaluate_step(self, q: np.ndarray, state: NewmarkState, jacobian: bool = True,
+                      loads: CollocationLoads | None = None) -> LagrangianEvaluation:
+        """G(q_{j+1}) of the Newmark step from ``state``."""
+        nm = self.newmark
+        f, hist = nm.history(state)
+        q_dot, q_ddot = nm.rates(q, f, hist)
+        return self.evaluate(q, (q_dot, q_ddot, nm.b / nm.a, 1.0 / nm.a), jacobian, loads)
+
+    def _row_scale(self, q: np.ndarray, loads: CollocationLoads) -> np.ndarray:
+        """1 / (generalised force scale): the elastic force of q or of the loads' static response, whichever is
+        larger, with a floor of 1e-12 of the stiffness (an unloaded rod at rest converges at q = 0)."""
+        K = self.stiffness
+        elastic = float(np.linalg.norm(K @ q))
+        l = self.rod.length
+        mass = float(self._node_mass.sum())
+        load = max(np.linalg.norm(loads.tip_force) * l, np.linalg.norm(loads.tip_moment),
+                   mass * np.linalg.norm(loads.gravity) * l)
+        scale = max(elastic, load, 1e-12 * float(np.abs(np.diag(K)).max()))
+        return np.full(q.size, 1.0 / scale)
+
+    def solve_static(self, loads: CollocationLoads | None = None, steps: int = 10, tolerance: float = 1e-10,
+                     max_iterations: int = 50) -> NewtonOutcome:
+        """The static equilibrium under ``loads`` by load continuation (the initial state of a release)."""
+        loads = loads or self.loads
+        q = np.zeros(self.size)
+        result = None
+        for k in range(1, steps + 1):
+            part = loads.scaled(k / steps)
+            result = newton(lambda y, jacobian=True: self.evaluate(y, None, jacobian, part), q,
+                            self._row_scale(q, part), tolerance, max_iterations)
+            if not result.converged:
+                result.message = f"load step {k}/{steps}: {result.message}"
+                return result
+            q = result.x
+        return result
+
+    def step(self, state: NewmarkState, loads: CollocationLoads | None = None, tolerance: float = 1e-10,
+             max_iterations: int = 50, reuse: JacobianReuse | None = None) -> tuple[NewtonOutcome, NewmarkState]:
+        """One Newmark step from ``state``, warm-started from its q; as :meth:`DynamicCollocation.step`."""
+        loads = loads or self.loads
+        row_scale = self._row_scale(state.x, loads)
+
+        def evaluate(y, jacobian=True):
+            return self.evaluate_step(y, state, jacobian, loads)
+
+        result = None
+        if reuse is not None:
+            result = simplified_newton(evaluate, state.x.copy(), row_scale, tolerance, max_iterations, reuse)
+        if result is None or not result.converged:
+            result = newton(evaluate, state.x.copy(), row_scale, tolerance, max_iterations)
+            if reuse is not None:
+                reuse.lu = None
+        if not result.converged:
+            return result, state
+        return result, self.newmark.advance(state, result.x)
+
+    def energy(self, state: NewmarkState) -> tuple[float, float]:
+        """(kinetic, elastic) energy (J) of a state: ``1/2 int eta^T M eta dX`` on the node quadrature and
+        ``1/2 q^T K q``."""
+        kin = forward(state.x, self.grid, self.base, derivatives=False)
+        mo = rod_motion(kin.g, None, self._end_basis, state.x, state.xdot, state.xddot, derivatives=False)
+        eta = (Ad_inv(kin.g) @ mo.velocity[..., None])[..., 0]
+        kinetic = 0.5 * float(np.sum(self._node_inertia * eta * eta))
+        return kinetic, 0.5 * float(state.x @ self.stiffness @ state.x)
+
