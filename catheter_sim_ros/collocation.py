@@ -37,7 +37,7 @@ from .steppers import StepOutcome
 
 __all__ = ["CollocationLoads", "StaticCollocation", "DynamicCollocation", "CollocationEvaluation",
            "CollocationResult", "CollocationSettings",
-           "StaticCollocationStepper", "parse_settings"]
+           "StaticCollocationStepper", "parse_settings", "make_stepper"]
 
 
 def _vector(value, n: int, key: str) -> np.ndarray:
@@ -425,13 +425,21 @@ class CollocationSettings:
     tolerance: float = 1e-10
     max_iterations: int = 50
     load_steps: int = 5
+    mode: str = "static"
 
 
-def parse_settings(name: str, raw: dict) -> CollocationSettings:
-    """The scene's ``solver:`` mapping for ``collocation``, validated (errors name the key and the range)."""
-    from .config_checks import check_keys, number
+def parse_settings(name: str, raw: dict):
+    """The scene's ``solver:`` mapping for ``collocation``, validated (errors name the key and the range):
+    :class:`CollocationSettings` for ``mode: static`` (default), the dynamic steppers' settings
+    (:func:`catheter_sim_ros.dynamic_steppers.parse_dynamic_settings`) for ``mode: dynamic``."""
+    from .config_checks import check_keys, choice, number
 
-    check_keys(raw, ("name", "points", "tolerance", "max_iterations", "load_steps"), "solver")
+    mode = choice(raw, "mode", "solver", ("static", "dynamic"), "static")
+    if mode == "dynamic":
+        from .dynamic_steppers import parse_dynamic_settings
+
+        return parse_dynamic_settings(name, raw)
+    check_keys(raw, ("name", "mode", "points", "tolerance", "max_iterations", "load_steps"), "solver")
     return CollocationSettings(
         name=name,
         points=number(raw, "points", "solver", default=12, low=2, high=200, low_open=False, integer=True),
@@ -439,6 +447,16 @@ def parse_settings(name: str, raw: dict) -> CollocationSettings:
         max_iterations=number(raw, "max_iterations", "solver", default=50, low=1, high=1000, low_open=False,
                               integer=True),
         load_steps=number(raw, "load_steps", "solver", default=5, low=1, high=1000, low_open=False, integer=True))
+
+
+def make_stepper(scene):
+    """The ``collocation`` stepper of a scene: static (:class:`StaticCollocationStepper`) or dynamic
+    (:func:`catheter_sim_ros.dynamic_steppers.make_collocation_stepper`), as its settings say."""
+    if getattr(scene.solver, "mode", "static") == "dynamic":
+        from .dynamic_steppers import make_collocation_stepper
+
+        return make_collocation_stepper(scene)
+    return StaticCollocationStepper(scene)
 
 
 class StaticCollocationStepper:

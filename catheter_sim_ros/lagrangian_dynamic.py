@@ -40,12 +40,14 @@ __all__ = ["DynamicLagrangian", "LagrangianEvaluation"]
 
 @dataclass
 class LagrangianEvaluation:
-    """G(q) (k,) and dG/dq (k, k) or None at one q, with the node poses (n+1, 4, 4)."""
+    """G(q) (k,) and dG/dq (k, k) or None at one q, with the node poses (n+1, 4, 4) and the ``base_wrench`` (6,)
+    the rod applies on the clamp (force, then torque about the clamp point; world frame)."""
 
     x: np.ndarray
     residual: np.ndarray
     jacobian: np.ndarray | None
     poses: np.ndarray
+    base_wrench: np.ndarray
 
     @property
     def tip_pose(self) -> np.ndarray:
@@ -63,6 +65,7 @@ class DynamicLagrangian:
         base: clamp pose (4, 4).
         time_step: Delta t (s), > 0; beta, gamma: Newmark parameters.
         max_segment_length: kinematic and quadrature grid (m); the node quadrature is second order in it.
+        inserted_length: free length from the clamp to the tip (m), in (0, l]; None: the whole rod.
     """
 
     rod: RodModel
@@ -73,6 +76,7 @@ class DynamicLagrangian:
     beta: float = 0.25
     gamma: float = 0.5
     max_segment_length: float = DEFAULT_MAX_SEGMENT_LENGTH
+    inserted_length: float | None = None
 
     def __post_init__(self) -> None:
         if any(np.any(np.asarray(v) != 0) for v in (self.loads.follower_tip_wrench,
@@ -83,7 +87,7 @@ class DynamicLagrangian:
             raise ValueError("lagrangian_dynamic base: must be a 4x4 homogeneous transform with a rotation block")
         object.__setattr__(self, "base", base)
         object.__setattr__(self, "newmark", Newmark(self.time_step, self.beta, self.gamma))
-        L = self.rod.length
+        L = self.rod.length if self.inserted_length is None else float(self.inserted_length)
         grid = build_grid(self.rod, self.basis, L, 2, max_segment_length=self.max_segment_length)
         object.__setattr__(self, "grid", grid)
         object.__setattr__(self, "stiffness", stiffness_matrix(self.rod, self.basis, L))
@@ -157,7 +161,11 @@ class DynamicLagrangian:
             if d_inertial is not None:
                 dF += d_inertial
             jac = self.stiffness + gram(kin.J, dF) + transmitted_wrench_hessian(kin, self.grid, W)
-        return LagrangianEvaluation(q, G, jac, kin.g)
+        # the clamp balances the rate of momentum less the external wrenches: F summed; the rod pushes back
+        total = -tail[0]
+        r0 = self.base[:3, 3]
+        base_wrench = np.concatenate((total[3:], total[:3] - np.cross(r0, total[3:])))
+        return LagrangianEvaluation(q, G, jac, kin.g, base_wrench)
 
     def evaluate_step(self, q: np.ndarray, state: NewmarkState, jacobian: bool = True,
                       loads: CollocationLoads | None = None) -> LagrangianEvaluation:
@@ -216,11 +224,10 @@ class DynamicLagrangian:
         return result, self.newmark.advance(state, result.x)
 
     def energy(self, state: NewmarkState) -> tuple[float, float]:
-        """(kinetic, elastic) energy (J) of a state: ``1/2 int eta^T M eta dX`` on the node quadrature and
+        """Kinetic and elastic energy (J) of a state: ``1/2 int eta^T M eta dX`` on the node quadrature and
         ``1/2 q^T K q``."""
         kin = forward(state.x, self.grid, self.base, derivatives=False)
         mo = rod_motion(kin.g, None, self._end_basis, state.x, state.xdot, state.xddot, derivatives=False)
         eta = (Ad_inv(kin.g) @ mo.velocity[..., None])[..., 0]
         kinetic = 0.5 * float(np.sum(self._node_inertia * eta * eta))
         return kinetic, 0.5 * float(state.x @ self.stiffness @ state.x)
-

@@ -131,8 +131,11 @@ def rod_motion(g: np.ndarray, J: np.ndarray | None, basis: EndBasis, x: np.ndarr
         g: node poses (n+1, 4, 4) for x (from :func:`catheter_sim_ros.kinematics.forward`).
         J: spatial Jacobians at the nodes (n+1, 6, N), needed with ``derivatives``.
         basis: the strain basis at the segment ends.
-        x, x_dot, x_ddot: unknowns and their time rates (N,).
-        c_v, c_a: d x_dot / dx and d x_ddot / dx (Newmark: b/a in 1/s and 1/a in 1/s^2).
+        x: the unknowns (N,).
+        x_dot: their time rate (N,) (1/s).
+        x_ddot: their second time rate (N,) (1/s^2).
+        c_v: d x_dot / dx (Newmark: b/a, 1/s).
+        c_a: d x_ddot / dx (Newmark: 1/a, 1/s^2).
         derivatives: also return d/dx of both fields.
     """
     h = basis.h

@@ -1,6 +1,6 @@
 """Registry of benchmark scenarios: name -> function(quick: bool) -> result dict."""
-from . import (ch3_circle, ch3_follower, ch3_helix, ch3_sections, circle_bending, contact_query, convergence, friction,
-               friction_twist, helix_insertion, lumen,
+from . import (ch3_bent_release, ch3_cantilever, ch3_circle, ch3_follower, ch3_helix, ch3_rubber_gravity, ch3_sections,
+               circle_bending, contact_query, convergence, friction, friction_twist, helix_insertion, lumen,
                node_latency, realtime_step, sawtooth, siphon, sphere_push_pull)
 
 SCENARIOS = {
@@ -20,4 +20,7 @@ SCENARIOS = {
     "ch3_follower": ch3_follower.run,
     "ch3_helix": ch3_helix.run,
     "ch3_sections": ch3_sections.run,
+    "ch3_cantilever": ch3_cantilever.run,
+    "ch3_bent_release": ch3_bent_release.run,
+    "ch3_rubber_gravity": ch3_rubber_gravity.run,
 }

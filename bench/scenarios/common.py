@@ -31,3 +31,104 @@ def collocation_load_path(solver, loads, steps: int, tolerance: float = 1e-10):
         x = res.x
         results.append(res)
     return results, time.perf_counter() - start
+
+
+def dynamic_run(solver, state, steps: int, loads=None):
+    """Time-step a dynamic solver (``step(state, loads, reuse=...)``) from ``state`` for ``steps`` steps, keeping
+    the Jacobian (:class:`~catheter_sim_ros.newton.JacobianReuse`). Returns a dict: ``positions`` (k, n+1, 3) of the
+    kinematic nodes at the converged steps, ``X`` (n+1,) their material coordinates, ``step_s`` (k,) wall time of
+    every step, ``wall_s``, ``failed_at`` (step index or None), ``message``, ``factorisations``, ``evaluations``."""
+    import time
+
+    from catheter_sim_ros.newton import JacobianReuse
+
+    reuse = JacobianReuse()
+    positions, times, failed, message = [], [], None, ""
+    start = time.perf_counter()
+    for k in range(steps):
+        t0 = time.perf_counter()
+        result, state = solver.step(state, loads, reuse=reuse)
+        times.append(time.perf_counter() - t0)
+        if not result.converged:
+            failed, message = k, result.message
+            break
+        positions.append(result.evaluation.poses[:, :3, 3].copy())
+    return {"positions": np.array(positions), "X": np.asarray(solver.grid.X), "step_s": np.array(times),
+            "wall_s": time.perf_counter() - start, "failed_at": failed, "message": message,
+            "factorisations": reuse.factorisations, "evaluations": reuse.evaluations, "state": state}
+
+
+def rod_distance_percent(a: dict, b: dict, length: float) -> float:
+    """e_r3 (3.35) between two runs of :func:`dynamic_run`: max over time and arc length of the distance between
+    the rods (b interpolated onto a's nodes by a cubic spline in X), in % of the length, over their common steps."""
+    from scipy.interpolate import CubicSpline
+
+    n = min(len(a["positions"]), len(b["positions"]))
+    if n == 0:
+        return float("nan")
+    worst = 0.0
+    for k in range(n):
+        other = CubicSpline(b["X"], b["positions"][k], axis=0)(a["X"])
+        worst = max(worst, float(np.linalg.norm(a["positions"][k] - other, axis=1).max()))
+    return 100.0 * worst / length
+
+
+def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, duration: float, points,
+                              modes=(8,), lagrangian_segment: float = 0.005, thesis: dict | None = None) -> dict:
+    """A release study of thesis §3.5.2: the rod at rest in its static equilibrium under ``initial_loads`` (None:
+    straight), then ``loads`` for ``duration`` s at time step ``dt``, by dynamic collocation for every m in
+    ``points`` and by the dynamic Lagrangian model for every number of ``modes``. Prints and returns (runs,
+    metrics): for each run whether it converged (or when it failed), its median time per step, and e_r3 (3.35)
+    against the finest converged collocation (the last Lagrangian run against it is the thesis' e_r3)."""
+    from catheter_sim_ros.bases import StrainBasis
+    from catheter_sim_ros.collocation import DynamicCollocation, StaticCollocation
+    from catheter_sim_ros.lagrangian_dynamic import DynamicLagrangian
+
+    thesis = thesis or {}
+    steps = int(round(duration / dt))
+    length = rod.length
+    runs, metrics = {}, {}
+    for m in points:
+        solver = DynamicCollocation(rod, m, loads, time_step=dt)
+        x0 = np.zeros(solver.size)
+        if initial_loads is not None:
+            start = StaticCollocation(rod, m, initial_loads).solve_with_load_steps(10)
+            if not start.converged:
+                raise RuntimeError(f"{name}: static start at m = {m}: {start.message}")
+            x0 = start.x
+        runs[f"collocation m = {m}"] = (m, None, dynamic_run(solver, solver.rest(x0), steps))
+    for k in modes:
+        solver = DynamicLagrangian(rod, StrainBasis(k), loads, time_step=dt, max_segment_length=lagrangian_segment)
+        q0 = np.zeros(solver.size)
+        if initial_loads is not None:
+            start = DynamicLagrangian(rod, StrainBasis(k), initial_loads, max_segment_length=lagrangian_segment
+                                      ).solve_static(steps=10)
+            if not start.converged:
+                raise RuntimeError(f"{name}: static start with {k} modes: {start.message}")
+            q0 = start.x
+        runs[f"lagrangian {k} modes"] = (None, k, dynamic_run(solver, solver.rest(q0), steps))
+    converged = [m for m in points if runs[f"collocation m = {m}"][2]["failed_at"] is None]
+    reference = runs[f"collocation m = {max(converged)}"][2] if converged else None
+    print(f"{name}: dt = {dt * 1e3:g} ms, {duration} s ({steps} steps); e_r3 against collocation m = "
+          f"{max(converged) if converged else '-'}")
+    print(f"{'run':>22} {'result':>28} {'ms/step':>9} {'thesis s/step':>14} {'speed-up':>9} {'e_r3 (%)':>10} "
+          f"{'wall (s)':>9} {'Jacobians':>10}")
+    for label, (m, k, r) in runs.items():
+        per_step = float(np.median(r["step_s"]))
+        result = "converged" if r["failed_at"] is None else f"failed at t = {(r['failed_at'] + 1) * dt:.4f} s"
+        e = rod_distance_percent(r, reference, length) if reference is not None and r is not reference else 0.0
+        if r["failed_at"] is not None:
+            e = float("nan")
+        ref = thesis.get(m)
+        speedup = f"{ref / per_step:9.0f}" if ref else f"{'':>9}"
+        print(f"{label:>22} {result:>28} {per_step * 1e3:9.2f} {(f'{ref:.3g}' if ref else ''):>14} {speedup} "
+              f"{e:10.4f} {r['wall_s']:9.1f} {r['factorisations']:10d}")
+        tag = f"m{m}" if m is not None else f"lagrangian{k}"
+        metrics[f"per_step_s_{tag}_dt{dt:g}"] = per_step
+        metrics[f"converged_{tag}"] = r["failed_at"] is None
+        metrics[f"wall_time_s_{tag}"] = r["wall_s"]
+        if r["failed_at"] is not None:
+            metrics[f"failed_at_s_{tag}"] = (r["failed_at"] + 1) * dt
+        elif r is not reference:
+            metrics[f"e_r3_percent_{tag}"] = e
+    return runs, metrics, reference

@@ -1,0 +1,107 @@
+"""Thesis §3.5.2, the cantilever beam: a straight steel rod (l = 1 m, square 10 mm, E = 210 GPa, rho = 7800 kg/m^3,
+nu = 0.2) under a tip force of -10 N (z) for 0.5 s, from rest. Dynamic collocation against the dynamic Lagrangian
+model (8 Legendre modes per strain, our second independent solver) and against the linear Euler-Bernoulli modal
+solution (exact, and integrated by the same Newmark scheme); at Delta t = 0.5 ms, the smallest m that converges.
+The thesis' shooting method is not implemented: its column is left out."""
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import brentq
+
+from catheter_sim_ros.bases import StrainBasis
+from catheter_sim_ros.collocation import CollocationLoads, DynamicCollocation
+from catheter_sim_ros.lagrangian_dynamic import DynamicLagrangian
+from catheter_sim_ros.rod import RodModel
+
+from .common import dynamic_run, rod_distance_percent
+
+LENGTH, SIDE, E, RHO, NU, FORCE, DURATION = 1.0, 0.01, 210e9, 7800.0, 0.2, -10.0, 0.5
+#: the thesis' times per step (s) on a 3.9 GHz Xeon W-2245: collocation m = 30 at 2 ms, m = 70 at 0.5 ms
+THESIS_PER_STEP = {(30, 0.002): 1.27, (70, 0.0005): 15.9}
+LAGRANGIAN_SEGMENT = 0.005
+
+
+def euler_bernoulli_tip(t: np.ndarray, dt: float | None = None, modes: int = 40) -> np.ndarray:
+    """Tip deflection (m) of the linear Euler-Bernoulli cantilever under the step force, by its modal series;
+    with ``dt`` each mode integrated by the average-acceleration Newmark scheme from zero acceleration."""
+    EI, rhoA = E * SIDE ** 4 / 12.0, RHO * SIDE ** 2
+    beta_l = np.array([brentq(lambda b: 1.0 + np.cos(b) * np.cosh(b), (k - 1) * np.pi + 1e-9, k * np.pi)
+                       for k in range(1, modes + 1)])
+    w = beta_l ** 2 * np.sqrt(EI / (rhoA * LENGTH ** 4))
+    p = 4.0 * FORCE / (rhoA * LENGTH)                       # unit-mean-square modes: phi_n(l)^2 = 4
+    if dt is None:
+        return (p / w[None, :] ** 2 * (1.0 - np.cos(w[None, :] * t[:, None]))).sum(axis=1)
+    y, v, a, out = np.zeros_like(w), np.zeros_like(w), np.zeros_like(w), []
+    for _ in t:
+        f, h = y + dt * v + 0.25 * dt * dt * a, v + 0.5 * dt * a
+        y_new = (f + 0.25 * dt * dt * p) / (1.0 + 0.25 * dt * dt * w ** 2)
+        a = (y_new - f) / (0.25 * dt * dt)
+        v, y = h + 0.5 * dt * a, y_new
+        out.append(y.sum())
+    return np.array(out)
+
+
+def run(quick: bool = False) -> dict:
+    """Cantilever under a step tip force: collocation vs the dynamic Lagrangian model and Euler-Bernoulli; the
+    smallest m that converges at 0.5 ms."""
+    rod = RodModel.uniform(LENGTH, shape="square", side=SIDE, youngs_modulus=E, poissons_ratio=NU, density=RHO)
+    loads = CollocationLoads(tip_force=(0.0, 0.0, FORCE))
+    duration = 0.1 if quick else DURATION
+    plan = {0.002: [30], 0.0005: [30, 35, 40, 50, 70]}
+    if quick:
+        plan = {0.002: [30], 0.0005: [30, 40]}
+    metrics, runs, lagrangian = {}, {}, {}
+    wall = 0.0
+    print(f"cantilever, tip force {FORCE} N for {duration} s from rest (l^2 sqrt(rho A / EI) = "
+          f"{LENGTH ** 2 * np.sqrt(RHO * SIDE ** 2 / (E * SIDE ** 4 / 12)):.4f} s; thesis 0.0667 s)")
+    print(f"{'method':>22} {'dt (ms)':>8} {'result':>30} {'ms/step':>9} {'thesis s/step':>14} {'speed-up':>9} "
+          f"{'e vs EB-Newmark (%l)':>21} {'e vs EB exact (%l)':>19} {'e_r3 vs Lagr. (%)':>18}")
+    for dt, points in plan.items():
+        steps = int(round(duration / dt))
+        t = dt * np.arange(1, steps + 1)
+        exact, discrete = euler_bernoulli_tip(t), euler_bernoulli_tip(t, dt)
+        lag = DynamicLagrangian(rod, StrainBasis(8), loads, time_step=dt, max_segment_length=LAGRANGIAN_SEGMENT)
+        lagrangian[dt] = dynamic_run(lag, lag.rest(), steps)
+        rows = [("lagrangian (8 modes)", None, lagrangian[dt])]
+        for m in points:
+            solver = DynamicCollocation(rod, m, loads, time_step=dt)
+            runs[(m, dt)] = dynamic_run(solver, solver.rest(np.zeros(solver.size)), steps)
+            rows.append((f"collocation m = {m}", m, runs[(m, dt)]))
+        for name, m, r in rows:
+            wall += r["wall_s"]
+            k = len(r["positions"])
+            per_step = float(np.median(r["step_s"]))
+            result = "converged" if r["failed_at"] is None else f"failed at t = {(r['failed_at'] + 1) * dt:.4f} s"
+            tip = r["positions"][:, -1, 2] if k else np.zeros(0)
+            e_disc = 100.0 * float(np.abs(tip - discrete[:k]).max()) / LENGTH if k else float("nan")
+            e_exact = 100.0 * float(np.abs(tip - exact[:k]).max()) / LENGTH if k else float("nan")
+            e_r3 = float("nan") if m is None else rod_distance_percent(r, lagrangian[dt], LENGTH)
+            thesis = THESIS_PER_STEP.get((m, dt))
+            speedup = f"{thesis / per_step:9.0f}" if thesis else f"{'':>9}"
+            print(f"{name:>22} {dt * 1e3:8.2f} {result:>30} {per_step * 1e3:9.2f} "
+                  f"{(f'{thesis:.3g}' if thesis else ''):>14} {speedup} {e_disc:21.4f} {e_exact:19.4f} "
+                  f"{e_r3:18.4f}")
+            tag = "lagrangian" if m is None else f"m{m}"
+            metrics[f"per_step_s_{tag}_dt{dt:g}"] = per_step
+            metrics[f"converged_{tag}_dt{dt:g}"] = r["failed_at"] is None
+            if r["failed_at"] is None:
+                metrics[f"e_vs_euler_bernoulli_newmark_percent_{tag}_dt{dt:g}"] = e_disc
+                metrics[f"e_vs_euler_bernoulli_percent_{tag}_dt{dt:g}"] = e_exact
+                if m is not None:
+                    metrics[f"e_r3_percent_m{m}_dt{dt:g}"] = e_r3
+    converging = [m for m in plan[0.0005] if runs[(m, 0.0005)]["failed_at"] is None]
+    metrics["smallest_converging_m_dt0.0005"] = min(converging) if converging else None
+    print(f"smallest m that converges at dt = 0.5 ms: {metrics['smallest_converging_m_dt0.0005']} (thesis: 70); "
+          "shooting: not implemented")
+    reference = runs[(plan[0.002][0], 0.002)]
+    ok = (reference["failed_at"] is None
+          and metrics.get(f"e_r3_percent_m{plan[0.002][0]}_dt0.002", 1.0) < 0.01
+          and bool(converging))
+    t = 0.002 * np.arange(1, len(reference["positions"]) + 1)
+    return {"scenario": "ch3_cantilever", "solver": "collocation",
+            "params": {"length": LENGTH, "side": SIDE, "E": E, "density": RHO, "poissons_ratio": NU,
+                       "tip_force_N": FORCE, "duration_s": duration, "plan": {str(k): v for k, v in plan.items()},
+                       "lagrangian_modes": 8, "lagrangian_segment_m": LAGRANGIAN_SEGMENT},
+            "wall_time_s": wall, "sim_time_s": duration, "steps": len(t),
+            "samples": {"t": t.tolist(), "tip": reference["positions"][:, -1].tolist()},
+            "metrics": metrics, "passed": bool(ok)}
