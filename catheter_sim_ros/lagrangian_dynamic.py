@@ -224,7 +224,7 @@ class DynamicLagrangian:
         return result, self.newmark.advance(state, result.x)
 
     def energy(self, state: NewmarkState) -> tuple[float, float]:
-        """Kinetic and elastic energy (J) of a state: ``1/2 int eta^T M eta dX`` on the node quadrature and
+        """Kinetic and elastic energies of a state, in J: ``1/2 int eta^T M eta dX`` on the node quadrature and
         ``1/2 q^T K q``."""
         kin = forward(state.x, self.grid, self.base, derivatives=False)
         mo = rod_motion(kin.g, None, self._end_basis, state.x, state.xdot, state.xddot, derivatives=False)
