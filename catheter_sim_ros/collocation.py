@@ -431,12 +431,12 @@ class CollocationSettings:
 def parse_settings(name: str, raw: dict):
     """The scene's ``solver:`` mapping for ``collocation``, validated (errors name the key and the range):
     :class:`CollocationSettings` for ``mode: static`` (default), the dynamic steppers' settings
-    (:func:`catheter_sim_ros.dynamic_steppers.parse_dynamic_settings`) for ``mode: dynamic``."""
+    (:func:`catheter_sim_ros.clamped_steppers.parse_dynamic_settings`) for ``mode: dynamic``."""
     from .config_checks import check_keys, choice, number
 
     mode = choice(raw, "mode", "solver", ("static", "dynamic"), "static")
     if mode == "dynamic":
-        from .dynamic_steppers import parse_dynamic_settings
+        from .clamped_steppers import parse_dynamic_settings
 
         return parse_dynamic_settings(name, raw)
     check_keys(raw, ("name", "mode", "points", "tolerance", "max_iterations", "load_steps"), "solver")
@@ -451,9 +451,9 @@ def parse_settings(name: str, raw: dict):
 
 def make_stepper(scene):
     """The ``collocation`` stepper of a scene: static (:class:`StaticCollocationStepper`) or dynamic
-    (:func:`catheter_sim_ros.dynamic_steppers.make_collocation_stepper`), as its settings say."""
+    (:func:`catheter_sim_ros.clamped_steppers.make_collocation_stepper`), as its settings say."""
     if getattr(scene.solver, "mode", "static") == "dynamic":
-        from .dynamic_steppers import make_collocation_stepper
+        from .clamped_steppers import make_collocation_stepper
 
         return make_collocation_stepper(scene)
     return StaticCollocationStepper(scene)

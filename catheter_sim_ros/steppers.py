@@ -94,7 +94,8 @@ _BUILTIN = {
     "radau": ("catheter_sim_ros.quasi_static_steppers", "FlowStepper", "parse_settings"),
     "rk45": ("catheter_sim_ros.quasi_static_steppers", "FlowStepper", "parse_settings"),
     "collocation": ("catheter_sim_ros.collocation", "make_stepper", "parse_settings"),
-    "lagrangian_dynamic": ("catheter_sim_ros.dynamic_steppers", "make_lagrangian_stepper", "parse_dynamic_settings"),
+    "lagrangian_dynamic": ("catheter_sim_ros.clamped_steppers", "make_lagrangian_stepper", "parse_dynamic_settings"),
+    "shooting": ("catheter_sim_ros.clamped_steppers", "make_shooting_stepper", "parse_dynamic_settings"),
 }
 _REGISTERED: dict[str, tuple[Callable, Callable | None]] = {}
 

@@ -1,6 +1,8 @@
-"""The clamped-free dynamic solvers of ch. 3 behind the stepper interface: ``solver.name: collocation`` with
-``mode: dynamic`` (Chebyshev collocation, §3.4) and ``solver.name: lagrangian_dynamic`` (Legendre strain modes,
-(2.27)), for scenes without a vessel, so a thesis benchmark runs from a scene file.
+"""The clamped-free solvers of ch. 3 behind the stepper interface, for scenes without a vessel, so a thesis
+benchmark runs from a scene file: ``solver.name: collocation`` with ``mode: dynamic`` (Chebyshev collocation,
+§3.4), ``lagrangian_dynamic`` (Legendre strain modes, (2.27)) and ``shooting`` (single shooting on Lambda(0),
+(2.20)-(2.22), ``mode: static`` or ``dynamic``). The static collocation stepper is in
+:mod:`catheter_sim_ros.collocation`.
 
 The rod is clamped at the insertion point, at the device pose of the reset (its inserted length is the free
 length, its rotation turns the clamp), under the scene's loads. It starts at rest, straight (``start: rest``, the
@@ -19,8 +21,8 @@ import numpy as np
 
 from .steppers import StepOutcome
 
-__all__ = ["DynamicSettings", "parse_dynamic_settings", "ClampedDynamicStepper", "make_collocation_stepper",
-           "make_lagrangian_stepper"]
+__all__ = ["DynamicSettings", "parse_dynamic_settings", "ClampedDynamicStepper", "StaticShootingStepper",
+           "make_collocation_stepper", "make_lagrangian_stepper", "make_shooting_stepper"]
 
 #: Newmark steps per tick above this are refused (a 100 Hz tick at 1 us steps): a scene asking for more would stall
 #: the node for minutes per tick.
@@ -32,7 +34,8 @@ class DynamicSettings:
     """``solver:`` settings of the dynamic clamped-free steppers (SI units).
 
     Attributes:
-        name: ``collocation`` (with ``mode: dynamic``) or ``lagrangian_dynamic``.
+        name: ``collocation`` (with ``mode: dynamic``), ``lagrangian_dynamic`` or ``shooting``.
+        mode: ``dynamic``; ``static`` for shooting (an equilibrium per tick).
         time_step: largest Newmark step (s), in (0, 0.1].
         beta, gamma: Newmark parameters (1/4, 1/2: no numerical damping).
         start: ``rest`` (stress-free, at rest) or ``static`` (the equilibrium under the loads, at rest).
@@ -40,6 +43,7 @@ class DynamicSettings:
         points: Chebyshev nodes per smooth piece (collocation).
         tolerance / max_iterations: Newton's, on the dimensionless residual.
         load_steps: load steps of a static start.
+        max_step: largest integration step of shooting (m).
     """
 
     name: str
@@ -53,10 +57,15 @@ class DynamicSettings:
     max_iterations: int = 50
     load_steps: int = 10
     mode: str = "dynamic"
+    max_step: float = 0.01
 
 
 DYNAMIC_KEYS = ("name", "mode", "time_step", "beta", "gamma", "start", "release_at", "points", "tolerance",
-                "max_iterations", "load_steps")
+                "max_iterations", "load_steps", "max_step")
+#: the keys each solver takes
+SOLVER_KEYS = {"collocation": tuple(k for k in DYNAMIC_KEYS if k != "max_step"),
+               "lagrangian_dynamic": tuple(k for k in DYNAMIC_KEYS if k not in ("mode", "points", "max_step")),
+               "shooting": tuple(k for k in DYNAMIC_KEYS if k != "points")}
 
 
 def parse_dynamic_settings(name: str, raw: dict) -> DynamicSettings:
@@ -64,10 +73,13 @@ def parse_dynamic_settings(name: str, raw: dict) -> DynamicSettings:
     range)."""
     from .config_checks import check_keys, choice, number
 
-    keys = DYNAMIC_KEYS if name == "collocation" else tuple(k for k in DYNAMIC_KEYS if k not in ("mode", "points"))
-    check_keys(raw, keys, "solver")
+    check_keys(raw, SOLVER_KEYS.get(name, DYNAMIC_KEYS), "solver")
+    mode = "dynamic"
+    if name == "shooting":
+        mode = choice(raw, "mode", "solver", ("static", "dynamic"), "static")
     return DynamicSettings(
-        name=name,
+        name=name, mode=mode,
+        max_step=number(raw, "max_step", "solver", default=0.01, low=0.0, high=10.0),
         time_step=number(raw, "time_step", "solver", default=1e-3, low=0.0, high=0.1),
         beta=number(raw, "beta", "solver", default=0.25, low=0.0, high=0.5),
         gamma=number(raw, "gamma", "solver", default=0.5, low=0.5, high=1.0, low_open=False),
@@ -230,5 +242,84 @@ def make_lagrangian_stepper(scene):
 
     def static(solver):
         return solver.solve_static(None, s.load_steps, s.tolerance, s.max_iterations)
+
+    return ClampedDynamicStepper(scene, build, static)
+
+
+class StaticShootingStepper:
+    """``solver.name: shooting`` with ``mode: static``: each tick solves the equilibrium of the rod clamped at the
+    device's end pose (inserted length = free length, rotation turns the clamp) under the scene's loads, by
+    shooting from the previous Lambda(0)."""
+
+    def __init__(self, scene):
+        from .collocation import CollocationLoads
+        from .kinematics import base_pose
+
+        if scene.wall is not None:
+            raise ValueError("solver.name: shooting solves a clamped rod without a vessel (vessel: {type: none}); "
+                             "for contact use newton")
+        self.name = scene.solver.name
+        self.settings = scene.solver
+        self._scene = scene
+        self._base_pose = base_pose
+        self._loads = CollocationLoads(scene.loads.gravity, scene.loads.tip_force, scene.loads.tip_moment)
+        self._good = None
+
+    def _solver(self, pose):
+        from .shooting import Shooting
+
+        ins, l = self._scene.insertion, self._scene.rod.length
+        return Shooting(self._scene.rod, self._loads, self._base_pose(ins.point, ins.frame, pose.rotation),
+                        self.settings.max_step, start=max(l - pose.inserted_length, 0.0))
+
+    def _outcome(self, solver, result, pose, converged=True, message="") -> StepOutcome:
+        ev = result.evaluation
+        g = ev.poses
+        empty = np.zeros((0, 3))
+        return StepOutcome(converged=converged, pose=pose, iterations=result.iterations, residual=result.residual,
+                           message=message or result.message, q=result.x.copy(), arc_length=solver.X - solver.start,
+                           positions=g[:, :3, 3].copy(), rotations=g[:, :3, :3].copy(), contact_points=empty,
+                           contact_forces=empty, contact_gaps=np.zeros(0), base_wrench=ev.base_wrench,
+                           tip_wrench=np.zeros(6))
+
+    def reset(self, pose) -> StepOutcome:
+        s = self.settings
+        try:
+            solver = self._solver(pose)
+            result = solver.solve_with_load_steps(s.load_steps, s.tolerance, s.max_iterations)
+        except Exception as exc:  # noqa: BLE001 - reported as a bad scene, never a traceback
+            raise ValueError(f"shooting: the initial state could not be built: {exc}") from exc
+        if not result.converged:
+            raise ValueError(f"shooting: the initial state did not converge: {result.message}")
+        self._good = (solver, result, pose)
+        return self._outcome(solver, result, pose)
+
+    def advance(self, start, end, dt: float) -> StepOutcome:
+        old_solver, old_result, old_pose = self._good
+        try:
+            solver = old_solver if end == old_pose else self._solver(end)
+            result = solver.solve(old_result.x, None, self.settings.tolerance, self.settings.max_iterations)
+        except Exception as exc:  # noqa: BLE001 - a failed solve must never escape a tick
+            return self._outcome(old_solver, old_result, old_pose, False, f"solver error: {type(exc).__name__}: {exc}")
+        if not result.converged:
+            return self._outcome(old_solver, old_result, old_pose, False, result.message)
+        self._good = (solver, result, end)
+        return self._outcome(solver, result, end)
+
+
+def make_shooting_stepper(scene):
+    """``solver.name: shooting``: static (an equilibrium per tick, the clamp follows the device) or dynamic."""
+    if scene.solver.mode == "static":
+        return StaticShootingStepper(scene)
+    from .shooting import Shooting
+
+    s = scene.solver
+
+    def build(base, inserted_length, loads, dt):
+        l = scene.rod.length
+        return Shooting(scene.rod, loads, base, s.max_step, dt, s.beta, s.gamma, start=max(l - inserted_length, 0.0))
+
+    def static(solver):
+        return solver.solve_with_load_steps(s.load_steps, s.tolerance, s.max_iterations)
 
     return ClampedDynamicStepper(scene, build, static)
