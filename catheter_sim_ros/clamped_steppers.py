@@ -71,6 +71,7 @@ SOLVER_KEYS = {"collocation": tuple(k for k in DYNAMIC_KEYS if k != "max_step"),
 def parse_dynamic_settings(name: str, raw: dict) -> DynamicSettings:
     """The scene's ``solver:`` mapping of a dynamic clamped-free solver, validated (errors name the key and the
     range)."""
+    from .collocation import MAX_POINTS
     from .config_checks import check_keys, choice, number
 
     check_keys(raw, SOLVER_KEYS.get(name, DYNAMIC_KEYS), "solver")
@@ -86,7 +87,7 @@ def parse_dynamic_settings(name: str, raw: dict) -> DynamicSettings:
         start=choice(raw, "start", "solver", ("rest", "static"), "rest"),
         release_at=number(raw, "release_at", "solver", default=None, low=0.0, low_open=False)
         if raw.get("release_at") is not None else None,
-        points=number(raw, "points", "solver", default=30, low=2, high=200, low_open=False, integer=True),
+        points=number(raw, "points", "solver", default=30, low=2, high=MAX_POINTS, low_open=False, integer=True),
         tolerance=number(raw, "tolerance", "solver", default=1e-10, low=0.0, high=1e-2),
         max_iterations=number(raw, "max_iterations", "solver", default=50, low=1, high=1000, low_open=False,
                               integer=True),

@@ -40,6 +40,11 @@ __all__ = ["CollocationLoads", "StaticCollocation", "DynamicCollocation", "Collo
            "StaticCollocationStepper", "parse_settings", "make_stepper"]
 
 
+#: Most Chebyshev nodes per piece: the thesis went to 200 (its rubber rod); ours needs more there (the Jacobian is
+#: dense, 6m x 6m: 3000 x 3000 at 500, 70 MB).
+MAX_POINTS = 500
+
+
 def _vector(value, n: int, key: str) -> np.ndarray:
     v = np.asarray(value, dtype=float)
     if v.shape != (n,) or not np.all(np.isfinite(v)):
@@ -124,7 +129,7 @@ class StaticCollocation:
 
     Args:
         rod: sections (stiffness, density) and pre-shaped tip (reference strain).
-        points: Chebyshev nodes m per piece, in [2, 200].
+        points: Chebyshev nodes m per piece, in [2, 500].
         loads: applied loads.
         base: clamp pose (4, 4), the pose of the section at ``start``.
         max_segment_length: largest segment of the kinematic grid (m), > 0.
@@ -143,8 +148,8 @@ class StaticCollocation:
     grid: Grid = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.points, (int, np.integer)) and 2 <= self.points <= 200):
-            raise ValueError(f"collocation.points: must be an integer in [2, 200] (got {self.points!r})")
+        if not (isinstance(self.points, (int, np.integer)) and 2 <= self.points <= MAX_POINTS):
+            raise ValueError(f"collocation.points: must be an integer in [2, {MAX_POINTS}] (got {self.points!r})")
         base = np.asarray(self.base, dtype=float)
         if base.shape != (4, 4) or not np.allclose(base[:3, :3].T @ base[:3, :3], np.eye(3), atol=1e-9):
             raise ValueError("collocation base: must be a 4x4 homogeneous transform with a rotation block")
@@ -442,7 +447,7 @@ def parse_settings(name: str, raw: dict):
     check_keys(raw, ("name", "mode", "points", "tolerance", "max_iterations", "load_steps"), "solver")
     return CollocationSettings(
         name=name,
-        points=number(raw, "points", "solver", default=12, low=2, high=200, low_open=False, integer=True),
+        points=number(raw, "points", "solver", default=12, low=2, high=MAX_POINTS, low_open=False, integer=True),
         tolerance=number(raw, "tolerance", "solver", default=1e-10, low=0.0, high=1e-2),
         max_iterations=number(raw, "max_iterations", "solver", default=50, low=1, high=1000, low_open=False,
                               integer=True),

@@ -49,6 +49,8 @@ def newton(evaluate, x: np.ndarray, row_scale: np.ndarray, tolerance: float, max
     ev = evaluate(x)
     norm = float(np.linalg.norm(ev.residual * row_scale))
     it, message = 0, ""
+    if not math.isfinite(norm):
+        return outcome(x, ev, False, 0, norm, "non-finite residual at the initial guess")
     while norm > tolerance and it < max_iterations:
         it += 1
         if not np.all(np.isfinite(ev.jacobian)):
@@ -85,6 +87,8 @@ def simplified_newton(evaluate, x: np.ndarray, row_scale: np.ndarray, tolerance:
     ev = evaluate(x, jacobian=False)
     reuse.evaluations += 1
     norm = float(np.linalg.norm(ev.residual * row_scale))
+    if not math.isfinite(norm):
+        return outcome(x, ev, False, 0, norm, "non-finite residual at the initial guess")
     fresh = False
     it = 0
     while norm > tolerance and it < max_iterations:

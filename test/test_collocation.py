@@ -86,7 +86,7 @@ def test_a_solve_that_cannot_converge_reports_it():
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    ({"points": 1}, r"collocation\.points: must be an integer in \[2, 200\]"),
+    ({"points": 1}, r"collocation\.points: must be an integer in \[2, 500\]"),
     ({"base": np.ones((4, 4))}, "collocation base: must be a 4x4 homogeneous transform"),
 ])
 def test_bad_settings_are_refused(kwargs, match):
@@ -142,7 +142,7 @@ def test_the_collocation_stepper_refuses_a_vessel_and_bad_settings():
     data["solver"] = {"name": "collocation"}
     with pytest.raises(ValueError, match="collocation solves a clamped rod without a vessel"):
         Simulation.from_dict(data)
-    with pytest.raises(ValueError, match=r"solver\.points: must be in \[2, 200\]"):
+    with pytest.raises(ValueError, match=r"solver\.points: must be in \[2, 500\]"):
         Simulation.from_dict(_clamped_scene({"name": "collocation", "points": 1}))
     with pytest.raises(ValueError, match=r"solver\.damping: unknown key"):
         Simulation.from_dict(_clamped_scene({"name": "collocation", "damping": 1e-3}))

@@ -1,7 +1,7 @@
 """Thesis §3.5.2, a rod bent and released: l = 0.4 m, square 2 mm, E = 20.7 GPa, nu = 0.2, rho = 8000 kg/m^3, bent
 by a tip force of -5 N (z), then released for 0.3 s at Delta t = 0.25 ms (thesis: shooting fails, collocation needs
 m >= 100, e_r3 = 0.857 % against its Lagrangian model, 11.9 s per step). Collocation for several m against the
-dynamic Lagrangian model (8 and 12 Legendre modes)."""
+dynamic Lagrangian model (8 and 12 Legendre modes), and the shooting method tried for two minutes."""
 from __future__ import annotations
 
 import numpy as np
@@ -23,7 +23,7 @@ def run(quick: bool = False) -> dict:
         points, modes, duration = [60, 100], (8,), 0.05
     runs, metrics, reference = collocation_vs_lagrangian(
         "bent and released", rod, CollocationLoads(tip_force=(0.0, 0.0, FORCE)), CollocationLoads(), DT, duration,
-        points, modes, thesis=THESIS)
+        points, modes, thesis=THESIS, shooting_budget_s=10.0 if quick else 120.0)
     print("thesis: collocation needs m >= 100; e_r3 = 0.857 % (collocation vs its Lagrangian model, 8 modes); "
           "3.96 h at 11.9 s per step; Lagrangian 22 min")
     ok = reference is not None and metrics.get("e_r3_percent_lagrangian8", 100.0) <= 1.0

@@ -1,8 +1,8 @@
 """Thesis §3.5.2, the cantilever beam: a straight steel rod (l = 1 m, square 10 mm, E = 210 GPa, rho = 7800 kg/m^3,
 nu = 0.2) under a tip force of -10 N (z) for 0.5 s, from rest. Dynamic collocation against the dynamic Lagrangian
 model (8 Legendre modes per strain, our second independent solver) and against the linear Euler-Bernoulli modal
-solution (exact, and integrated by the same Newmark scheme); at Delta t = 0.5 ms, the smallest m that converges.
-The thesis' shooting method is not implemented: its column is left out."""
+solution (exact, and integrated by the same Newmark scheme) and against the shooting method (RK4, 10 mm steps); at
+Delta t = 0.5 ms, the smallest m that converges and how far shooting gets in a wall-time budget."""
 from __future__ import annotations
 
 import numpy as np
@@ -12,6 +12,7 @@ from catheter_sim_ros.bases import StrainBasis
 from catheter_sim_ros.collocation import CollocationLoads, DynamicCollocation
 from catheter_sim_ros.lagrangian_dynamic import DynamicLagrangian
 from catheter_sim_ros.rod import RodModel
+from catheter_sim_ros.shooting import Shooting
 
 from .common import dynamic_run, rod_distance_percent
 
@@ -19,6 +20,10 @@ LENGTH, SIDE, E, RHO, NU, FORCE, DURATION = 1.0, 0.01, 210e9, 7800.0, 0.2, -10.0
 #: the thesis' times per step (s) on a 3.9 GHz Xeon W-2245: collocation m = 30 at 2 ms, m = 70 at 0.5 ms
 THESIS_PER_STEP = {(30, 0.002): 1.27, (70, 0.0005): 15.9}
 LAGRANGIAN_SEGMENT = 0.005
+SHOOTING_STEP = 0.01
+#: wall-time budget of the shooting run at 0.5 ms (s): about 20 Newton iterations per step there, 1.8 s per step
+SHOOTING_BUDGET_S = 120.0
+THESIS_SHOOTING_PER_STEP = {0.002: 0.749}
 
 
 def euler_bernoulli_tip(t: np.ndarray, dt: float | None = None, modes: int = 40) -> np.ndarray:
@@ -63,6 +68,10 @@ def run(quick: bool = False) -> dict:
         lag = DynamicLagrangian(rod, StrainBasis(8), loads, time_step=dt, max_segment_length=LAGRANGIAN_SEGMENT)
         lagrangian[dt] = dynamic_run(lag, lag.rest(), steps)
         rows = [("lagrangian (8 modes)", None, lagrangian[dt])]
+        shooting = Shooting(rod, loads, max_step=SHOOTING_STEP, time_step=dt)
+        shot = dynamic_run(shooting, shooting.rest(np.zeros(6)), steps,
+                           budget_s=None if dt >= 0.002 else (10.0 if quick else SHOOTING_BUDGET_S))
+        rows.append(("shooting", "shooting", shot))
         for m in points:
             solver = DynamicCollocation(rod, m, loads, time_step=dt)
             runs[(m, dt)] = dynamic_run(solver, solver.rest(np.zeros(solver.size)), steps)
@@ -72,27 +81,34 @@ def run(quick: bool = False) -> dict:
             k = len(r["positions"])
             per_step = float(np.median(r["step_s"]))
             result = "converged" if r["failed_at"] is None else f"failed at t = {(r['failed_at'] + 1) * dt:.4f} s"
+            if r.get("stopped_at") is not None:
+                result = f"ok to t = {r['stopped_at'] * dt:.3f} s (budget)"
             tip = r["positions"][:, -1, 2] if k else np.zeros(0)
             e_disc = 100.0 * float(np.abs(tip - discrete[:k]).max()) / LENGTH if k else float("nan")
             e_exact = 100.0 * float(np.abs(tip - exact[:k]).max()) / LENGTH if k else float("nan")
             e_r3 = float("nan") if m is None else rod_distance_percent(r, lagrangian[dt], LENGTH)
-            thesis = THESIS_PER_STEP.get((m, dt))
+            thesis = THESIS_SHOOTING_PER_STEP.get(dt) if m == "shooting" else THESIS_PER_STEP.get((m, dt))
             speedup = f"{thesis / per_step:9.0f}" if thesis else f"{'':>9}"
             print(f"{name:>22} {dt * 1e3:8.2f} {result:>30} {per_step * 1e3:9.2f} "
                   f"{(f'{thesis:.3g}' if thesis else ''):>14} {speedup} {e_disc:21.4f} {e_exact:19.4f} "
                   f"{e_r3:18.4f}")
-            tag = "lagrangian" if m is None else f"m{m}"
+            tag = "lagrangian" if m is None else ("shooting" if m == "shooting" else f"m{m}")
             metrics[f"per_step_s_{tag}_dt{dt:g}"] = per_step
-            metrics[f"converged_{tag}_dt{dt:g}"] = r["failed_at"] is None
+            metrics[f"converged_{tag}_dt{dt:g}"] = r["failed_at"] is None and r.get("stopped_at") is None
+            if r.get("stopped_at") is not None:
+                metrics[f"reached_s_{tag}_dt{dt:g}"] = r["stopped_at"] * dt
             if r["failed_at"] is None:
                 metrics[f"e_vs_euler_bernoulli_newmark_percent_{tag}_dt{dt:g}"] = e_disc
                 metrics[f"e_vs_euler_bernoulli_percent_{tag}_dt{dt:g}"] = e_exact
                 if m is not None:
-                    metrics[f"e_r3_percent_m{m}_dt{dt:g}"] = e_r3
+                    metrics[f"e_r3_percent_{tag}_dt{dt:g}"] = e_r3
+        if dt == 0.002:
+            metrics["tip_difference_m_shooting_vs_m30_dt0.002"] = float(np.linalg.norm(
+                shot["positions"][:, -1] - runs[(30, dt)]["positions"][:len(shot["positions"]), -1], axis=1).max())
     converging = [m for m in plan[0.0005] if runs[(m, 0.0005)]["failed_at"] is None]
     metrics["smallest_converging_m_dt0.0005"] = min(converging) if converging else None
     print(f"smallest m that converges at dt = 0.5 ms: {metrics['smallest_converging_m_dt0.0005']} (thesis: 70); "
-          "shooting: not implemented")
+          "thesis shooting: converges at 2 ms, fails at 0.5 ms")
     reference = runs[(plan[0.002][0], 0.002)]
     ok = (reference["failed_at"] is None
           and metrics.get(f"e_r3_percent_m{plan[0.002][0]}_dt0.002", 1.0) < 0.01

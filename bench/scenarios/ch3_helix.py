@@ -1,7 +1,8 @@
 """Thesis §3.5.1, helical bending: a 10 m rod with H = diag(1e2, 1e2, 1e2, 1e4, 1e4, 1e4) under a world-frame tip
 force n_2 = 50 N and moment c_2 = 200 pi N m, raised together over 300 load steps (Table 3.1), by the static
-collocation solver. The thesis' e_r2 is against its shooting method, which we do not have yet: the reference here is
-our own finest run, and the rotations' drift from SO(3) is measured at every node."""
+collocation solver. e_r2 (3.33) is against our shooting method (RK4, 25 mm steps, the thesis' reference), the
+convergence in m against our finest collocation run, and the rotations' drift from SO(3) is measured at every node
+for both methods (the point of the thesis' test)."""
 from __future__ import annotations
 
 import math
@@ -10,10 +11,14 @@ import numpy as np
 
 from catheter_sim_ros.collocation import CollocationLoads, StaticCollocation
 from catheter_sim_ros.rod import RodModel, Section
+from catheter_sim_ros.shooting import Shooting
 
 from .common import collocation_load_path
 
 LENGTH = 10.0
+#: largest RK4 step of the shooting reference (m): its tip moves 1.3 mm between 50 and 25 mm steps (fourth order:
+#: ~0.1 mm error left at 25 mm, 0.001 % of the length)
+SHOOTING_STEP = 0.025
 THESIS = {10: (0.116, 0.163), 20: (0.0920, 0.677), 30: (0.0261, 1.42), 40: (0.0116, 3.18), 50: (0.0116, 8.78)}
 
 
@@ -30,21 +35,38 @@ def run(quick: bool = False) -> dict:
         drift = max(float(np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max())
                     for R in (r.evaluation.poses[:, :3, :3] for r in results))
         runs[m] = (np.array([r.tip_pose[:3, 3] for r in results]), wall, drift)
+    import time
+
+    shooting = Shooting(rod, loads, max_step=SHOOTING_STEP)
+    x, shot, shot_drift = np.zeros(6), [], 0.0
+    start = time.perf_counter()
+    for k in range(1, steps + 1):
+        res = shooting.solve(x, loads.scaled(k / steps))
+        if not res.converged:
+            raise RuntimeError(f"shooting, load step {k}/{steps}: {res.message}")
+        x = res.x
+        shot.append(res.evaluation.tip_pose[:3, 3])
+        shot_drift = max(shot_drift, res.evaluation.so3_drift)
+    shot_wall = time.perf_counter() - start
+    shot = np.array(shot)
     finest = max(points)
-    metrics = {}
+    metrics = {"shooting_per_step_s": shot_wall / steps, "shooting_so3_drift": shot_drift}
     print(f"helix, tip force 0 -> 50 N and moment 0 -> 200 pi N m in the world frame, {steps} load steps")
-    print(f"{'m':>4} {'tip err vs m=' + str(finest) + ' (%)':>22} {'thesis e_r2 (%)':>16} {'ms/step':>9} "
-          f"{'thesis s/step':>14} {'max |R^T R - I|':>16}")
+    print(f"{'m':>4} {'e_r2 vs shooting (%)':>21} {'thesis e_r2 (%)':>16} {'tip err vs m=' + str(finest) + ' (%)':>22} "
+          f"{'ms/step':>9} {'thesis s/step':>14} {'max |R^T R - I|':>16}")
     for m in points:
         tips, wall, drift = runs[m]
         err = float(100.0 * np.linalg.norm(tips - runs[finest][0], axis=1).max() / LENGTH)
+        e_r2 = float(100.0 * np.linalg.norm(tips - shot, axis=1).max() / LENGTH)          # (3.33), tip over the path
         metrics.update({f"tip_error_percent_vs_m{finest}_m{m}": err, f"per_step_s_m{m}": wall / steps,
-                        f"so3_drift_m{m}": drift})
+                        f"so3_drift_m{m}": drift, f"e_r2_percent_m{m}": e_r2})
         e_t, s_t = THESIS.get(m, (float("nan"), float("nan")))
-        print(f"{m:4d} {err:22.3e} {e_t:16.4g} {wall / steps * 1e3:9.1f} {s_t:14.3g} {drift:16.2e}")
+        print(f"{m:4d} {e_r2:21.3e} {e_t:16.4g} {err:22.3e} {wall / steps * 1e3:9.1f} {s_t:14.3g} {drift:16.2e}")
+    print(f"shooting (RK4, {SHOOTING_STEP * 1e3:g} mm steps): {shot_wall / steps * 1e3:.1f} ms per load step, "
+          f"max |R^T R - I| {shot_drift:.2e}; thesis: shooting 0.598 min in total")
     print("thesis times are per load step on a Xeon W-2245 (quoted, not compared)")
     drift = max(d for _, _, d in runs.values())
-    ok = drift <= 1e-10 and all(metrics[f"tip_error_percent_vs_m{finest}_m{m}"] <= 0.02 for m in (40, 50))
+    ok = drift <= 1e-10 and all(metrics[f"e_r2_percent_m{m}"] <= 0.02 for m in (40, 50))
     return {"scenario": "ch3_helix", "solver": "collocation",
             "params": {"length": LENGTH, "hookean": [1e2, 1e2, 1e2, 1e4, 1e4, 1e4], "tip_force_N": 50.0,
                        "tip_moment_Nm": 200 * math.pi, "load_steps": steps, "points": points},

@@ -1,7 +1,8 @@
 """Thesis §3.5.2, a rubber rod released in gravity: l = 0.3 m, square 5 mm, E = 5 MPa, nu = 0.5, rho = 1100 kg/m^3,
 clamped horizontally and released under gravity (-z) for 0.85 s at Delta t = 0.25 ms (thesis: shooting fails,
 collocation needs m of about 200, e_r3 = 0.574 %, 15.6 s per step). Collocation for several m against the dynamic
-Lagrangian model. ``samples`` hold the finest converged collocation's tip path; ``wall_time_s`` is its run's."""
+Lagrangian model, and the shooting method tried for two minutes. ``samples`` hold the finest converged collocation's
+tip path; ``wall_time_s`` is its run's."""
 from __future__ import annotations
 
 import numpy as np
@@ -23,7 +24,7 @@ def run(quick: bool = False) -> dict:
         points, modes, duration = [100], (8,), 0.05
     runs, metrics, reference = collocation_vs_lagrangian(
         "rubber rod in gravity", rod, None, CollocationLoads(gravity=(0.0, 0.0, -9.81)), DT, duration, points, modes,
-        thesis=THESIS)
+        thesis=THESIS, shooting_budget_s=10.0 if quick else 120.0)
     print("thesis: collocation needs m of about 200; e_r3 = 0.574 % (vs its Lagrangian model, 8 modes); 14.7 h at "
           "15.6 s per step; Lagrangian 5.1 h")
     ok = reference is not None and metrics.get("e_r3_percent_lagrangian8", 100.0) <= 1.0

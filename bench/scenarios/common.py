@@ -33,7 +33,7 @@ def collocation_load_path(solver, loads, steps: int, tolerance: float = 1e-10):
     return results, time.perf_counter() - start
 
 
-def dynamic_run(solver, state, steps: int, loads=None):
+def dynamic_run(solver, state, steps: int, loads=None, budget_s: float | None = None):
     """Time-step a dynamic solver (``step(state, loads, reuse=...)``) from ``state`` for ``steps`` steps, keeping
     the Jacobian (:class:`~catheter_sim_ros.newton.JacobianReuse`). Returns a dict: ``positions`` (k, n+1, 3) of the
     kinematic nodes at the converged steps, ``X`` (n+1,) their material coordinates, ``step_s`` (k,) wall time of
@@ -43,9 +43,12 @@ def dynamic_run(solver, state, steps: int, loads=None):
     from catheter_sim_ros.newton import JacobianReuse
 
     reuse = JacobianReuse()
-    positions, times, failed, message = [], [], None, ""
+    positions, times, failed, message, stopped = [], [], None, "", None
     start = time.perf_counter()
     for k in range(steps):
+        if budget_s is not None and time.perf_counter() - start > budget_s:
+            stopped = k
+            break
         t0 = time.perf_counter()
         result, state = solver.step(state, loads, reuse=reuse)
         times.append(time.perf_counter() - t0)
@@ -55,7 +58,8 @@ def dynamic_run(solver, state, steps: int, loads=None):
         positions.append(result.evaluation.poses[:, :3, 3].copy())
     return {"positions": np.array(positions), "X": np.asarray(solver.grid.X), "step_s": np.array(times),
             "wall_s": time.perf_counter() - start, "failed_at": failed, "message": message,
-            "factorisations": reuse.factorisations, "evaluations": reuse.evaluations, "state": state}
+            "factorisations": reuse.factorisations, "evaluations": reuse.evaluations, "state": state,
+            "stopped_at": stopped}
 
 
 def rod_distance_percent(a: dict, b: dict, length: float) -> float:
@@ -74,12 +78,14 @@ def rod_distance_percent(a: dict, b: dict, length: float) -> float:
 
 
 def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, duration: float, points,
-                              modes=(8,), lagrangian_segment: float = 0.005, thesis: dict | None = None) -> dict:
+                              modes=(8,), lagrangian_segment: float = 0.005, thesis: dict | None = None,
+                              shooting_budget_s: float | None = None, shooting_step: float = 0.005):
     """A release study of thesis §3.5.2: the rod at rest in its static equilibrium under ``initial_loads`` (None:
     straight), then ``loads`` for ``duration`` s at time step ``dt``, by dynamic collocation for every m in
     ``points`` and by the dynamic Lagrangian model for every number of ``modes``. Prints and returns (runs,
-    metrics): for each run whether it converged (or when it failed), its median time per step, and e_r3 (3.35)
-    against the finest converged collocation (the last Lagrangian run against it is the thesis' e_r3)."""
+    metrics, reference): for each run whether it converged (or when it failed), its median time per step, and e_r3
+    (3.35) against the finest converged collocation (the Lagrangian run against it is the thesis' e_r3). With
+    ``shooting_budget_s`` the shooting method is tried too, for at most that wall time."""
     from catheter_sim_ros.bases import StrainBasis
     from catheter_sim_ros.collocation import DynamicCollocation, StaticCollocation
     from catheter_sim_ros.lagrangian_dynamic import DynamicLagrangian
@@ -107,6 +113,16 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
                 raise RuntimeError(f"{name}: static start with {k} modes: {start.message}")
             q0 = start.x
         runs[f"lagrangian {k} modes"] = (None, k, dynamic_run(solver, solver.rest(q0), steps))
+    if shooting_budget_s:
+        from catheter_sim_ros.shooting import Shooting
+
+        shooting = Shooting(rod, loads, max_step=shooting_step, time_step=dt)
+        x0 = np.zeros(6)
+        if initial_loads is not None:
+            start = Shooting(rod, initial_loads, max_step=shooting_step).solve_with_load_steps(10)
+            x0 = start.x
+        runs["shooting"] = ("shooting", None,
+                            dynamic_run(shooting, shooting.rest(x0), steps, budget_s=shooting_budget_s))
     converged = [m for m in points if runs[f"collocation m = {m}"][2]["failed_at"] is None]
     reference = runs[f"collocation m = {max(converged)}"][2] if converged else None
     print(f"{name}: dt = {dt * 1e3:g} ms, {duration} s ({steps} steps); e_r3 against collocation m = "
@@ -116,6 +132,8 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
     for label, (m, k, r) in runs.items():
         per_step = float(np.median(r["step_s"]))
         result = "converged" if r["failed_at"] is None else f"failed at t = {(r['failed_at'] + 1) * dt:.4f} s"
+        if r.get("stopped_at") is not None:
+            result = f"ok to t = {r['stopped_at'] * dt:.4f} s (budget)"
         e = rod_distance_percent(r, reference, length) if reference is not None and r is not reference else 0.0
         if r["failed_at"] is not None:
             e = float("nan")
@@ -123,9 +141,11 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
         speedup = f"{ref / per_step:9.0f}" if ref else f"{'':>9}"
         print(f"{label:>22} {result:>28} {per_step * 1e3:9.2f} {(f'{ref:.3g}' if ref else ''):>14} {speedup} "
               f"{e:10.4f} {r['wall_s']:9.1f} {r['factorisations']:10d}")
-        tag = f"m{m}" if m is not None else f"lagrangian{k}"
+        tag = "shooting" if m == "shooting" else (f"m{m}" if m is not None else f"lagrangian{k}")
         metrics[f"per_step_s_{tag}_dt{dt:g}"] = per_step
-        metrics[f"converged_{tag}"] = r["failed_at"] is None
+        metrics[f"converged_{tag}"] = r["failed_at"] is None and r.get("stopped_at") is None
+        if r.get("stopped_at") is not None:
+            metrics[f"reached_s_{tag}"] = r["stopped_at"] * dt
         metrics[f"wall_time_s_{tag}"] = r["wall_s"]
         if r["failed_at"] is not None:
             metrics[f"failed_at_s_{tag}"] = (r["failed_at"] + 1) * dt
