@@ -142,7 +142,7 @@ class ClampedDynamicStepper:
         return self._no_loads if release is not None and t >= release - 1e-12 else self._loads
 
     def _outcome(self, converged=True, message="", iterations=0, residual=0.0) -> StepOutcome:
-        solver, ev = self._solvers[self._result[0]], self._result[1]
+        solver, ev = self._result
         g = ev.poses
         empty = np.zeros((0, 3))
         return StepOutcome(converged=converged, pose=self._clamp, iterations=iterations, residual=residual,
@@ -170,7 +170,7 @@ class ClampedDynamicStepper:
         except Exception as exc:  # noqa: BLE001 - reported as a bad scene, never a traceback
             raise ValueError(f"{self.name}: the initial state could not be built: {exc}") from exc
         self._state = solver.rest(x)
-        self._result = (round(dt, 15), ev)
+        self._result = (solver, ev)
         return self._outcome()
 
     def advance(self, start, end, dt: float) -> StepOutcome:
@@ -200,7 +200,7 @@ class ClampedDynamicStepper:
         except Exception as exc:  # noqa: BLE001 - a failed solve must never escape a tick
             return self._outcome(False, f"solver error: {type(exc).__name__}: {exc}")
         self._state, self.time = state, self.time + dt
-        self._result = (round(h, 15), result.evaluation)
+        self._result = (solver, result.evaluation)
         return self._outcome(True, "", iterations, result.residual)
 
 
