@@ -28,7 +28,7 @@ import numpy as np
 
 from .chebyshev import ChebyshevGrid
 from .kinematics import DEFAULT_MAX_SEGMENT_LENGTH, GAUSS_FRACTIONS, Grid, forward, split_to_length
-from .lie import ad, coad_matrix, hat3
+from .lie import Ad_inv, ad, coad_matrix, hat3
 from .newmark import Newmark, NewmarkState
 from .newton import JacobianReuse, NewtonOutcome, newton, simplified_newton
 from .rod import RodModel
@@ -368,6 +368,25 @@ class DynamicCollocation(StaticCollocation):
         value = (P[..., :, None] * compliance[:, None, None, :]).reshape(h.size, 2, 6 * n_nodes)
         slope = (dP[..., :, None] * compliance[:, None, None, :]).reshape(h.size, 2, 6 * n_nodes)
         object.__setattr__(self, "_end_basis", EndBasis(h, component, value, slope, self.grid.xi_o))
+
+    def energy(self, state: NewmarkState) -> tuple[float, float]:
+        """Kinetic and elastic energies of a state, in J: ``1/2 int eta^T M eta dX`` (trapezoid rule on the
+        kinematic grid, each segment's halves with its own inertia) and ``1/2 int Lambda^T H^-1 Lambda dX``
+        (Gauss-Legendre on every piece, exact for the polynomial stress)."""
+        kin = forward(state.x, self.grid, self.base, derivatives=False)
+        mo = rod_motion(kin.g, None, self._end_basis, state.x, state.xdot, state.xddot, derivatives=False)
+        eta = (Ad_inv(kin.g) @ mo.velocity[..., None])[..., 0]
+        X, h = self.grid.X, self.grid.h
+        inertia = self.rod.inertia(0.5 * (X[:-1] + X[1:]))
+        kinetic = 0.25 * float(np.sum(h[:, None] * inertia * (eta[:-1] ** 2 + eta[1:] ** 2)))
+        elastic = 0.0
+        xg, wg = np.polynomial.legendre.leggauss(self.points + 1)
+        for a, cheb in self.pieces:
+            Xq = a + 0.5 * cheb.length * (xg + 1.0)
+            lam = self.stress_at(state.x, Xq)
+            compliance = 1.0 / self.rod.hookean(np.array([a + 0.5 * cheb.length]))[0]
+            elastic += 0.25 * cheb.length * float(np.sum(wg[:, None] * lam * lam * compliance))
+        return kinetic, elastic
 
     def rest(self, x: np.ndarray) -> NewmarkState:
         """The state at rest with stress x: zero rates (the thesis' start from a static solution)."""

@@ -167,3 +167,28 @@ def test_a_failing_step_keeps_the_state_and_says_so():
 def test_bad_dynamic_settings_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
         DynamicCollocation(_cantilever(), **{"points": 8, **kwargs})
+
+
+def test_energy_of_a_released_rod_matches_the_lagrangian_model_and_is_kept():
+    """The thesis' rod bent by 5 N and released: the elastic energy of the static state by collocation agrees with
+    the Lagrangian model's (0.2175 J), and 40 undamped steps keep the total to 1e-3."""
+    from catheter_sim_ros.lagrangian_dynamic import DynamicLagrangian
+    from catheter_sim_ros.collocation import StaticCollocation
+
+    rod = RodModel.uniform(0.4, shape="square", side=0.002, youngs_modulus=207e8, poissons_ratio=0.2, density=8000.0)
+    bent = CollocationLoads(tip_force=(0.0, 0.0, -5.0))
+    x0 = StaticCollocation(rod, 30, bent).solve_with_load_steps(10).x
+    solver = DynamicCollocation(rod, 30, time_step=5e-4)
+    state = solver.rest(x0)
+    kinetic, elastic = solver.energy(state)
+    assert kinetic == 0.0
+    lagrangian = DynamicLagrangian(rod, loads=bent)
+    reference = sum(lagrangian.energy(lagrangian.rest(lagrangian.solve_static(steps=10).x)))
+    assert elastic == pytest.approx(reference, rel=1e-3)
+    reuse, worst = JacobianReuse(), 0.0
+    for _ in range(40):
+        result, state = solver.step(state, reuse=reuse)
+        assert result.converged
+        worst = max(worst, abs(sum(solver.energy(state)) - elastic) / elastic)
+    assert solver.energy(state)[0] > 0.1 * elastic               # it moves
+    assert worst < 1e-3, worst
