@@ -112,7 +112,7 @@ class ClampedDynamicStepper:
         self.settings = scene.solver
         self._scene = scene
         self._base_pose = base_pose
-        self._loads = CollocationLoads(scene.loads.gravity, scene.loads.tip_force, scene.loads.tip_moment)
+        self._loads = CollocationLoads.from_scene(scene.loads)
         self._no_loads = CollocationLoads()
         self._build, self._static = build, static
         self._solvers: dict = {}
@@ -263,7 +263,7 @@ class StaticShootingStepper:
         self.settings = scene.solver
         self._scene = scene
         self._base_pose = base_pose
-        self._loads = CollocationLoads(scene.loads.gravity, scene.loads.tip_force, scene.loads.tip_moment)
+        self._loads = CollocationLoads.from_scene(scene.loads)
         self._good = None
 
     def _solver(self, pose):

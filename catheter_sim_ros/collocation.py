@@ -61,6 +61,7 @@ class CollocationLoads:
         tip_force / tip_moment: world-frame tip force (N) and moment (N m).
         follower_tip_wrench: tip wrench (moment N m, force N) in the tip's cross-section frame (it turns with the tip).
         follower_distributed_wrench: wrench per length (N m/m, N/m) in the local cross-section frames.
+        distributed_wrench: world-frame wrench per length (N m/m, N/m) (3.27), e.g. a drag or a magnetic load.
     """
 
     gravity: tuple = (0.0, 0.0, 0.0)
@@ -68,16 +69,30 @@ class CollocationLoads:
     tip_moment: tuple = (0.0, 0.0, 0.0)
     follower_tip_wrench: tuple = (0.0,) * 6
     follower_distributed_wrench: tuple = (0.0,) * 6
+    distributed_wrench: tuple = (0.0,) * 6
+
+    _KEYS = (("gravity", 3), ("tip_force", 3), ("tip_moment", 3), ("follower_tip_wrench", 6),
+             ("follower_distributed_wrench", 6), ("distributed_wrench", 6))
 
     def __post_init__(self) -> None:
-        for key, n in (("gravity", 3), ("tip_force", 3), ("tip_moment", 3), ("follower_tip_wrench", 6),
-                       ("follower_distributed_wrench", 6)):
+        for key, n in self._KEYS:
             _vector(getattr(self, key), n, key)
 
     def scaled(self, factor: float) -> "CollocationLoads":
         """The same loads times ``factor`` (load stepping)."""
-        return CollocationLoads(*(tuple(factor * np.asarray(getattr(self, k), dtype=float)) for k in (
-            "gravity", "tip_force", "tip_moment", "follower_tip_wrench", "follower_distributed_wrench")))
+        return CollocationLoads(*(tuple(factor * np.asarray(getattr(self, k), dtype=float)) for k, _ in self._KEYS))
+
+    @classmethod
+    def from_scene(cls, loads) -> "CollocationLoads":
+        """The loads of a scene (:class:`catheter_sim_ros.quasi_static.Loads`)."""
+        return cls(loads.gravity, loads.tip_force, loads.tip_moment, loads.follower_tip_wrench,
+                   distributed_wrench=loads.distributed_wrench)
+
+    @property
+    def world(self) -> bool:
+        """Whether any load is given in the world frame (then the residual depends on the rotations)."""
+        keys = ("gravity", "tip_force", "tip_moment", "distributed_wrench")
+        return any(np.any(np.asarray(getattr(self, k)) != 0) for k in keys)
 
 
 @dataclass
@@ -235,16 +250,18 @@ class StaticCollocation:
         n = self.nodes.size
         x = np.asarray(x, dtype=float)
         lam = x.reshape(n, 6)                                           # node k: Lambda(tau_k)
-        world = any(np.any(np.asarray(v) != 0) for v in (loads.gravity, loads.tip_force, loads.tip_moment))
+        world = loads.world
         kin = forward(x, self.grid, self.base, derivatives=jacobian and (world or motion is not None))
         idx = self.grid.contact
         R = kin.g[idx, :3, :3]                                         # (n, 3, 3) section frames at the nodes
         Hinv = self._node_compliance
         xi = lam * Hinv + self._node_reference                          # (3.11) at the nodes
         # distributed wrench in the mobile frame (2.9): follower part, then the weight rotated into the section
-        weight = self._node_density[:, None] * np.asarray(loads.gravity, dtype=float)[None, :]
+        dist = np.asarray(loads.distributed_wrench, dtype=float)
+        weight = self._node_density[:, None] * np.asarray(loads.gravity, dtype=float)[None, :] + dist[3:]
         Fbar = np.tile(np.asarray(loads.follower_distributed_wrench, dtype=float), (n, 1))
         Fbar[:, 3:] += np.einsum("kji,kj->ki", R, weight)
+        Fbar[:, :3] += np.einsum("kji,j->ki", R, dist[:3])
         res = np.einsum("kji,kj->ki", ad(xi), lam) - Fbar - (lam.T @ self._differentiation).T
         d_inertial = None
         if motion is not None:
@@ -271,6 +288,8 @@ class StaticCollocation:
             if world:
                 Jw = kin.J[idx, :3, :]                                  # (n, 3, 6n) spatial angular Jacobian
                 jac[:, 3:, :, :] -= (np.swapaxes(R, 1, 2) @ hat3(weight) @ Jw).reshape(n, 3, n, 6)
+                if np.any(dist[:3] != 0):
+                    jac[:, :3, :, :] -= (np.swapaxes(R, 1, 2) @ hat3(dist[:3]) @ Jw).reshape(n, 3, n, 6)
             if d_inertial is not None:
                 jac += d_inertial.reshape(n, 6, n, 6)
             jac[i] = 0.0
@@ -292,7 +311,8 @@ class StaticCollocation:
         l = self.rod.length - self.grid.s
         w = [np.linalg.norm(loads.tip_moment) / l, np.linalg.norm(loads.tip_force),
              mass * np.linalg.norm(loads.gravity), np.linalg.norm(loads.follower_tip_wrench[:3]) / l,
-             np.linalg.norm(loads.follower_tip_wrench[3:]), np.linalg.norm(loads.follower_distributed_wrench) * l]
+             np.linalg.norm(loads.follower_tip_wrench[3:]), np.linalg.norm(loads.follower_distributed_wrench) * l,
+             np.linalg.norm(loads.distributed_wrench) * l]
         return max(max(w), 1e-12 * float(self.rod.hookean(np.array([0.0]))[0, 1]) / l ** 2)
 
     def solve(self, x0: np.ndarray | None = None, loads: CollocationLoads | None = None, tolerance: float = 1e-10,
@@ -501,7 +521,7 @@ class StaticCollocationStepper:
         self.settings = scene.solver
         self._scene = scene
         self._base_pose = base_pose
-        self._loads = CollocationLoads(scene.loads.gravity, scene.loads.tip_force, scene.loads.tip_moment)
+        self._loads = CollocationLoads.from_scene(scene.loads)
         self._solvers: dict = {}
         self._good = None                    # (solver, result, pose) of the last converged state
 

@@ -61,7 +61,7 @@ class DynamicLagrangian:
     Args:
         rod: sections and pre-shaped tip.
         basis: strain modes (default 8 per strain, all six strains).
-        loads: world-frame gravity, tip force and tip moment (follower loads are the collocation's).
+        loads: world-frame gravity, tip force and moment, distributed wrench (follower loads are the collocation's).
         base: clamp pose (4, 4).
         time_step: Delta t (s), > 0; beta, gamma: Newmark parameters.
         max_segment_length: kinematic and quadrature grid (m); the node quadrature is second order in it.
@@ -101,6 +101,10 @@ class DynamicLagrangian:
         node_mass = np.zeros(X.size)
         node_mass[:-1] += 0.5 * h * density
         node_mass[1:] += 0.5 * h * density
+        node_length = np.zeros(X.size)
+        node_length[:-1] += 0.5 * h
+        node_length[1:] += 0.5 * h
+        object.__setattr__(self, "_node_length", node_length)
         object.__setattr__(self, "_node_inertia", node_inertia)
         object.__setattr__(self, "_node_mass", node_mass)
         # the modes at both ends of every segment, and their X-derivatives
@@ -134,10 +138,13 @@ class DynamicLagrangian:
         kin = forward(q, self.grid, self.base, derivatives=True)
         r = kin.positions
         # external node forces: the weight, and the tip force and moment (spatial wrenches (r x f + m, f))
-        force = self._node_mass[:, None] * np.asarray(loads.gravity, dtype=float)[None, :]
+        dist = np.asarray(loads.distributed_wrench, dtype=float)
+        force = self._node_mass[:, None] * np.asarray(loads.gravity, dtype=float)[None, :] + \
+            self._node_length[:, None] * dist[None, 3:]
         force[-1] += np.asarray(loads.tip_force, dtype=float)
         F = -np.concatenate((cross(r, force), force), axis=1)
         F[-1, :3] -= np.asarray(loads.tip_moment, dtype=float)
+        F[:, :3] -= self._node_length[:, None] * dist[None, :3]
         d_inertial = None
         if motion is not None:
             q_dot, q_ddot, c_v, c_a = motion
@@ -183,7 +190,7 @@ class DynamicLagrangian:
         l = self.rod.length
         mass = float(self._node_mass.sum())
         load = max(np.linalg.norm(loads.tip_force) * l, np.linalg.norm(loads.tip_moment),
-                   mass * np.linalg.norm(loads.gravity) * l)
+                   mass * np.linalg.norm(loads.gravity) * l, np.linalg.norm(loads.distributed_wrench) * l * l)
         scale = max(elastic, load, 1e-12 * float(np.abs(np.diag(K)).max()))
         return np.full(q.size, 1.0 / scale)
 

@@ -56,17 +56,21 @@ LINE_SEARCH_FAILURES = 2
 @dataclass(frozen=True)
 class Loads:
     """Applied loads in the world frame: gravity (m/s^2) on the rod weight, a tip force (N) and a
-    tip moment (N m)."""
+    tip moment (N m). The clamped solvers of ch. 3 also take a ``follower_tip_wrench`` (moment, force in the
+    tip's frame) and a world-frame ``distributed_wrench`` (N m/m, N/m); the quasi-static rod refuses them."""
 
     gravity: tuple = (0.0, 0.0, 0.0)
     tip_force: tuple = (0.0, 0.0, 0.0)
     tip_moment: tuple = (0.0, 0.0, 0.0)
+    follower_tip_wrench: tuple = (0.0,) * 6
+    distributed_wrench: tuple = (0.0,) * 6
 
     def __post_init__(self) -> None:
-        for key in ("gravity", "tip_force", "tip_moment"):
+        for key, n in (("gravity", 3), ("tip_force", 3), ("tip_moment", 3), ("follower_tip_wrench", 6),
+                       ("distributed_wrench", 6)):
             v = np.asarray(getattr(self, key), dtype=float)
-            if v.shape != (3,) or not np.all(np.isfinite(v)):
-                raise ValueError(f"loads.{key}: must be a list of 3 finite numbers (got {getattr(self, key)!r})")
+            if v.shape != (n,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"loads.{key}: must be a list of {n} finite numbers (got {getattr(self, key)!r})")
 
 
 @dataclass(frozen=True)
@@ -146,6 +150,9 @@ class QuasiStaticRod:
         self.wall = wall
         self.contact = contact or ContactParams()
         self.loads = loads or Loads()
+        for key in ("follower_tip_wrench", "distributed_wrench"):
+            if np.any(np.asarray(getattr(self.loads, key)) != 0):
+                raise ValueError(f"loads.{key}: only the clamped solvers (collocation, shooting) take it")
         self._grid_cache: dict = {}
         self.nfev = 0
         self.njev = 0

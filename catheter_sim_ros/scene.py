@@ -52,15 +52,16 @@ _ANATOMY_OPTIONS = {"aortic_arch": ("arch_type",), "carotid_siphon": ("tortuosit
 
 def _vector(d: dict, name: str, key: str, default, unit: bool = False) -> np.ndarray:
     full = f"{key}.{name}"
+    n = 3 if default is None else len(default)
     v = d.get(name, default)
     if isinstance(v, (list, tuple)):
         v = [_yaml_float(x) for x in v]
     try:
         arr = np.asarray(v, dtype=float)
     except (TypeError, ValueError):
-        _fail(full, f"must be a list of 3 numbers (got {v!r})")
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-        _fail(full, f"must be a list of 3 finite numbers (got {v!r})")
+        _fail(full, f"must be a list of {n} numbers (got {v!r})")
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        _fail(full, f"must be a list of {n} finite numbers (got {v!r})")
     if unit:
         n = np.linalg.norm(arr)
         if n < 1e-12:
@@ -347,10 +348,12 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
         grid=_choice(con, "grid", "contact", GRIDS, default="fractional"))
 
     ld = _mapping(data.get("loads"), "loads")
-    _check_keys(ld, ("gravity", "tip_force", "tip_moment"), "loads")
+    _check_keys(ld, ("gravity", "tip_force", "tip_moment", "follower_tip_wrench", "distributed_wrench"), "loads")
     loads = Loads(tuple(_vector(ld, "gravity", "loads", [0, 0, 0])),
                   tuple(_vector(ld, "tip_force", "loads", [0, 0, 0])),
-                  tuple(_vector(ld, "tip_moment", "loads", [0, 0, 0])))
+                  tuple(_vector(ld, "tip_moment", "loads", [0, 0, 0])),
+                  tuple(_vector(ld, "follower_tip_wrench", "loads", [0] * 6)),
+                  tuple(_vector(ld, "distributed_wrench", "loads", [0] * 6)))
 
     # each solver parses its own settings (steppers.register_stepper)
     solver = parse_solver_settings(_mapping(data.get("solver"), "solver"))

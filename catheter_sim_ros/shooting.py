@@ -98,7 +98,7 @@ class Shooting:
 
     Args:
         rod: sections and pre-shaped tip.
-        loads: applied loads (world-frame gravity and tip loads, follower tip and distributed wrenches).
+        loads: applied loads (world-frame gravity, tip and distributed loads; follower tip and distributed wrenches).
         base: clamp pose (4, 4).
         max_step: largest arc-length step of the RK4 grid (m), > 0.
         time_step: Delta t (s) for the dynamic problem; None: static.
@@ -158,8 +158,11 @@ class Shooting:
         xi = lam * Hinv + xi_o
         dR = R @ hat3(xi[:, :3])
         dr = (R @ xi[:, 3:, None])[..., 0]
+        dist = np.asarray(loads.distributed_wrench, dtype=float)
         Fbar = np.tile(np.asarray(loads.follower_distributed_wrench, dtype=float), (lam.shape[0], 1))
-        Fbar[:, 3:] += (np.swapaxes(R, 1, 2) @ (density * np.asarray(loads.gravity, dtype=float)))
+        RT = np.swapaxes(R, 1, 2)
+        Fbar[:, 3:] += RT @ (density * np.asarray(loads.gravity, dtype=float) + dist[3:])
+        Fbar[:, :3] += RT @ dist[:3]
         adT = np.swapaxes(ad(xi), 1, 2)
         dlam = (adT @ lam[..., None])[..., 0] - Fbar
         if hist is None:
@@ -236,7 +239,8 @@ class Shooting:
         w = [np.linalg.norm(loads.tip_moment) / l, np.linalg.norm(loads.tip_force),
              mass * np.linalg.norm(loads.gravity),
              np.linalg.norm(loads.follower_tip_wrench[:3]) / l, np.linalg.norm(loads.follower_tip_wrench[3:]),
-             np.linalg.norm(loads.follower_distributed_wrench) * l, np.abs(x[3:]).max(), np.abs(x[:3]).max() / l]
+             np.linalg.norm(loads.follower_distributed_wrench) * l, np.linalg.norm(loads.distributed_wrench) * l,
+             np.abs(x[3:]).max(), np.abs(x[:3]).max() / l]
         return max(max(w), 1e-12 * float(self.rod.hookean(np.array([0.0]))[0, 1]) / l ** 2)
 
     def evaluate(self, x: np.ndarray, loads: CollocationLoads | None = None, jacobian: bool = True,

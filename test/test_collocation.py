@@ -23,7 +23,8 @@ def _two_sections_j_tip():
 
 def test_analytic_jacobian_matches_central_differences(rng):
     loads = CollocationLoads(**WORLD, follower_tip_wrench=(1e-4, 2e-4, 0.0, 0.0, 1e-3, 0.0),
-                             follower_distributed_wrench=(0.0, 1e-4, 0.0, 0.0, 0.0, 1e-2))
+                             follower_distributed_wrench=(0.0, 1e-4, 0.0, 0.0, 0.0, 1e-2),
+                             distributed_wrench=(2e-4, 0.0, -1e-4, 0.0, 3e-3, 1e-3))
     base = np.eye(4)
     base[:3, :3] = exp_so3(np.array([0.2, -0.4, 0.3]))
     base[:3, 3] = [0.01, 0.02, -0.03]

@@ -29,7 +29,8 @@ def _random_state(rng, size):
 
 def test_dynamic_jacobian_matches_central_differences(rng):
     loads = CollocationLoads(gravity=(0.0, 0.0, -9.81), tip_force=(0.0, 2e-3, -1e-3), tip_moment=(0.0, 1e-4, 0.0),
-                             follower_tip_wrench=(1e-5, 0.0, 2e-5, 0.0, 1e-4, 0.0))
+                             follower_tip_wrench=(1e-5, 0.0, 2e-5, 0.0, 1e-4, 0.0),
+                             distributed_wrench=(2e-4, 0.0, -1e-4, 0.0, 3e-3, 1e-3))
     base = np.eye(4)
     base[:3, :3] = exp_so3(np.array([0.2, -0.4, 0.3]))
     solver = DynamicCollocation(_three_pieces(), 5, loads, base=base, time_step=1e-3)

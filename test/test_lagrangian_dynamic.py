@@ -25,7 +25,8 @@ def _bent_rod():
 
 @pytest.mark.parametrize("dynamic", [False, True])
 def test_jacobian_matches_central_differences(rng, dynamic):
-    loads = CollocationLoads(gravity=(0.0, 0.0, -9.81), tip_force=(0.0, 2e-3, -1e-3), tip_moment=(0.0, 1e-4, 0.0))
+    loads = CollocationLoads(gravity=(0.0, 0.0, -9.81), tip_force=(0.0, 2e-3, -1e-3), tip_moment=(0.0, 1e-4, 0.0),
+                             distributed_wrench=(2e-4, 0.0, -1e-4, 0.0, 3e-3, 1e-3))
     base = np.eye(4)
     base[:3, :3] = exp_so3(np.array([0.1, 0.5, -0.2]))
     solver = DynamicLagrangian(_three_pieces(), StrainBasis(4), loads, base=base, time_step=1e-3)

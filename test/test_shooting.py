@@ -105,3 +105,38 @@ def test_scenes_with_solver_shooting():
     data["solver"] = {"name": "shooting", "points": 3}
     with pytest.raises(ValueError, match=r"solver\.points: unknown key"):
         Simulation.from_dict(data)
+
+
+def test_world_distributed_and_follower_loads_agree_across_the_three_solvers():
+    """A distributed world-frame wrench (3.27) and a follower tip wrench: shooting against collocation; the
+    distributed wrench also against the Lagrangian model (which takes no follower loads)."""
+    from catheter_sim_ros.lagrangian_dynamic import DynamicLagrangian
+
+    rod = RodModel.uniform(0.5, outer_radius=1e-3, youngs_modulus=2e8, density=1000.0)
+    loads = CollocationLoads(distributed_wrench=(0.0, 0.0, 2e-4, 0.0, 0.0, -5e-3),
+                             follower_tip_wrench=(0.0, 1e-4, 0.0, 0.0, 0.0, 0.0))
+    tip = StaticCollocation(rod, 16, loads).solve_with_load_steps(4).tip_pose[:3, 3]
+    shot = Shooting(rod, loads, max_step=0.005).solve_with_load_steps(4)
+    assert shot.converged
+    assert np.linalg.norm(shot.evaluation.tip_pose[:3, 3] - tip) < 1e-7
+    assert np.linalg.norm(tip - [0.5, 0.0, 0.0]) > 0.05                   # a large deflection
+    world = CollocationLoads(distributed_wrench=loads.distributed_wrench)
+    reference = StaticCollocation(rod, 16, world).solve_with_load_steps(4).tip_pose[:3, 3]
+    lagrangian = DynamicLagrangian(rod, loads=world, max_segment_length=0.0025).solve_static(steps=4)
+    assert lagrangian.converged
+    # the Lagrangian lumps the distributed load on its nodes: second order in the segment length
+    assert np.linalg.norm(lagrangian.evaluation.tip_pose[:3, 3] - reference) < 2e-5
+
+
+def test_scene_loads_for_the_clamped_solvers_only():
+    data = _cantilever_scene()
+    data["solver"] = {"name": "collocation", "points": 16}
+    data["loads"] = {"follower_tip_wrench": [0, 0, 0, 0, 0, -10.0], "distributed_wrench": [0, 0, 0, 0, 0, -1.0]}
+    sim = Simulation.from_dict(copy.deepcopy(data))
+    assert sim.state.converged and sim.state.tip_position[2] < -1e-3
+    data["solver"] = {"name": "newton"}
+    with pytest.raises(ValueError, match=r"loads\.follower_tip_wrench: only the clamped solvers"):
+        Simulation.from_dict(copy.deepcopy(data))
+    data["loads"] = {"distributed_wrench": [0, 0, 1]}
+    with pytest.raises(ValueError, match=r"loads\.distributed_wrench: must be a list of 6"):
+        Simulation.from_dict(data)
