@@ -230,6 +230,20 @@ class DynamicLagrangian:
             return result, state
         return result, self.newmark.advance(state, result.x)
 
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """M_eps(q) of (2.27), (k, k): the coefficient of q_ddot in G, ``sum_j J_j^T M_j J~_j`` over the node
+        quadrature, J_j the exact body Jacobian of the discrete poses and J~_j = d eta_j / d q_dot that of the
+        velocity quadrature (the two agree to fourth order in the segment length, so M_eps is symmetric to that
+        order). The Coriolis and centrifugal terms are what the residual adds at q_dot != 0."""
+        q = np.asarray(q, dtype=float)
+        kin = forward(q, self.grid, self.base, derivatives=True)
+        zero = np.zeros_like(q)
+        mo = rod_motion(kin.g, kin.J, self._end_basis, q, zero, zero, 1.0, 0.0, derivatives=True)
+        Ai = Ad_inv(kin.g)
+        J_tilde = Ai @ mo.d_velocity                                  # d eta / d q_dot at the nodes
+        J_body = Ai @ kin.J
+        return gram(J_body, self._node_inertia[:, :, None] * J_tilde)
+
     def energy(self, state: NewmarkState) -> tuple[float, float]:
         """Kinetic and elastic energies of a state, in J: ``1/2 int eta^T M eta dX`` on the node quadrature and
         ``1/2 q^T K q``."""

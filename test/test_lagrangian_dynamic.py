@@ -108,3 +108,17 @@ def test_bad_input_is_refused():
         DynamicLagrangian(_bent_rod(), base=np.ones((4, 4)))
     with pytest.raises(ValueError, match="model.modes"):
         DynamicLagrangian(_bent_rod(), basis=StrainBasis(0))
+
+
+def test_the_mass_matrix_is_the_coefficient_of_the_acceleration(rng):
+    """G is affine in q_ddot at fixed q and q_dot with coefficient M_eps(q), which is symmetric (to the fourth-order
+    difference of the two Jacobians) and positive definite."""
+    solver = DynamicLagrangian(_three_pieces(), StrainBasis(4), CollocationLoads(gravity=(0.0, 0.0, -9.81)))
+    q, q_dot = rng.normal(size=solver.size) * 0.3, rng.normal(size=solver.size) * 10.0
+    M = solver.mass_matrix(q)
+    base = solver.evaluate(q, (q_dot, np.zeros(solver.size), 0.0, 0.0), jacobian=False).residual
+    columns = np.stack([solver.evaluate(q, (q_dot, e, 0.0, 0.0), jacobian=False).residual - base
+                        for e in np.eye(solver.size)], axis=1)
+    np.testing.assert_allclose(columns, M, rtol=0, atol=1e-9 * np.abs(M).max())
+    assert np.abs(M - M.T).max() < 1e-4 * np.abs(M).max()
+    assert np.linalg.eigvalsh(0.5 * (M + M.T)).min() > 0.0
