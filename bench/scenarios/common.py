@@ -79,13 +79,15 @@ def rod_distance_percent(a: dict, b: dict, length: float) -> float:
 
 def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, duration: float, points,
                               modes=(8,), lagrangian_segment: float = 0.005, thesis: dict | None = None,
-                              shooting_budget_s: float | None = None, shooting_step: float = 0.005):
+                              shooting_budget_s: float | None = None, shooting_step: float = 0.005,
+                              damped=()):
     """A release study of thesis §3.5.2: the rod at rest in its static equilibrium under ``initial_loads`` (None:
     straight), then ``loads`` for ``duration`` s at time step ``dt``, by dynamic collocation for every m in
     ``points`` and by the dynamic Lagrangian model for every number of ``modes``. Prints and returns (runs,
     metrics, reference): for each run whether it converged (or when it failed), its median time per step, and e_r3
     (3.35) against the finest converged collocation (the Lagrangian run against it is the thesis' e_r3). With
-    ``shooting_budget_s`` the shooting method is tried too, for at most that wall time."""
+    ``shooting_budget_s`` the shooting method is tried too, for at most that wall time; ``damped`` lists (m, gamma)
+    collocation runs with Newmark damping (beta = (gamma + 1/2)^2 / 4), reported beside the undamped ones."""
     from catheter_sim_ros.bases import StrainBasis
     from catheter_sim_ros.collocation import DynamicCollocation, StaticCollocation
     from catheter_sim_ros.lagrangian_dynamic import DynamicLagrangian
@@ -103,6 +105,13 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
                 raise RuntimeError(f"{name}: static start at m = {m}: {start.message}")
             x0 = start.x
         runs[f"collocation m = {m}"] = (m, None, dynamic_run(solver, solver.rest(x0), steps))
+    for m, gamma in damped:
+        solver = DynamicCollocation(rod, m, loads, time_step=dt, gamma=gamma, beta=(gamma + 0.5) ** 2 / 4.0)
+        x0 = np.zeros(solver.size)
+        if initial_loads is not None:
+            x0 = StaticCollocation(rod, m, initial_loads).solve_with_load_steps(10).x
+        runs[f"colloc. m = {m}, g = {gamma}"] = (f"{m}_gamma{gamma:g}", None,
+                                                 dynamic_run(solver, solver.rest(x0), steps))
     for k in modes:
         solver = DynamicLagrangian(rod, StrainBasis(k), loads, time_step=dt, max_segment_length=lagrangian_segment)
         q0 = np.zeros(solver.size)
@@ -137,11 +146,11 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
         e = rod_distance_percent(r, reference, length) if reference is not None and r is not reference else 0.0
         if r["failed_at"] is not None:
             e = float("nan")
-        ref = thesis.get(m)
+        ref = thesis.get(m) if isinstance(m, int) else None
         speedup = f"{ref / per_step:9.0f}" if ref else f"{'':>9}"
         print(f"{label:>22} {result:>28} {per_step * 1e3:9.2f} {(f'{ref:.3g}' if ref else ''):>14} {speedup} "
               f"{e:10.4f} {r['wall_s']:9.1f} {r['factorisations']:10d}")
-        tag = "shooting" if m == "shooting" else (f"m{m}" if m is not None else f"lagrangian{k}")
+        tag = m if m == "shooting" else (f"m{m}" if m is not None else f"lagrangian{k}")
         metrics[f"per_step_s_{tag}_dt{dt:g}"] = per_step
         metrics[f"converged_{tag}"] = r["failed_at"] is None and r.get("stopped_at") is None
         if r.get("stopped_at") is not None:
@@ -151,4 +160,7 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
             metrics[f"failed_at_s_{tag}"] = (r["failed_at"] + 1) * dt
         elif r is not reference:
             metrics[f"e_r3_percent_{tag}"] = e
+    lag = f"e_r3_percent_lagrangian{modes[0]}"
+    if lag in metrics:
+        metrics["e_r3_percent"] = metrics[lag]          # the thesis' e_r3: collocation against the Lagrangian model
     return runs, metrics, reference
