@@ -12,8 +12,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import lu_factor, lu_solve
 
-__all__ = ["NewtonOutcome", "JacobianReuse", "newton", "simplified_newton", "REFRESH_CONTRACTION"]
+__all__ = ["NewtonOutcome", "JacobianReuse", "newton", "simplified_newton", "REFRESH_CONTRACTION", "STEP_TOLERANCE",
+           "ROUNDING_MARGIN"]
 
+#: Newton also stops, converged, when its full correction moves x by less than this relative to |x| while the
+#: residual is within ROUNDING_MARGIN of the tolerance: the iterate sits on the rounding floor (the rubber rod at
+#: m = 250 Chebyshev nodes stalled at a scaled residual of 1.01e-10 against a tolerance of 1e-10).
+STEP_TOLERANCE = 1e-10
+ROUNDING_MARGIN = 100.0
 #: A simplified-Newton iteration that contracts the residual by less than this refreshes the Jacobian (it has gone
 #: stale). At Delta t = 2 ms on the thesis' cantilever the Jacobian of the first step serves all 250 steps, 7
 #: iterations each; a fresh one per step costs 17 residual evaluations' worth at m = 30.
@@ -70,6 +76,9 @@ def newton(evaluate, x: np.ndarray, row_scale: np.ndarray, tolerance: float, max
                 break
             step *= 0.5
         if not accepted:
+            if norm <= ROUNDING_MARGIN * tolerance and \
+                    np.linalg.norm(dx) <= STEP_TOLERANCE * max(float(np.linalg.norm(x)), 1e-300):
+                return outcome(x, ev, True, it, norm, "converged to the rounding floor")
             message = "line search failed"
             break
         x, ev, norm = trial.x, trial, tnorm

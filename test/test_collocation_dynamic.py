@@ -193,3 +193,27 @@ def test_energy_of_a_released_rod_matches_the_lagrangian_model_and_is_kept():
         worst = max(worst, abs(sum(solver.energy(state)) - elastic) / elastic)
     assert solver.energy(state)[0] > 0.1 * elastic               # it moves
     assert worst < 1e-3, worst
+
+
+def test_newton_accepts_the_rounding_floor_but_not_a_stall():
+    """A residual that cannot drop below the tolerance (a linear system with a floor of deterministic noise of
+    5e-12 to 1e-11, like rounding) converges once the correction is below the step tolerance; the same noise at 1e-3 is
+    a stall, and fails."""
+    import hashlib
+
+    from catheter_sim_ros.newton import newton
+
+    def noise(x, amplitude):
+        h = int.from_bytes(hashlib.sha256(np.float64(x).tobytes()).digest()[:8], "little") / 2.0 ** 64
+        return amplitude * (0.5 + 0.5 * h)
+
+    class Ev:
+        def __init__(self, x, amplitude):
+            self.x, self.jacobian = x, np.eye(1)
+            floor = noise(x[0], amplitude)                  # never below it, whatever x: no cancellation
+            self.residual = np.array([x[0] - 1.0 if abs(x[0] - 1.0) > floor else floor])
+
+    floor = newton(lambda y, jacobian=True: Ev(y, 1e-11), np.array([0.0]), np.ones(1), 1e-12, 200)
+    assert floor.converged and floor.message == "converged to the rounding floor", floor
+    stall = newton(lambda y, jacobian=True: Ev(y, 1e-3), np.array([0.0]), np.ones(1), 1e-12, 200)
+    assert not stall.converged
