@@ -21,7 +21,8 @@ import numpy as np
 
 from .steppers import StepOutcome
 
-__all__ = ["DynamicSettings", "parse_dynamic_settings", "ClampedDynamicStepper", "StaticShootingStepper",
+__all__ = ["DynamicSettings", "parse_dynamic_settings", "ClampedStepper", "ClampedDynamicStepper",
+           "StaticCollocationStepper", "StaticShootingStepper",
            "make_collocation_stepper", "make_lagrangian_stepper", "make_shooting_stepper"]
 
 #: Newmark steps per tick above this are refused (a 100 Hz tick at 1 us steps): a scene asking for more would stall
@@ -94,7 +95,30 @@ def parse_dynamic_settings(name: str, raw: dict) -> DynamicSettings:
         load_steps=number(raw, "load_steps", "solver", default=10, low=1, high=1000, low_open=False, integer=True))
 
 
-class ClampedDynamicStepper:
+class ClampedStepper:
+    """What every clamped-free stepper shares: the scene (which must have no vessel), its settings, its loads and
+    the clamp pose for a device rotation."""
+
+    def __init__(self, scene, what: str = ""):
+        from .collocation import CollocationLoads
+        from .kinematics import base_pose
+
+        if scene.wall is not None:
+            raise ValueError(f"solver.name: {scene.solver.name}{what} solves a clamped rod without a vessel "
+                             "(vessel: {type: none}); for contact use newton")
+        self.name = scene.solver.name
+        self.settings = scene.solver
+        self._scene = scene
+        self._base_pose = base_pose
+        self._loads = CollocationLoads.from_scene(scene.loads)
+
+    def pose(self, rotation: float) -> np.ndarray:
+        """Pose of the clamp for a base ``rotation`` (rad): a 4x4 homogeneous transform."""
+        ins = self._scene.insertion
+        return self._base_pose(ins.point, ins.frame, rotation)
+
+
+class ClampedDynamicStepper(ClampedStepper):
     """A dynamic clamped-free solver as a stepper (see the module docstring). ``build(pose, loads, dt)`` makes
     the solver (DynamicCollocation or DynamicLagrangian) for a clamp pose and a time step; ``static(solver)``
     solves its static equilibrium under its loads (a NewtonOutcome)."""
@@ -103,16 +127,8 @@ class ClampedDynamicStepper:
 
     def __init__(self, scene, build, static):
         from .collocation import CollocationLoads
-        from .kinematics import base_pose
 
-        if scene.wall is not None:
-            raise ValueError(f"solver.name: {scene.solver.name} (dynamic) solves a clamped rod without a vessel "
-                             "(vessel: {type: none}); for contact use newton")
-        self.name = scene.solver.name
-        self.settings = scene.solver
-        self._scene = scene
-        self._base_pose = base_pose
-        self._loads = CollocationLoads.from_scene(scene.loads)
+        super().__init__(scene, " (dynamic)")
         self._no_loads = CollocationLoads()
         self._build, self._static = build, static
         self._solvers: dict = {}
@@ -128,9 +144,7 @@ class ClampedDynamicStepper:
         key = round(dt, 15)
         solver = self._solvers.get(key)
         if solver is None:
-            ins = self._scene.insertion
-            solver = self._build(self._base_pose(ins.point, ins.frame, pose.rotation), pose.inserted_length,
-                                 self._loads, dt)
+            solver = self._build(self.pose(pose.rotation), pose.inserted_length, self._loads, dt)
             if len(self._solvers) >= self._CACHE:
                 self._solvers.pop(next(iter(self._solvers)))
             self._solvers[key] = solver
@@ -247,31 +261,21 @@ def make_lagrangian_stepper(scene):
     return ClampedDynamicStepper(scene, build, static)
 
 
-class StaticShootingStepper:
+class StaticShootingStepper(ClampedStepper):
     """``solver.name: shooting`` with ``mode: static``: each tick solves the equilibrium of the rod clamped at the
     device's end pose (inserted length = free length, rotation turns the clamp) under the scene's loads, by
     shooting from the previous Lambda(0)."""
 
     def __init__(self, scene):
-        from .collocation import CollocationLoads
-        from .kinematics import base_pose
-
-        if scene.wall is not None:
-            raise ValueError("solver.name: shooting solves a clamped rod without a vessel (vessel: {type: none}); "
-                             "for contact use newton")
-        self.name = scene.solver.name
-        self.settings = scene.solver
-        self._scene = scene
-        self._base_pose = base_pose
-        self._loads = CollocationLoads.from_scene(scene.loads)
+        super().__init__(scene)
         self._good = None
 
     def _solver(self, pose):
         from .shooting import Shooting
 
-        ins, l = self._scene.insertion, self._scene.rod.length
-        return Shooting(self._scene.rod, self._loads, self._base_pose(ins.point, ins.frame, pose.rotation),
-                        self.settings.max_step, start=max(l - pose.inserted_length, 0.0))
+        l = self._scene.rod.length
+        return Shooting(self._scene.rod, self._loads, self.pose(pose.rotation), self.settings.max_step,
+                        start=max(l - pose.inserted_length, 0.0))
 
     def _outcome(self, solver, result, pose, converged=True, message="") -> StepOutcome:
         ev = result.evaluation
@@ -324,3 +328,72 @@ def make_shooting_stepper(scene):
         return solver.solve_with_load_steps(s.load_steps, s.tolerance, s.max_iterations)
 
     return ClampedDynamicStepper(scene, build, static)
+
+
+class StaticCollocationStepper(ClampedStepper):
+    """``solver.name: collocation``: the static clamped-free rod of §3.4 behind the stepper interface, for scenes
+    without a vessel (a rod clamped at the insertion point, under the scene's loads). The device's inserted length
+    is the free length and its rotation turns the clamp; each tick solves the equilibrium at the end pose,
+    warm-started from the previous stress interpolated onto the new nodes. Contact is the dynamic solvers' (ch. 4)."""
+
+    _CACHE = 4
+
+    def __init__(self, scene):
+        super().__init__(scene)
+        self._solvers: dict = {}
+        self._good = None                    # (solver, result, pose) of the last converged state
+
+    @property
+    def size(self) -> int:
+        return 0 if self._good is None else self._good[0].size
+
+    def _solver(self, pose):
+        from .collocation import StaticCollocation
+
+        key = (round(pose.inserted_length, 15), round(pose.rotation, 15))
+        solver = self._solvers.get(key)
+        if solver is None:
+            l = self._scene.rod.length
+            solver = StaticCollocation(self._scene.rod, self.settings.points, self._loads, self.pose(pose.rotation),
+                                       self._scene.max_segment_length, start=max(l - pose.inserted_length, 0.0))
+            if len(self._solvers) >= self._CACHE:
+                self._solvers.pop(next(iter(self._solvers)))
+            self._solvers[key] = solver
+        return solver
+
+    def _outcome(self, solver, result, pose, converged=True, message="") -> StepOutcome:
+        g = result.evaluation.poses
+        w = result.base_wrench
+        empty = np.zeros((0, 3))
+        return StepOutcome(converged=converged, pose=pose, iterations=result.iterations, residual=result.residual,
+                           message=message or result.message, q=result.x.copy(),
+                           arc_length=solver.grid.X - solver.grid.s,
+                           positions=g[:, :3, 3].copy(), rotations=g[:, :3, :3].copy(), contact_points=empty,
+                           contact_forces=empty, contact_gaps=np.zeros(0), base_wrench=np.concatenate((w[3:], w[:3])),
+                           tip_wrench=np.zeros(6))
+
+    def reset(self, pose) -> StepOutcome:
+        self._good = None
+        try:
+            solver = self._solver(pose)
+            result = solver.solve_with_load_steps(self.settings.load_steps, self.settings.tolerance,
+                                                  self.settings.max_iterations)
+        except Exception as exc:  # noqa: BLE001 - a failed solve must never escape
+            raise ValueError(f"collocation: the initial state could not be built: {exc}") from exc
+        self._good = (solver, result, pose)                # the initial state is the first good one, as newton's
+        return self._outcome(solver, result, pose, converged=result.converged)
+
+    def advance(self, start, end, dt: float) -> StepOutcome:
+        old_solver, old_result, old_pose = self._good
+        try:
+            solver = self._solver(end)
+            x0 = old_result.x if solver is old_solver else old_solver.stress_at(old_result.x, solver.nodes).ravel()
+            result = solver.solve(x0, None, self.settings.tolerance, self.settings.max_iterations)
+        except Exception as exc:  # noqa: BLE001 - a failed solve must never escape a tick
+            out = self._outcome(old_solver, old_result, old_pose, converged=False,
+                                message=f"solver error: {type(exc).__name__}: {exc}")
+            return out
+        if not result.converged:
+            return self._outcome(old_solver, old_result, old_pose, converged=False, message=result.message)
+        self._good = (solver, result, end)
+        return self._outcome(solver, result, end)

@@ -33,11 +33,10 @@ from .newmark import Newmark, NewmarkState
 from .newton import JacobianReuse, NewtonOutcome, newton, simplified_newton
 from .rod import RodModel
 from .rod_motion import EndBasis, inertial_wrench, rod_motion
-from .steppers import StepOutcome
 
 __all__ = ["CollocationLoads", "StaticCollocation", "DynamicCollocation", "CollocationEvaluation",
            "CollocationResult", "CollocationSettings",
-           "StaticCollocationStepper", "parse_settings", "make_stepper"]
+           "parse_settings", "make_stepper"]
 
 
 #: Most Chebyshev nodes per piece: the thesis went to 200 (its rubber rod); ours needs more there (the Jacobian is
@@ -496,89 +495,8 @@ def parse_settings(name: str, raw: dict):
 def make_stepper(scene):
     """The ``collocation`` stepper of a scene: static (:class:`StaticCollocationStepper`) or dynamic
     (:func:`catheter_sim_ros.clamped_steppers.make_collocation_stepper`), as its settings say."""
-    if getattr(scene.solver, "mode", "static") == "dynamic":
-        from .clamped_steppers import make_collocation_stepper
+    from .clamped_steppers import StaticCollocationStepper, make_collocation_stepper
 
+    if getattr(scene.solver, "mode", "static") == "dynamic":
         return make_collocation_stepper(scene)
     return StaticCollocationStepper(scene)
-
-
-class StaticCollocationStepper:
-    """``solver.name: collocation``: the static clamped-free rod of §3.4 behind the stepper interface, for scenes
-    without a vessel (a rod clamped at the insertion point, under the scene's loads). The device's inserted length
-    is the free length and its rotation turns the clamp; each tick solves the equilibrium at the end pose,
-    warm-started from the previous stress interpolated onto the new nodes. Contact is the dynamic solvers' (ch. 4)."""
-
-    _CACHE = 4
-
-    def __init__(self, scene):
-        from .kinematics import base_pose
-
-        if scene.wall is not None:
-            raise ValueError("solver.name: collocation solves a clamped rod without a vessel (vessel: {type: none}); "
-                             "for contact use newton")
-        self.name = scene.solver.name
-        self.settings = scene.solver
-        self._scene = scene
-        self._base_pose = base_pose
-        self._loads = CollocationLoads.from_scene(scene.loads)
-        self._solvers: dict = {}
-        self._good = None                    # (solver, result, pose) of the last converged state
-
-    @property
-    def size(self) -> int:
-        return 0 if self._good is None else self._good[0].size
-
-    def pose(self, rotation: float) -> np.ndarray:
-        """Pose of the clamp for a base ``rotation`` (rad): a 4x4 homogeneous transform."""
-        ins = self._scene.insertion
-        return self._base_pose(ins.point, ins.frame, rotation)
-
-    def _solver(self, pose) -> StaticCollocation:
-        key = (round(pose.inserted_length, 15), round(pose.rotation, 15))
-        solver = self._solvers.get(key)
-        if solver is None:
-            l = self._scene.rod.length
-            solver = StaticCollocation(self._scene.rod, self.settings.points, self._loads, self.pose(pose.rotation),
-                                       self._scene.max_segment_length, start=max(l - pose.inserted_length, 0.0))
-            if len(self._solvers) >= self._CACHE:
-                self._solvers.pop(next(iter(self._solvers)))
-            self._solvers[key] = solver
-        return solver
-
-    def _outcome(self, solver, result, pose, converged=True, message="") -> StepOutcome:
-        g = result.evaluation.poses
-        w = result.base_wrench
-        empty = np.zeros((0, 3))
-        return StepOutcome(converged=converged, pose=pose, iterations=result.iterations, residual=result.residual,
-                           message=message or result.message, q=result.x.copy(),
-                           arc_length=solver.grid.X - solver.grid.s,
-                           positions=g[:, :3, 3].copy(), rotations=g[:, :3, :3].copy(), contact_points=empty,
-                           contact_forces=empty, contact_gaps=np.zeros(0), base_wrench=np.concatenate((w[3:], w[:3])),
-                           tip_wrench=np.zeros(6))
-
-    def reset(self, pose) -> StepOutcome:
-        self._good = None
-        try:
-            solver = self._solver(pose)
-            result = solver.solve_with_load_steps(self.settings.load_steps, self.settings.tolerance,
-                                                  self.settings.max_iterations)
-        except Exception as exc:  # noqa: BLE001 - a failed solve must never escape
-            raise ValueError(f"collocation: the initial state could not be built: {exc}") from exc
-        self._good = (solver, result, pose)                # the initial state is the first good one, as newton's
-        return self._outcome(solver, result, pose, converged=result.converged)
-
-    def advance(self, start, end, dt: float) -> StepOutcome:
-        old_solver, old_result, old_pose = self._good
-        try:
-            solver = self._solver(end)
-            x0 = old_result.x if solver is old_solver else old_solver.stress_at(old_result.x, solver.nodes).ravel()
-            result = solver.solve(x0, None, self.settings.tolerance, self.settings.max_iterations)
-        except Exception as exc:  # noqa: BLE001 - a failed solve must never escape a tick
-            out = self._outcome(old_solver, old_result, old_pose, converged=False,
-                                message=f"solver error: {type(exc).__name__}: {exc}")
-            return out
-        if not result.converged:
-            return self._outcome(old_solver, old_result, old_pose, converged=False, message=result.message)
-        self._good = (solver, result, end)
-        return self._outcome(solver, result, end)

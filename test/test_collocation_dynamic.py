@@ -1,13 +1,12 @@
 """Dynamic clamped-free Chebyshev collocation (thesis §3.1, §3.4) and the shared section motion (rod_motion): the
 analytic Jacobian against central differences, the motion against the time derivative of the poses, a cantilever
 against the Euler-Bernoulli modal solution, bad input."""
-import math
 
 import numpy as np
 import pytest
 from scipy.linalg import logm
-from scipy.optimize import brentq
 
+from catheter_sim_ros.analytic import cantilever_step_response
 from catheter_sim_ros.collocation import CollocationLoads, DynamicCollocation
 from catheter_sim_ros.newton import JacobianReuse
 from catheter_sim_ros.kinematics import forward
@@ -100,26 +99,9 @@ def _cantilever():
     return RodModel.uniform(1.0, shape="square", side=0.01, youngs_modulus=210e9, poissons_ratio=0.2, density=7800.0)
 
 
-def euler_bernoulli_tip(force: float, t: np.ndarray, dt: float | None = None, modes: int = 40) -> np.ndarray:
-    """Tip deflection of the linear Euler-Bernoulli cantilever under a step tip force from rest: the modal series
-    sum_n 4 F / (rho A l w_n^2) (1 - cos w_n t) (unit-mean-square modes, phi_n(l)^2 = 4), or with ``dt`` each modal
-    equation integrated by the same average-acceleration Newmark scheme from zero acceleration."""
-    l, S, E, rho = 1.0, 0.01, 210e9, 7800.0
-    EI, rhoA = E * S ** 4 / 12.0, rho * S * S
-    beta_l = np.array([brentq(lambda b: 1.0 + math.cos(b) * math.cosh(b), (k - 1) * math.pi + 1e-9, k * math.pi)
-                       for k in range(1, modes + 1)])
-    w = beta_l ** 2 * math.sqrt(EI / (rhoA * l ** 4))
-    p = 4.0 * force / (rhoA * l)
-    if dt is None:
-        return (p / w[None, :] ** 2 * (1.0 - np.cos(w[None, :] * t[:, None]))).sum(axis=1)
-    y, v, a, out = np.zeros_like(w), np.zeros_like(w), np.zeros_like(w), []
-    for _ in t:
-        f, h = y + dt * v + 0.25 * dt * dt * a, v + 0.5 * dt * a
-        y_new = (f + 0.25 * dt * dt * p) / (1.0 + 0.25 * dt * dt * w ** 2)
-        a = (y_new - f) / (0.25 * dt * dt)
-        v, y = h + 0.5 * dt * a, y_new
-        out.append(y.sum())
-    return np.array(out)
+def euler_bernoulli_tip(force: float, t: np.ndarray, dt: float | None = None) -> np.ndarray:
+    """The thesis' cantilever as a linear Euler-Bernoulli beam (:mod:`catheter_sim_ros.analytic`)."""
+    return cantilever_step_response(t, 1.0, 210e9 * 0.01 ** 4 / 12.0, 7800.0 * 0.01 ** 2, force, dt)
 
 
 def _run(solver, steps, reuse=None):

@@ -6,8 +6,8 @@ Delta t = 0.5 ms, the smallest m that converges and how far shooting gets in a w
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import brentq
 
+from catheter_sim_ros.analytic import cantilever_step_response
 from catheter_sim_ros.bases import StrainBasis
 from catheter_sim_ros.collocation import CollocationLoads, DynamicCollocation
 from catheter_sim_ros.lagrangian_dynamic import DynamicLagrangian
@@ -26,24 +26,10 @@ SHOOTING_BUDGET_S = 120.0
 THESIS_SHOOTING_PER_STEP = {0.002: 0.749}
 
 
-def euler_bernoulli_tip(t: np.ndarray, dt: float | None = None, modes: int = 40) -> np.ndarray:
-    """Tip deflection (m) of the linear Euler-Bernoulli cantilever under the step force, by its modal series;
-    with ``dt`` each mode integrated by the average-acceleration Newmark scheme from zero acceleration."""
-    EI, rhoA = E * SIDE ** 4 / 12.0, RHO * SIDE ** 2
-    beta_l = np.array([brentq(lambda b: 1.0 + np.cos(b) * np.cosh(b), (k - 1) * np.pi + 1e-9, k * np.pi)
-                       for k in range(1, modes + 1)])
-    w = beta_l ** 2 * np.sqrt(EI / (rhoA * LENGTH ** 4))
-    p = 4.0 * FORCE / (rhoA * LENGTH)                       # unit-mean-square modes: phi_n(l)^2 = 4
-    if dt is None:
-        return (p / w[None, :] ** 2 * (1.0 - np.cos(w[None, :] * t[:, None]))).sum(axis=1)
-    y, v, a, out = np.zeros_like(w), np.zeros_like(w), np.zeros_like(w), []
-    for _ in t:
-        f, h = y + dt * v + 0.25 * dt * dt * a, v + 0.5 * dt * a
-        y_new = (f + 0.25 * dt * dt * p) / (1.0 + 0.25 * dt * dt * w ** 2)
-        a = (y_new - f) / (0.25 * dt * dt)
-        v, y = h + 0.5 * dt * a, y_new
-        out.append(y.sum())
-    return np.array(out)
+def euler_bernoulli_tip(t: np.ndarray, dt: float | None = None) -> np.ndarray:
+    """Tip deflection (m) of the linear Euler-Bernoulli cantilever under the step force (exact, or each mode
+    integrated by the same Newmark scheme with ``dt``)."""
+    return cantilever_step_response(t, LENGTH, E * SIDE ** 4 / 12.0, RHO * SIDE ** 2, FORCE, dt)
 
 
 def run(quick: bool = False) -> dict:

@@ -9,7 +9,7 @@ from catheter_sim_ros.collocation import CollocationLoads, StaticCollocation
 from catheter_sim_ros.rod import RodModel
 from catheter_sim_ros.shooting import Shooting
 
-from .common import collocation_load_path
+from .common import collocation_load_path, shooting_load_path
 
 STEPS = 100
 LENGTH = 100.0
@@ -32,19 +32,7 @@ def run(quick: bool = False) -> dict:
         solver = StaticCollocation(rod, m, max_segment_length=1.0)
         results, wall = collocation_load_path(solver, loads, STEPS)
         runs[m] = (solver, results, wall)
-    import time
-
-    shooting = Shooting(rod, loads, max_step=SHOOTING_STEP)
-    x, shot = np.zeros(6), []
-    start = time.perf_counter()
-    for k in range(1, STEPS + 1):
-        res = shooting.solve(x, loads.scaled(k / STEPS))
-        if not res.converged:
-            raise RuntimeError(f"shooting, load step {k}/{STEPS}: {res.message}")
-        x = res.x
-        shot.append(res.evaluation.tip_pose[:3, 3])
-    shot_wall = time.perf_counter() - start
-    shot = np.array(shot)
+    shot, _, shot_wall = shooting_load_path(Shooting(rod, loads, max_step=SHOOTING_STEP), loads, STEPS)
     finest = max(points)
     tips = {m: np.array([r.tip_pose[:3, 3] for r in res]) for m, (_, res, _) in runs.items()}
     xq, wq = np.polynomial.legendre.leggauss(200)

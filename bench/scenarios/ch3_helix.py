@@ -13,7 +13,7 @@ from catheter_sim_ros.collocation import CollocationLoads, StaticCollocation
 from catheter_sim_ros.rod import RodModel, Section
 from catheter_sim_ros.shooting import Shooting
 
-from .common import collocation_load_path
+from .common import collocation_load_path, shooting_load_path
 
 LENGTH = 10.0
 #: largest RK4 step of the shooting reference (m): its tip moves 1.3 mm between 50 and 25 mm steps (fourth order:
@@ -35,20 +35,7 @@ def run(quick: bool = False) -> dict:
         drift = max(float(np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max())
                     for R in (r.evaluation.poses[:, :3, :3] for r in results))
         runs[m] = (np.array([r.tip_pose[:3, 3] for r in results]), wall, drift)
-    import time
-
-    shooting = Shooting(rod, loads, max_step=SHOOTING_STEP)
-    x, shot, shot_drift = np.zeros(6), [], 0.0
-    start = time.perf_counter()
-    for k in range(1, steps + 1):
-        res = shooting.solve(x, loads.scaled(k / steps))
-        if not res.converged:
-            raise RuntimeError(f"shooting, load step {k}/{steps}: {res.message}")
-        x = res.x
-        shot.append(res.evaluation.tip_pose[:3, 3])
-        shot_drift = max(shot_drift, res.evaluation.so3_drift)
-    shot_wall = time.perf_counter() - start
-    shot = np.array(shot)
+    shot, shot_drift, shot_wall = shooting_load_path(Shooting(rod, loads, max_step=SHOOTING_STEP), loads, steps)
     finest = max(points)
     metrics = {"shooting_per_step_s": shot_wall / steps, "shooting_so3_drift": shot_drift}
     print(f"helix, tip force 0 -> 50 N and moment 0 -> 200 pi N m in the world frame, {steps} load steps")

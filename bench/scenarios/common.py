@@ -33,6 +33,23 @@ def collocation_load_path(solver, loads, steps: int, tolerance: float = 1e-10):
     return results, time.perf_counter() - start
 
 
+def shooting_load_path(solver, loads, steps: int):
+    """Solve a static :class:`~catheter_sim_ros.shooting.Shooting` at k/steps of ``loads`` for k = 1..steps, each
+    from the last Lambda(0): the tip positions (steps, 3), the largest SO(3) drift and the wall time (s)."""
+    import time
+
+    x, tips, drift = np.zeros(6), [], 0.0
+    start = time.perf_counter()
+    for k in range(1, steps + 1):
+        res = solver.solve(x, loads.scaled(k / steps))
+        if not res.converged:
+            raise RuntimeError(f"shooting, load step {k}/{steps}: {res.message}")
+        x = res.x
+        tips.append(res.evaluation.tip_pose[:3, 3])
+        drift = max(drift, res.evaluation.so3_drift)
+    return np.array(tips), drift, time.perf_counter() - start
+
+
 def dynamic_run(solver, state, steps: int, loads=None, budget_s: float | None = None):
     """Time-step a dynamic solver (``step(state, loads, reuse=...)``) from ``state`` for ``steps`` steps, keeping
     the Jacobian (:class:`~catheter_sim_ros.newton.JacobianReuse`). Returns a dict: ``positions`` (k, n+1, 3) of the
