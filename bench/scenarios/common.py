@@ -94,6 +94,21 @@ def rod_distance_percent(a: dict, b: dict, length: float) -> float:
     return 100.0 * worst / length
 
 
+def _with_energy(solver, state, steps, loads):
+    """:func:`dynamic_run` and, when no load acts (the energy is conserved), the relative change of the total
+    energy from the start to the last converged step as ``energy_drift``."""
+    e0 = sum(solver.energy(state)) if not _loaded(loads) else None
+    run = dynamic_run(solver, state, steps)
+    run["energy_drift"] = None
+    if e0:
+        run["energy_drift"] = (sum(solver.energy(run["state"])) - e0) / e0
+    return run
+
+
+def _loaded(loads) -> bool:
+    return any(np.any(np.asarray(getattr(loads, k)) != 0) for k, _ in loads._KEYS)
+
+
 def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, duration: float, points,
                               modes=(8,), lagrangian_segment: float = 0.005, thesis: dict | None = None,
                               shooting_budget_s: float | None = None, shooting_step: float = 0.005,
@@ -121,14 +136,14 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
             if not start.converged:
                 raise RuntimeError(f"{name}: static start at m = {m}: {start.message}")
             x0 = start.x
-        runs[f"collocation m = {m}"] = (m, None, dynamic_run(solver, solver.rest(x0), steps))
+        runs[f"collocation m = {m}"] = (m, None, _with_energy(solver, solver.rest(x0), steps, loads))
     for m, gamma in damped:
         solver = DynamicCollocation(rod, m, loads, time_step=dt, gamma=gamma, beta=(gamma + 0.5) ** 2 / 4.0)
         x0 = np.zeros(solver.size)
         if initial_loads is not None:
             x0 = StaticCollocation(rod, m, initial_loads).solve_with_load_steps(10).x
         runs[f"colloc. m = {m}, g = {gamma}"] = (f"{m}_gamma{gamma:g}", None,
-                                                 dynamic_run(solver, solver.rest(x0), steps))
+                                                 _with_energy(solver, solver.rest(x0), steps, loads))
     for k in modes:
         solver = DynamicLagrangian(rod, StrainBasis(k), loads, time_step=dt, max_segment_length=lagrangian_segment)
         q0 = np.zeros(solver.size)
@@ -138,7 +153,7 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
             if not start.converged:
                 raise RuntimeError(f"{name}: static start with {k} modes: {start.message}")
             q0 = start.x
-        runs[f"lagrangian {k} modes"] = (None, k, dynamic_run(solver, solver.rest(q0), steps))
+        runs[f"lagrangian {k} modes"] = (None, k, _with_energy(solver, solver.rest(q0), steps, loads))
     if shooting_budget_s:
         from catheter_sim_ros.shooting import Shooting
 
@@ -154,7 +169,7 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
     print(f"{name}: dt = {dt * 1e3:g} ms, {duration} s ({steps} steps); e_r3 against collocation m = "
           f"{max(converged) if converged else '-'}")
     print(f"{'run':>22} {'result':>28} {'ms/step':>9} {'thesis s/step':>14} {'speed-up':>9} {'e_r3 (%)':>10} "
-          f"{'wall (s)':>9} {'Jacobians':>10}")
+          f"{'wall (s)':>9} {'Jacobians':>10} {'energy drift':>13}")
     for label, (m, k, r) in runs.items():
         per_step = float(np.median(r["step_s"]))
         result = "converged" if r["failed_at"] is None else f"failed at t = {(r['failed_at'] + 1) * dt:.4f} s"
@@ -166,13 +181,16 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
         ref = thesis.get(m) if isinstance(m, int) else None
         speedup = f"{ref / per_step:9.0f}" if ref else f"{'':>9}"
         print(f"{label:>22} {result:>28} {per_step * 1e3:9.2f} {(f'{ref:.3g}' if ref else ''):>14} {speedup} "
-              f"{e:10.4f} {r['wall_s']:9.1f} {r['factorisations']:10d}")
+              f"{e:10.4f} {r['wall_s']:9.1f} {r['factorisations']:10d} "
+              f"{'' if r.get('energy_drift') is None else format(r['energy_drift'], '13.2e'):>13}")
         tag = m if m == "shooting" else (f"m{m}" if m is not None else f"lagrangian{k}")
         metrics[f"per_step_s_{tag}_dt{dt:g}"] = per_step
         metrics[f"converged_{tag}"] = r["failed_at"] is None and r.get("stopped_at") is None
         if r.get("stopped_at") is not None:
             metrics[f"reached_s_{tag}"] = r["stopped_at"] * dt
         metrics[f"wall_time_s_{tag}"] = r["wall_s"]
+        if r.get("energy_drift") is not None:
+            metrics[f"energy_drift_{tag}"] = r["energy_drift"]
         if r["failed_at"] is not None:
             metrics[f"failed_at_s_{tag}"] = (r["failed_at"] + 1) * dt
         elif r is not reference:
