@@ -255,11 +255,12 @@ class StaticCollocation:
         R = kin.g[idx, :3, :3]                                         # (n, 3, 3) section frames at the nodes
         Hinv = self._node_compliance
         xi = lam * Hinv + self._node_reference                          # (3.11) at the nodes
-        # distributed wrench in the mobile frame (2.9): follower part, then the weight rotated into the section
+        # distributed wrench in the mobile frame (2.9): follower part, then the world force per length (the rod's
+        # weight and the distributed wrench) rotated into the section
         dist = np.asarray(loads.distributed_wrench, dtype=float)
-        weight = self._node_density[:, None] * np.asarray(loads.gravity, dtype=float)[None, :] + dist[3:]
+        world_force = self._node_density[:, None] * np.asarray(loads.gravity, dtype=float)[None, :] + dist[3:]
         Fbar = np.tile(np.asarray(loads.follower_distributed_wrench, dtype=float), (n, 1))
-        Fbar[:, 3:] += np.einsum("kji,kj->ki", R, weight)
+        Fbar[:, 3:] += np.einsum("kji,kj->ki", R, world_force)
         Fbar[:, :3] += np.einsum("kji,j->ki", R, dist[:3])
         res = np.einsum("kji,kj->ki", ad(xi), lam) - Fbar - (lam.T @ self._differentiation).T
         d_inertial = None
@@ -286,7 +287,7 @@ class StaticCollocation:
             jac -= np.einsum("jk,ab->kajb", self._differentiation, np.eye(6))
             if world:
                 Jw = kin.J[idx, :3, :]                                  # (n, 3, 6n) spatial angular Jacobian
-                jac[:, 3:, :, :] -= (np.swapaxes(R, 1, 2) @ hat3(weight) @ Jw).reshape(n, 3, n, 6)
+                jac[:, 3:, :, :] -= (np.swapaxes(R, 1, 2) @ hat3(world_force) @ Jw).reshape(n, 3, n, 6)
                 if np.any(dist[:3] != 0):
                     jac[:, :3, :, :] -= (np.swapaxes(R, 1, 2) @ hat3(dist[:3]) @ Jw).reshape(n, 3, n, 6)
             if d_inertial is not None:
