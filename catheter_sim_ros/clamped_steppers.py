@@ -119,9 +119,10 @@ class ClampedStepper:
 
 
 class ClampedDynamicStepper(ClampedStepper):
-    """A dynamic clamped-free solver as a stepper (see the module docstring). ``build(pose, loads, dt)`` makes
-    the solver (DynamicCollocation or DynamicLagrangian) for a clamp pose and a time step; ``static(solver)``
-    solves its static equilibrium under its loads (a NewtonOutcome)."""
+    """A dynamic clamped-free solver as a stepper (see the module docstring). ``build(base, inserted_length,
+    loads, dt)`` makes the solver (DynamicCollocation, DynamicLagrangian or a dynamic Shooting) for a clamp pose
+    (4, 4), a free length (m), the loads and a time step (s); ``static(solver)`` solves its static equilibrium
+    under its loads (a NewtonOutcome). Each solver keeps its own factorised Jacobian."""
 
     _CACHE = 4
 
@@ -131,25 +132,24 @@ class ClampedDynamicStepper(ClampedStepper):
         super().__init__(scene, " (dynamic)")
         self._no_loads = CollocationLoads()
         self._build, self._static = build, static
-        self._solvers: dict = {}
+        self._solvers: dict = {}                  # time step -> (solver, its kept Jacobian)
         self._clamp = None
         self._state = None
         self._result = None
-        self._reuse = None
         self.time = 0.0
 
     def _solver(self, pose, dt):
+        """The solver for a time step, and its JacobianReuse."""
         from .newton import JacobianReuse
 
         key = round(dt, 15)
-        solver = self._solvers.get(key)
-        if solver is None:
-            solver = self._build(self.pose(pose.rotation), pose.inserted_length, self._loads, dt)
+        entry = self._solvers.get(key)
+        if entry is None:
+            entry = (self._build(self.pose(pose.rotation), pose.inserted_length, self._loads, dt), JacobianReuse())
             if len(self._solvers) >= self._CACHE:
                 self._solvers.pop(next(iter(self._solvers)))
-            self._solvers[key] = solver
-            self._reuse = JacobianReuse()          # a new time step: the kept Jacobian belongs to the old one
-        return solver
+            self._solvers[key] = entry
+        return entry
 
     def _loads_at(self, t: float):
         release = self.settings.release_at
@@ -170,7 +170,7 @@ class ClampedDynamicStepper(ClampedStepper):
         self._solvers.clear()
         dt = float(self.settings.time_step)
         try:
-            solver = self._solver(pose, dt)
+            solver, _ = self._solver(pose, dt)
             if self.settings.start == "static":
                 result = self._static(solver)
                 if not result.converged:
@@ -201,12 +201,12 @@ class ClampedDynamicStepper(ClampedStepper):
                 raise ValueError(f"a tick of {dt} s needs {n} steps of at most {self.settings.time_step} s "
                                  f"(limit {MAX_STEPS_PER_TICK})")
             h = dt / n
-            solver = self._solver(clamp, h)
+            solver, reuse = self._solver(clamp, h)
             state, iterations, result = self._state, 0, None
             for k in range(n):
                 loads = self._loads_at(self.time + (k + 1) * h)
                 result, state = solver.step(state, loads, self.settings.tolerance, self.settings.max_iterations,
-                                            reuse=self._reuse)
+                                            reuse=reuse)
                 iterations += result.iterations
                 if not result.converged:
                     return self._outcome(False, f"step {k + 1}/{n} at t = {self.time + (k + 1) * h:.6g} s: "
