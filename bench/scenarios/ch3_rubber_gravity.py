@@ -3,7 +3,8 @@ clamped horizontally and released under gravity (-z) for 0.85 s at Delta t = 0.2
 collocation needs m of about 200, e_r3 = 0.574 %, 15.6 s per step). Collocation for several m against the dynamic
 Lagrangian model, and the shooting method tried for two minutes; m = 100 also with slight Newmark damping
 (gamma = 0.55), which removes the energy growth that ends the undamped runs. ``samples`` hold the finest converged
-collocation's tip path; ``wall_time_s`` is its run's."""
+collocation's tip path (a damped run's when no undamped one converges; ``passed`` then stays false, since the
+thesis' claim is for the undamped method); ``wall_time_s`` is its run's."""
 from __future__ import annotations
 
 import numpy as np
@@ -29,7 +30,9 @@ def run(quick: bool = False) -> dict:
         damped=[(100, 0.55)])
     print("thesis: collocation needs m of about 200; e_r3 = 0.574 % (vs its Lagrangian model, 8 modes); 14.7 h at "
           "15.6 s per step; Lagrangian 5.1 h")
-    ok = reference is not None and metrics.get("e_r3_percent_lagrangian8", 100.0) <= 1.0
+    # the thesis' claim is for undamped collocation: a damped reference does not pass it
+    ok = any(metrics.get(f"converged_m{m}", False) for m in points) and \
+        metrics.get("e_r3_percent_lagrangian8", 100.0) <= 1.0
     t = DT * np.arange(1, (len(reference["positions"]) if reference else 0) + 1)
     return {"scenario": "ch3_rubber_gravity", "solver": "collocation",
             "params": {"length": LENGTH, "side": SIDE, "E": E, "poissons_ratio": NU, "density": RHO, "dt": DT,

@@ -165,9 +165,17 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
         runs["shooting"] = ("shooting", None,
                             dynamic_run(shooting, shooting.rest(x0), steps, budget_s=shooting_budget_s))
     converged = [m for m in points if runs[f"collocation m = {m}"][2]["failed_at"] is None]
-    reference = runs[f"collocation m = {max(converged)}"][2] if converged else None
-    print(f"{name}: dt = {dt * 1e3:g} ms, {duration} s ({steps} steps); e_r3 against collocation m = "
-          f"{max(converged) if converged else '-'}")
+    reference, reference_name = None, "none (no collocation run converged)"
+    if converged:
+        reference_name = f"collocation m = {max(converged)}"
+    else:                                  # no undamped run converged: the finest damped one, if any
+        damped_ok = [(m, g) for m, g in damped if runs[f"colloc. m = {m}, g = {g}"][2]["failed_at"] is None]
+        if damped_ok:
+            m, g = max(damped_ok)
+            reference_name = f"colloc. m = {m}, g = {g}"
+    if reference_name in runs:
+        reference = runs[reference_name][2]
+    print(f"{name}: dt = {dt * 1e3:g} ms, {duration} s ({steps} steps); e_r3 against {reference_name}")
     print(f"{'run':>22} {'result':>28} {'ms/step':>9} {'thesis s/step':>14} {'speed-up':>9} {'e_r3 (%)':>10} "
           f"{'wall (s)':>9} {'Jacobians':>10} {'energy drift':>13}")
     for label, (m, k, r) in runs.items():
@@ -175,9 +183,9 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
         result = "converged" if r["failed_at"] is None else f"failed at t = {(r['failed_at'] + 1) * dt:.4f} s"
         if r.get("stopped_at") is not None:
             result = f"ok to t = {r['stopped_at'] * dt:.4f} s (budget)"
-        e = rod_distance_percent(r, reference, length) if reference is not None and r is not reference else 0.0
-        if r["failed_at"] is not None:
-            e = float("nan")
+        e = float("nan")
+        if reference is not None and r["failed_at"] is None:
+            e = 0.0 if r is reference else rod_distance_percent(r, reference, length)
         ref = thesis.get(m) if isinstance(m, int) else None
         speedup = f"{ref / per_step:9.0f}" if ref else f"{'':>9}"
         print(f"{label:>22} {result:>28} {per_step * 1e3:9.2f} {(f'{ref:.3g}' if ref else ''):>14} {speedup} "
@@ -193,7 +201,7 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
             metrics[f"energy_drift_{tag}"] = r["energy_drift"]
         if r["failed_at"] is not None:
             metrics[f"failed_at_s_{tag}"] = (r["failed_at"] + 1) * dt
-        elif r is not reference:
+        elif r is not reference and reference is not None:
             metrics[f"e_r3_percent_{tag}"] = e
     lag = f"e_r3_percent_lagrangian{modes[0]}"
     if lag in metrics:
