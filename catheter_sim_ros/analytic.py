@@ -20,7 +20,10 @@ def cantilever_step_response(t: np.ndarray, length: float, bending_stiffness: fl
 
     Args:
         t: times (s), (n,); with ``dt`` they must be dt, 2 dt, ... (one per step).
-        length, bending_stiffness, linear_density, force: l (m), EI (N m^2), rho A (kg/m), F (N).
+        length: l (m).
+        bending_stiffness: EI (N m^2).
+        linear_density: rho A (kg/m).
+        force: the tip force F (N), transverse.
         dt: Newmark time step (s), or None for the exact series.
         modes: number of modes.
     """
