@@ -94,19 +94,9 @@ class DynamicLagrangian:
         X, h = grid.X, grid.h
         mid = 0.5 * (X[:-1] + X[1:])
         # node quadrature (trapezoid), each segment's halves with the segment's inertia and density
-        inertia, density = self.rod.inertia(mid), self.rod.linear_density(mid)
-        node_inertia = np.zeros((X.size, 6))
-        node_inertia[:-1] += 0.5 * h[:, None] * inertia
-        node_inertia[1:] += 0.5 * h[:, None] * inertia
-        node_mass = np.zeros(X.size)
-        node_mass[:-1] += 0.5 * h * density
-        node_mass[1:] += 0.5 * h * density
-        node_length = np.zeros(X.size)
-        node_length[:-1] += 0.5 * h
-        node_length[1:] += 0.5 * h
-        object.__setattr__(self, "_node_length", node_length)
-        object.__setattr__(self, "_node_inertia", node_inertia)
-        object.__setattr__(self, "_node_mass", node_mass)
+        object.__setattr__(self, "_node_length", _lumped(h, np.ones(h.size)))
+        object.__setattr__(self, "_node_inertia", _lumped(h, self.rod.inertia(mid)))
+        object.__setattr__(self, "_node_mass", _lumped(h, self.rod.linear_density(mid)))
         # the modes at both ends of every segment, and their X-derivatives
         nm = self.basis.n_modes
         ends = np.stack((X[:-1], X[1:]), axis=1).ravel()
@@ -252,3 +242,13 @@ class DynamicLagrangian:
         eta = (Ad_inv(kin.g) @ mo.velocity[..., None])[..., 0]
         kinetic = 0.5 * float(np.sum(self._node_inertia * eta * eta))
         return kinetic, 0.5 * float(state.x @ self.stiffness @ state.x)
+
+
+def _lumped(h: np.ndarray, per_length: np.ndarray) -> np.ndarray:
+    """A quantity per unit length, constant on each segment (n, ...), lumped on the n + 1 nodes by the trapezoid
+    rule: half of every segment to each of its ends."""
+    half = 0.5 * h.reshape((-1,) + (1,) * (per_length.ndim - 1)) * per_length
+    out = np.zeros((h.size + 1,) + per_length.shape[1:])
+    out[:-1] += half
+    out[1:] += half
+    return out
