@@ -87,6 +87,16 @@ class CollocationLoads:
         return cls(loads.gravity, loads.tip_force, loads.tip_moment, loads.follower_tip_wrench,
                    distributed_wrench=loads.distributed_wrench)
 
+    def force_scale(self, length: float, mass: float) -> float:
+        """The loads' size as a force (N) on a free length ``length`` (m) of mass ``mass`` (kg): the largest of
+        the forces, the moments over the length and the distributed loads times it (the solvers' convergence
+        tests are relative to it)."""
+        return float(max(np.linalg.norm(self.tip_moment) / length, np.linalg.norm(self.tip_force),
+                         mass * np.linalg.norm(self.gravity), np.linalg.norm(self.follower_tip_wrench[:3]) / length,
+                         np.linalg.norm(self.follower_tip_wrench[3:]),
+                         np.linalg.norm(self.follower_distributed_wrench) * length,
+                         np.linalg.norm(self.distributed_wrench) * length))
+
     @property
     def world(self) -> bool:
         """Whether any load is given in the world frame (then the residual depends on the rotations)."""
@@ -309,11 +319,7 @@ class StaticCollocation:
         unloaded rod a floor of 1e-12 EI / l^2, so that zero loads converge at x = 0."""
         mass = float(np.sum(self.rod.linear_density(0.5 * (self.grid.X[1:] + self.grid.X[:-1])) * self.grid.h))
         l = self.rod.length - self.grid.s
-        w = [np.linalg.norm(loads.tip_moment) / l, np.linalg.norm(loads.tip_force),
-             mass * np.linalg.norm(loads.gravity), np.linalg.norm(loads.follower_tip_wrench[:3]) / l,
-             np.linalg.norm(loads.follower_tip_wrench[3:]), np.linalg.norm(loads.follower_distributed_wrench) * l,
-             np.linalg.norm(loads.distributed_wrench) * l]
-        return max(max(w), 1e-12 * float(self.rod.hookean(np.array([0.0]))[0, 1]) / l ** 2)
+        return max(loads.force_scale(l, mass), 1e-12 * float(self.rod.hookean(np.array([0.0]))[0, 1]) / l ** 2)
 
     def solve(self, x0: np.ndarray | None = None, loads: CollocationLoads | None = None, tolerance: float = 1e-10,
               max_iterations: int = 50) -> CollocationResult:

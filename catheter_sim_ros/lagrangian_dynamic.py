@@ -179,8 +179,7 @@ class DynamicLagrangian:
         elastic = float(np.linalg.norm(K @ q))
         l = self.rod.length
         mass = float(self._node_mass.sum())
-        load = max(np.linalg.norm(loads.tip_force) * l, np.linalg.norm(loads.tip_moment),
-                   mass * np.linalg.norm(loads.gravity) * l, np.linalg.norm(loads.distributed_wrench) * l * l)
+        load = loads.force_scale(l, mass) * l                  # a generalised force: a force times a length
         scale = max(elastic, load, 1e-12 * float(np.abs(np.diag(K)).max()))
         return np.full(q.size, 1.0 / scale)
 

@@ -163,15 +163,14 @@ class Shooting:
         RT = np.swapaxes(R, 1, 2)
         Fbar[:, 3:] += RT @ (density * np.asarray(loads.gravity, dtype=float) + dist[3:])
         Fbar[:, :3] += RT @ dist[:3]
-        adT = np.swapaxes(ad(xi), 1, 2)
-        dlam = (adT @ lam[..., None])[..., 0] - Fbar
+        ad_xi = ad(xi)
+        dlam = (np.swapaxes(ad_xi, 1, 2) @ lam[..., None])[..., 0] - Fbar
         if hist is None:
             return (dR, dr, None, None, dlam), xi
         f, h = hist
         nm = self.newmark
         xi_dd = (xi - f) / nm.a
         xi_d = nm.b * xi_dd + h
-        ad_xi = ad(xi)
         deta = -(ad_xi @ eta[..., None])[..., 0] + xi_d
         deta_dot = -(ad_xi @ eta_dot[..., None])[..., 0] - (ad(xi_d) @ eta[..., None])[..., 0] + xi_dd
         p = inertia * eta
@@ -236,12 +235,8 @@ class Shooting:
         1e-12 EI / l^2."""
         l = self.rod.length - self.start
         mass = float(sum(p[4] * (p[0][-1] - p[0][0]) for p in self.pieces))
-        w = [np.linalg.norm(loads.tip_moment) / l, np.linalg.norm(loads.tip_force),
-             mass * np.linalg.norm(loads.gravity),
-             np.linalg.norm(loads.follower_tip_wrench[:3]) / l, np.linalg.norm(loads.follower_tip_wrench[3:]),
-             np.linalg.norm(loads.follower_distributed_wrench) * l, np.linalg.norm(loads.distributed_wrench) * l,
-             np.abs(x[3:]).max(), np.abs(x[:3]).max() / l]
-        return max(max(w), 1e-12 * float(self.rod.hookean(np.array([0.0]))[0, 1]) / l ** 2)
+        return max(loads.force_scale(l, mass), np.abs(x[3:]).max(), np.abs(x[:3]).max() / l,
+                   1e-12 * float(self.rod.hookean(np.array([0.0]))[0, 1]) / l ** 2)
 
     def evaluate(self, x: np.ndarray, loads: CollocationLoads | None = None, jacobian: bool = True,
                  history=None) -> ShootingEvaluation:
