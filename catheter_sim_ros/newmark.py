@@ -75,6 +75,23 @@ class Newmark:
         xddot = (np.asarray(x_next, dtype=float) - f) / self.a
         return self.b * xddot + h, xddot
 
+    def amplification(self, s) -> np.ndarray:
+        """Spectral radius of one step for the mode pair ``x'' = s^2 x`` of a linear system (s complex, 1/s; its
+        solutions are exp(+-s t), a conservative system has s = +-i omega), (...,) -> (...,), even in s. Above 1
+        the pair grows by that factor per step; the undamped rule gives exactly 1 for imaginary s and the larger of
+        ``|(1 +- s dt / 2) / (1 -+ s dt / 2)|`` in general."""
+        lam = np.asarray(s, dtype=complex) ** 2
+        dt, beta, gamma = self.dt, self.beta, self.gamma
+        # (x, v)_{j+1} = A (x, v)_j from (3.2)-(3.3) with xddot = lam x
+        d = 1.0 - beta * dt * dt * lam
+        a11 = (1.0 + (0.5 - beta) * dt * dt * lam) / d
+        a12 = dt / d
+        a21 = dt * (1.0 - gamma) * lam + dt * gamma * lam * a11
+        a22 = 1.0 + dt * gamma * lam * a12
+        tr, det = a11 + a22, a11 * a22 - a12 * a21
+        root = np.sqrt(tr * tr / 4.0 - det)
+        return np.maximum(np.abs(tr / 2.0 + root), np.abs(tr / 2.0 - root))
+
     def advance(self, state: NewmarkState, x_next: np.ndarray) -> NewmarkState:
         """The state at j + 1 once x_{j+1} is solved."""
         f, h = self.history(state)

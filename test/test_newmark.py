@@ -73,3 +73,25 @@ def test_a_stiffness_override_replaces_the_material_hookean():
         Section(length=1.0, youngs_modulus=1e6, outer_radius=0.1, stiffness=(1.0, 2.0))
     with pytest.raises(ValueError, match=r"section\.stiffness: must be 6 finite numbers > 0"):
         Section(length=1.0, youngs_modulus=1e6, outer_radius=0.1, stiffness=(1.0, 1.0, 1.0, 1.0, 1.0, -1.0))
+
+
+def test_amplification_is_one_for_conservative_modes_and_grows_with_re_s():
+    """The step's spectral radius: 1 for s = i omega (undamped, any omega dt), the closed form
+    max |(1 +- s dt / 2) / (1 -+ s dt / 2)| for complex s (the pair exp(+-s t)), below 1 at high frequency with
+    gamma > 1/2; it is the growth of the oscillator stepped by _oscillate."""
+    scheme = Newmark(2.5e-4)
+    omega = np.array([1.0, 1e3, 1e5, 1e7])
+    np.testing.assert_allclose(scheme.amplification(1j * omega), 1.0, atol=1e-12)
+    s = np.array([611.0 + 3771.0j, 404.0 + 2.69e4j, -50.0 + 1e3j])
+    z = s * scheme.dt / 2
+    closed_form = np.maximum(np.abs((1 + z) / (1 - z)), np.abs((1 - z) / (1 + z)))
+    np.testing.assert_allclose(scheme.amplification(s), closed_form, rtol=1e-12)
+    np.testing.assert_allclose(scheme.amplification(-s), scheme.amplification(s), rtol=1e-12)
+    assert scheme.amplification(s)[0] > 1.13
+    gamma = 0.6
+    damped = Newmark(0.05, beta=(gamma + 0.5) ** 2 / 4, gamma=gamma)
+    assert np.all(np.diff(damped.amplification(1j * np.array([1.0, 10.0, 100.0, 1e4]))) < 0)
+    # the energy of the damped oscillator decays by the squared spectral radius per step, asymptotically
+    _, energy = _oscillate(damped, 2 * math.pi, 400, x0=(1.0, 1.0))
+    rate = (energy[-1, 0] / energy[-101, 0]) ** (1 / 100)
+    assert rate == pytest.approx(damped.amplification(2j * math.pi) ** 2, rel=1e-3)
