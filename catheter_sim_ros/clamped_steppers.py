@@ -42,6 +42,7 @@ class DynamicSettings:
         start: ``rest`` (stress-free, at rest) or ``static`` (the equilibrium under the loads, at rest).
         release_at: simulation time (s) from which the loads are off, or None (never).
         points: Chebyshev nodes per smooth piece (collocation).
+        nodes: the Chebyshev node set, ``lobatto`` or the thesis' ``roots`` (collocation).
         tolerance / max_iterations: Newton's, on the dimensionless residual.
         load_steps: load steps of a static start.
         max_step: largest integration step of shooting (m).
@@ -54,6 +55,7 @@ class DynamicSettings:
     start: str = "rest"
     release_at: float | None = None
     points: int = 30
+    nodes: str = "lobatto"
     tolerance: float = 1e-10
     max_iterations: int = 50
     load_steps: int = 10
@@ -61,17 +63,18 @@ class DynamicSettings:
     max_step: float = 0.01
 
 
-DYNAMIC_KEYS = ("name", "mode", "time_step", "beta", "gamma", "start", "release_at", "points", "tolerance",
+DYNAMIC_KEYS = ("name", "mode", "time_step", "beta", "gamma", "start", "release_at", "points", "nodes", "tolerance",
                 "max_iterations", "load_steps", "max_step")
 #: the keys each solver takes
 SOLVER_KEYS = {"collocation": tuple(k for k in DYNAMIC_KEYS if k != "max_step"),
-               "lagrangian_dynamic": tuple(k for k in DYNAMIC_KEYS if k not in ("mode", "points", "max_step")),
-               "shooting": tuple(k for k in DYNAMIC_KEYS if k != "points")}
+               "lagrangian_dynamic": tuple(k for k in DYNAMIC_KEYS if k not in ("mode", "points", "nodes", "max_step")),
+               "shooting": tuple(k for k in DYNAMIC_KEYS if k not in ("points", "nodes"))}
 
 
 def parse_dynamic_settings(name: str, raw: dict) -> DynamicSettings:
     """The scene's ``solver:`` mapping of a dynamic clamped-free solver, validated (errors name the key and the
     range)."""
+    from .chebyshev import NODE_SETS
     from .collocation import MAX_POINTS
     from .config_checks import check_keys, choice, number
 
@@ -89,6 +92,7 @@ def parse_dynamic_settings(name: str, raw: dict) -> DynamicSettings:
         release_at=number(raw, "release_at", "solver", default=None, low=0.0, low_open=False)
         if raw.get("release_at") is not None else None,
         points=number(raw, "points", "solver", default=30, low=2, high=MAX_POINTS, low_open=False, integer=True),
+        nodes=choice(raw, "nodes", "solver", NODE_SETS, "lobatto"),
         tolerance=number(raw, "tolerance", "solver", default=1e-10, low=0.0, high=1e-2),
         max_iterations=number(raw, "max_iterations", "solver", default=50, low=1, high=1000, low_open=False,
                               integer=True),
@@ -237,7 +241,8 @@ def make_collocation_stepper(scene):
     def build(base, inserted_length, loads, dt):
         l = scene.rod.length
         return DynamicCollocation(scene.rod, s.points, loads, base, scene.max_segment_length,
-                                  start=max(l - inserted_length, 0.0), time_step=dt, beta=s.beta, gamma=s.gamma)
+                                  start=max(l - inserted_length, 0.0), node_set=s.nodes, time_step=dt, beta=s.beta,
+                                  gamma=s.gamma)
 
     def static(solver):
         return solver.solve_with_load_steps(s.load_steps, s.tolerance, s.max_iterations)
@@ -355,7 +360,8 @@ class StaticCollocationStepper(ClampedStepper):
         if solver is None:
             l = self._scene.rod.length
             solver = StaticCollocation(self._scene.rod, self.settings.points, self._loads, self.pose(pose.rotation),
-                                       self._scene.max_segment_length, start=max(l - pose.inserted_length, 0.0))
+                                       self._scene.max_segment_length, start=max(l - pose.inserted_length, 0.0),
+                                       node_set=self.settings.nodes)
             if len(self._solvers) >= self._CACHE:
                 self._solvers.pop(next(iter(self._solvers)))
             self._solvers[key] = solver

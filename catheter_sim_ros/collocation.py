@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .chebyshev import ChebyshevGrid
+from .chebyshev import NODE_SETS, ChebyshevGrid
 from .kinematics import DEFAULT_MAX_SEGMENT_LENGTH, GAUSS_FRACTIONS, Grid, forward, split_to_length
 from .lie import Ad_inv, ad, coad_matrix, hat3
 from .newmark import Newmark, NewmarkState
@@ -159,6 +159,8 @@ class StaticCollocation:
         max_segment_length: largest segment of the kinematic grid (m), > 0.
         start: material coordinate of the clamp (m), in [0, l): the rod from there to the tip is free (a catheter
             inserted by l - start).
+        node_set: Chebyshev nodes, ``"lobatto"`` (default) or the thesis' ``"roots"`` (3.8); see
+            :mod:`catheter_sim_ros.chebyshev` for why the default is stabler in dynamics.
     """
 
     rod: RodModel
@@ -167,6 +169,7 @@ class StaticCollocation:
     base: np.ndarray = field(default_factory=lambda: np.eye(4))
     max_segment_length: float = DEFAULT_MAX_SEGMENT_LENGTH
     start: float = 0.0
+    node_set: str = "lobatto"
     pieces: tuple = field(init=False, repr=False)
     nodes: np.ndarray = field(init=False, repr=False)
     grid: Grid = field(init=False, repr=False)
@@ -185,7 +188,10 @@ class StaticCollocation:
         bps = self.rod.breakpoints()
         ends = np.concatenate(([s0], bps[bps > s0 + 1e-12 * l], [l]))
         m = int(self.points)
-        pieces = tuple((float(a), ChebyshevGrid(m, float(b - a))) for a, b in zip(ends[:-1], ends[1:]))
+        if self.node_set not in NODE_SETS:
+            raise ValueError(f"collocation nodes: must be one of {', '.join(NODE_SETS)} (got {self.node_set!r})")
+        pieces = tuple((float(a), ChebyshevGrid(m, float(b - a), self.node_set))
+                       for a, b in zip(ends[:-1], ends[1:]))
         object.__setattr__(self, "pieces", pieces)
         # a + (b - a) need not round to b: put each piece's last node exactly on the next piece's first, so that the
         # two share one kinematic node instead of leaving a segment of rounding length between them
@@ -414,6 +420,23 @@ class DynamicCollocation(StaticCollocation):
             elastic += 0.25 * cheb.length * float(np.sum(wg[:, None] * lam * lam * compliance))
         return kinetic, elastic
 
+    def rest_spectrum(self, x: np.ndarray | None = None) -> np.ndarray:
+        """The modes of the semi-discrete rod linearised at rest with stress ``x`` (default: none) under its
+        loads: the finite s (1/s) of ``(K + s^2 M) v = 0``, K the static Jacobian and M that of the inertial term
+        in x_ddot (at rest the gyroscopic terms vanish), both roots +-s of each eigenvalue. A conservative
+        discretisation has s = +-i omega; a mode with Re s > 0 grows, by
+        ``self.newmark.amplification(s)`` per step. This is how the node sets were compared (see
+        :mod:`catheter_sim_ros.chebyshev`)."""
+        import scipy.linalg
+
+        x = np.zeros(self.size) if x is None else np.asarray(x, dtype=float)
+        zero = np.zeros(self.size)
+        K = self._evaluate(x, self.loads, True, None).jacobian
+        M = self._evaluate(x, self.loads, True, (zero, zero, 0.0, 1.0)).jacobian - K
+        lam = scipy.linalg.eigvals(K, M)                 # K v = lam M v, s^2 = -lam; the boundary rows give inf
+        root = np.sqrt(-lam[np.isfinite(lam)].astype(complex))
+        return np.concatenate((root, -root))
+
     def rest(self, x: np.ndarray) -> NewmarkState:
         """The state at rest with stress x: zero rates (the thesis' start from a static solution)."""
         x = np.asarray(x, dtype=float)
@@ -467,11 +490,13 @@ class DynamicCollocation(StaticCollocation):
 
 @dataclass(frozen=True)
 class CollocationSettings:
-    """``solver:`` settings of the static collocation stepper: ``points`` Chebyshev nodes per piece, Newton's
-    ``tolerance`` (dimensionless residual) and ``max_iterations``, and ``load_steps`` for the first solve."""
+    """``solver:`` settings of the static collocation stepper: ``points`` Chebyshev nodes per piece on the ``nodes``
+    set (``lobatto`` or the thesis' ``roots``), Newton's ``tolerance`` (dimensionless residual) and
+    ``max_iterations``, and ``load_steps`` for the first solve."""
 
     name: str = "collocation"
     points: int = 12
+    nodes: str = "lobatto"
     tolerance: float = 1e-10
     max_iterations: int = 50
     load_steps: int = 5
@@ -489,9 +514,9 @@ def parse_settings(name: str, raw: dict):
         from .clamped_steppers import parse_dynamic_settings
 
         return parse_dynamic_settings(name, raw)
-    check_keys(raw, ("name", "mode", "points", "tolerance", "max_iterations", "load_steps"), "solver")
+    check_keys(raw, ("name", "mode", "points", "nodes", "tolerance", "max_iterations", "load_steps"), "solver")
     return CollocationSettings(
-        name=name,
+        name=name, nodes=choice(raw, "nodes", "solver", NODE_SETS, "lobatto"),
         points=number(raw, "points", "solver", default=12, low=2, high=MAX_POINTS, low_open=False, integer=True),
         tolerance=number(raw, "tolerance", "solver", default=1e-10, low=0.0, high=1e-2),
         max_iterations=number(raw, "max_iterations", "solver", default=50, low=1, high=1000, low_open=False,

@@ -59,13 +59,13 @@ def _motion(solver, x, x_dot, x_ddot):
 def test_section_motion_is_the_time_derivative_of_the_poses_to_fourth_order(rng):
     """eta_s and a_s from the quadratures against central differences in time of the Magnus poses along a path
     x(t): both are fourth-order discretisations of the same field. The grid keeps the Chebyshev nodes and splits
-    only the segments longer than h, so halving h does not halve every segment: measured 22x and 6x (velocity), 9x
-    and 7.5x (acceleration) per halving here."""
+    only the segments longer than h; from h = 5 mm on every segment of this rod is split, so each halving halves
+    them all: measured 12-16x per halving here (fourth order)."""
     rod = _three_pieces()
     n = 6 * 15
     x0, xd, xdd = (rng.normal(size=n) * 2e-4 for _ in range(3))
     errors = []
-    for h in (0.01, 0.005, 0.0025):
+    for h in (0.005, 0.0025, 0.00125):
         solver = DynamicCollocation(rod, 5, max_segment_length=h)
         path = [x0 + t * xd + 0.5 * t * t * xdd for t in (-1e-4, 1e-4)]
         gm, gp = (forward(p, solver.grid, solver.base, derivatives=False).g for p in path)
@@ -76,9 +76,8 @@ def test_section_motion_is_the_time_derivative_of_the_poses_to_fourth_order(rng)
         errors.append((np.abs(mo.velocity - velocity).max() / np.abs(velocity).max(),
                        np.abs(mo.acceleration - acceleration).max() / np.abs(acceleration).max()))
     errors = np.array(errors)
-    assert errors[-1].max() < 1e-4, errors
-    assert np.all(errors[1:] < errors[:-1] / 4.0), errors
-    assert np.all(errors[-1] < errors[0] / 50.0), errors
+    assert errors[-1].max() < 3e-5, errors
+    assert np.all(errors[1:] < errors[:-1] / 8.0), errors
 
 
 @pytest.mark.parametrize("component", [np.tile(np.arange(6), 4), np.repeat([1, 2, 3], 5), np.array([0, 3, 1, 1, 5])])
@@ -199,3 +198,22 @@ def test_newton_accepts_the_rounding_floor_but_not_a_stall():
     assert floor.converged and floor.message == "converged to the rounding floor", floor
     stall = newton(lambda y, jacobian=True: Ev(y, 1e-3), np.array([0.0]), np.ones(1), 1e-12, 200)
     assert not stall.converged
+
+
+def test_lobatto_nodes_keep_the_rest_modes_near_neutral_where_the_thesis_roots_grow():
+    """The rubber rod of thesis §3.5.2 linearised at rest: the lowest mode is the first bending mode (Euler-Bernoulli
+    1.8751^2 sqrt(EI / (rho A l^4)), shear a 1e-4 correction here) on both node sets; on the thesis' roots (3.8)
+    spurious axial modes have Re s > 0 and an undamped step amplifies them by 1.13 (m = 10) and 1.23 (m = 40),
+    on the Lobatto points by less than a tenth of that excess."""
+    rod = RodModel.uniform(0.3, shape="square", side=0.005, youngs_modulus=5e6, poissons_ratio=0.5, density=1100.0)
+    side, E, rho, l = 0.005, 5e6, 1100.0, 0.3
+    omega_1 = 1.8751041 ** 2 * np.sqrt(E * side ** 4 / 12 / (rho * side ** 2 * l ** 4))
+    for m in (10, 40):
+        excess = {}
+        for node_set in ("roots", "lobatto"):
+            solver = DynamicCollocation(rod, m, time_step=2.5e-4, node_set=node_set)
+            s = solver.rest_spectrum()
+            np.testing.assert_allclose(np.abs(s).min(), omega_1, rtol=1e-3)
+            excess[node_set] = solver.newmark.amplification(s).max() - 1.0
+        assert excess["roots"] > 0.1, excess
+        assert 0.0 <= excess["lobatto"] < 0.1 * excess["roots"], excess

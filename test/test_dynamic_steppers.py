@@ -46,6 +46,25 @@ def test_the_bent_rod_scene_starts_static_and_is_released():
     assert state.tip_position[2] > start[2] + 0.005                 # released: the tip springs back up
 
 
+def test_the_chebyshev_node_set_is_a_solver_setting():
+    """``nodes: roots`` runs the thesis' nodes (3.8): the same solver as driven directly, and a tip within 1 nm of
+    the default Lobatto nodes' after 10 ms (both converged discretisations of one rod; measured 2e-12 m)."""
+    data = _scene("cantilever")
+    tips = {}
+    for node_set in ("roots", "lobatto"):
+        data["solver"]["nodes"] = node_set
+        sim = Simulation.from_dict(copy.deepcopy(data))
+        tips[node_set] = sim.step(0.01).tip_position
+    solver = DynamicCollocation(sim.scene.rod, 30, CollocationLoads(tip_force=(0.0, 0.0, -10.0)), time_step=0.002,
+                                node_set="roots")
+    state = solver.rest(np.zeros(solver.size))
+    for _ in range(5):
+        result, state = solver.step(state)
+    np.testing.assert_allclose(tips["roots"], result.tip_pose[:3, 3], atol=1e-9)
+    gap = np.linalg.norm(tips["roots"] - tips["lobatto"])
+    assert 0.0 < gap < 1e-9, gap
+
+
 def test_commands_do_not_move_the_clamp():
     sim = Simulation.from_yaml("cantilever")
     sim.command(insertion_rate=-0.01, rotation_rate=0.5)
@@ -62,6 +81,7 @@ def test_commands_do_not_move_the_clamp():
     ({"gamma": 0.2}, r"solver\.gamma"),
     ({"mode": "fast"}, r"solver\.mode: must be one of static, dynamic"),
     ({"dampign": 1.0}, r"solver\.dampign: unknown key"),
+    ({"nodes": "gauss"}, r"solver\.nodes: must be one of lobatto, roots"),
 ])
 def test_bad_dynamic_settings_name_the_key(change, match):
     data = _scene("cantilever")
