@@ -2,7 +2,9 @@
 nu = 0.2) under a tip force of -10 N (z) for 0.5 s, from rest. Dynamic collocation against the dynamic Lagrangian
 model (8 Legendre modes per strain, our second independent solver) and against the linear Euler-Bernoulli modal
 solution (exact, and integrated by the same Newmark scheme) and against the shooting method (RK4, 10 mm steps); at
-Delta t = 0.5 ms, the smallest m that converges and how far shooting gets in a wall-time budget."""
+Delta t = 0.5 ms, the smallest m that converges on the default Lobatto nodes and on the thesis' (the roots of T_m,
+(3.8)), and how far shooting gets in a wall-time budget. First the linear stability of both node sets: the largest
+per-step growth of a mode of the rod linearised at rest."""
 from __future__ import annotations
 
 import numpy as np
@@ -14,7 +16,7 @@ from catheter_sim_ros.lagrangian_dynamic import DynamicLagrangian
 from catheter_sim_ros.rod import RodModel
 from catheter_sim_ros.shooting import Shooting
 
-from .common import dynamic_run, rod_distance_percent
+from .common import dynamic_run, rest_amplification, rod_distance_percent
 
 LENGTH, SIDE, E, RHO, NU, FORCE, DURATION = 1.0, 0.01, 210e9, 7800.0, 0.2, -10.0, 0.5
 #: the thesis' times per step (s) on a 3.9 GHz Xeon W-2245: collocation m = 30 at 2 ms, m = 70 at 0.5 ms
@@ -38,10 +40,13 @@ def run(quick: bool = False) -> dict:
     rod = RodModel.uniform(LENGTH, shape="square", side=SIDE, youngs_modulus=E, poissons_ratio=NU, density=RHO)
     loads = CollocationLoads(tip_force=(0.0, 0.0, FORCE))
     duration = 0.1 if quick else DURATION
-    plan = {0.002: [30], 0.0005: [30, 35, 40, 50, 70]}
+    plan = {0.002: [30], 0.0005: [20, 30, 40, 70, (30, "roots"), (40, "roots"), (70, "roots")]}
     if quick:
-        plan = {0.002: [30], 0.0005: [30, 40]}
+        plan = {0.002: [30], 0.0005: [20, (40, "roots")]}
     metrics, runs, lagrangian = {}, {}, {}
+    for dt, points in plan.items():
+        metrics.update({f"{k}_dt{dt:g}": v for k, v in rest_amplification(
+            rod, dt, sorted({p if isinstance(p, int) else p[0] for p in points})).items()})
     wall = 0.0
     print(f"cantilever, tip force {FORCE} N for {duration} s from rest (l^2 sqrt(rho A / EI) = "
           f"{LENGTH ** 2 * np.sqrt(RHO * SIDE ** 2 / (E * SIDE ** 4 / 12)):.4f} s; thesis 0.0667 s)")
@@ -58,10 +63,13 @@ def run(quick: bool = False) -> dict:
         shot = dynamic_run(shooting, shooting.rest(np.zeros(6)), steps,
                            budget_s=None if dt >= 0.002 else (10.0 if quick else SHOOTING_BUDGET_S))
         rows.append(("shooting", "shooting", shot))
-        for m in points:
-            solver = DynamicCollocation(rod, m, loads, time_step=dt)
-            runs[(m, dt)] = dynamic_run(solver, solver.rest(np.zeros(solver.size)), steps)
-            rows.append((f"collocation m = {m}", m, runs[(m, dt)]))
+        for entry in points:
+            m, node_set = (entry, "lobatto") if isinstance(entry, int) else entry
+            solver = DynamicCollocation(rod, m, loads, time_step=dt, node_set=node_set)
+            key, label = (m, f"collocation m = {m}") if node_set == "lobatto" else \
+                (f"{m}_{node_set}", f"coll. m = {m} {node_set}")
+            runs[(key, dt)] = dynamic_run(solver, solver.rest(np.zeros(solver.size)), steps)
+            rows.append((label, key, runs[(key, dt)]))
         for name, m, r in rows:
             wall += r["wall_s"]
             k = len(r["positions"])
@@ -91,9 +99,13 @@ def run(quick: bool = False) -> dict:
         if dt == 0.002:
             metrics["tip_difference_m_shooting_vs_m30_dt0.002"] = float(np.linalg.norm(
                 shot["positions"][:, -1] - runs[(30, dt)]["positions"][:len(shot["positions"]), -1], axis=1).max())
-    converging = [m for m in plan[0.0005] if runs[(m, 0.0005)]["failed_at"] is None]
+    converging = [m for m in plan[0.0005] if isinstance(m, int) and runs[(m, 0.0005)]["failed_at"] is None]
     metrics["smallest_converging_m_dt0.0005"] = min(converging) if converging else None
-    print(f"smallest m that converges at dt = 0.5 ms: {metrics['smallest_converging_m_dt0.0005']} (thesis: 70); "
+    roots = [p[0] for p in plan[0.0005] if not isinstance(p, int) and runs[(f"{p[0]}_{p[1]}", 0.0005)]["failed_at"]
+             is None]
+    metrics["smallest_converging_m_roots_dt0.0005"] = min(roots) if roots else None
+    print(f"smallest m that converges at dt = 0.5 ms: {metrics['smallest_converging_m_dt0.0005']} (Lobatto nodes), "
+          f"{metrics['smallest_converging_m_roots_dt0.0005']} (the thesis' roots) of those tried (thesis: 70); "
           "thesis shooting: converges at 2 ms, fails at 0.5 ms")
     reference = runs[(plan[0.002][0], 0.002)]
     ok = (reference["failed_at"] is None
@@ -102,7 +114,9 @@ def run(quick: bool = False) -> dict:
     t = 0.002 * np.arange(1, len(reference["positions"]) + 1)
     return {"scenario": "ch3_cantilever", "solver": "collocation",
             "params": {"length": LENGTH, "side": SIDE, "E": E, "density": RHO, "poissons_ratio": NU,
-                       "tip_force_N": FORCE, "duration_s": duration, "plan": {str(k): v for k, v in plan.items()},
+                       "tip_force_N": FORCE, "duration_s": duration,
+                       "plan": {str(k): [p if isinstance(p, int) else f"{p[0]} {p[1]}" for p in v]
+                                for k, v in plan.items()},
                        "lagrangian_modes": 8, "lagrangian_segment_m": LAGRANGIAN_SEGMENT},
             "wall_time_s": wall, "sim_time_s": duration, "steps": len(t),
             "samples": {"t": t.tolist(), "tip": reference["positions"][:, -1].tolist()},

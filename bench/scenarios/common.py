@@ -119,7 +119,8 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
     metrics, reference): for each run whether it converged (or when it failed), its median time per step, and e_r3
     (3.35) against the finest converged collocation (the Lagrangian run against it is the thesis' e_r3). With
     ``shooting_budget_s`` the shooting method is tried too, for at most that wall time; ``damped`` lists (m, gamma)
-    collocation runs with Newmark damping (beta = (gamma + 1/2)^2 / 4), reported beside the undamped ones."""
+    collocation runs with Newmark damping (beta = (gamma + 1/2)^2 / 4), reported beside the undamped ones. An entry
+    of ``points`` is m (the default Lobatto nodes) or (m, node_set), e.g. (200, "roots") for the thesis' nodes."""
     from catheter_sim_ros.bases import StrainBasis
     from catheter_sim_ros.collocation import DynamicCollocation, StaticCollocation
     from catheter_sim_ros.lagrangian_dynamic import DynamicLagrangian
@@ -128,15 +129,21 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
     steps = int(round(duration / dt))
     length = rod.length
     runs, metrics = {}, {}
-    for m in points:
-        solver = DynamicCollocation(rod, m, loads, time_step=dt)
+    undamped = []
+    for entry in points:
+        m, node_set = (entry, "lobatto") if isinstance(entry, int) else entry
+        solver = DynamicCollocation(rod, m, loads, time_step=dt, node_set=node_set)
         x0 = np.zeros(solver.size)
         if initial_loads is not None:
-            start = StaticCollocation(rod, m, initial_loads).solve_with_load_steps(10)
+            start = StaticCollocation(rod, m, initial_loads, node_set=node_set).solve_with_load_steps(10)
             if not start.converged:
                 raise RuntimeError(f"{name}: static start at m = {m}: {start.message}")
             x0 = start.x
-        runs[f"collocation m = {m}"] = (m, None, _with_energy(solver, solver.rest(x0), steps, loads))
+        label, key = f"collocation m = {m}", m
+        if node_set != "lobatto":
+            label, key = f"{label} {node_set}", f"{m}_{node_set}"
+        undamped.append((m, label))
+        runs[label] = (key, None, _with_energy(solver, solver.rest(x0), steps, loads))
     for m, gamma in damped:
         solver = DynamicCollocation(rod, m, loads, time_step=dt, gamma=gamma, beta=(gamma + 0.5) ** 2 / 4.0)
         x0 = np.zeros(solver.size)
@@ -164,10 +171,11 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
             x0 = start.x
         runs["shooting"] = ("shooting", None,
                             dynamic_run(shooting, shooting.rest(x0), steps, budget_s=shooting_budget_s))
-    converged = [m for m in points if runs[f"collocation m = {m}"][2]["failed_at"] is None]
+    converged = [(m, label) for m, label in undamped if runs[label][2]["failed_at"] is None]
     reference, reference_name = None, "none (no collocation run converged)"
-    if converged:
-        reference_name = f"collocation m = {max(converged)}"
+    if converged:                          # the finest on the default nodes, else the finest on any
+        default = [(m, label) for m, label in converged if label == f"collocation m = {m}"]
+        reference_name = max(default or converged)[1]
     else:                                  # no undamped run converged: the finest damped one, if any
         damped_ok = [(m, g) for m, g in damped if runs[f"colloc. m = {m}, g = {g}"][2]["failed_at"] is None]
         if damped_ok:
@@ -176,7 +184,7 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
     if reference_name in runs:
         reference = runs[reference_name][2]
     print(f"{name}: dt = {dt * 1e3:g} ms, {duration} s ({steps} steps); e_r3 against {reference_name}")
-    print(f"{'run':>22} {'result':>28} {'ms/step':>9} {'thesis s/step':>14} {'speed-up':>9} {'e_r3 (%)':>10} "
+    print(f"{'run':>26} {'result':>28} {'ms/step':>9} {'thesis s/step':>14} {'speed-up':>9} {'e_r3 (%)':>10} "
           f"{'wall (s)':>9} {'Jacobians':>10} {'energy drift':>13}")
     for label, (m, k, r) in runs.items():
         per_step = float(np.median(r["step_s"]))
@@ -188,7 +196,7 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
             e = 0.0 if r is reference else rod_distance_percent(r, reference, length)
         ref = thesis.get(m) if isinstance(m, int) else None
         speedup = f"{ref / per_step:9.0f}" if ref else f"{'':>9}"
-        print(f"{label:>22} {result:>28} {per_step * 1e3:9.2f} {(f'{ref:.3g}' if ref else ''):>14} {speedup} "
+        print(f"{label:>26} {result:>28} {per_step * 1e3:9.2f} {(f'{ref:.3g}' if ref else ''):>14} {speedup} "
               f"{e:10.4f} {r['wall_s']:9.1f} {r['factorisations']:10d} "
               f"{'' if r.get('energy_drift') is None else format(r['energy_drift'], '13.2e'):>13}")
         tag = m if m == "shooting" else (f"m{m}" if m is not None else f"lagrangian{k}")
@@ -207,3 +215,26 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
     if lag in metrics:
         metrics["e_r3_percent"] = metrics[lag]          # the thesis' e_r3: collocation against the Lagrangian model
     return runs, metrics, reference
+
+
+def rest_amplification(rod, dt: float, points, node_sets=("roots", "lobatto")) -> dict:
+    """The linear stability of the dynamic collocation: for every m and node set, the largest per-step growth
+    factor of the undamped Newmark step over the modes of the rod linearised at rest
+    (:meth:`~catheter_sim_ros.collocation.DynamicCollocation.rest_spectrum`), and the growth over the run it
+    implies. Prints a table; returns metrics ``rest_amplification_m{m}_{node_set}``."""
+    from catheter_sim_ros.collocation import DynamicCollocation
+
+    metrics = {}
+    print(f"linearised at rest, dt = {dt * 1e3:g} ms: largest growth per step of a mode (1 = neutral)")
+    print(f"{'m':>5} " + " ".join(f"{ns:>12}" for ns in node_sets) + f" {'worst s (1/s) on ' + node_sets[-1]:>28}")
+    for m in points:
+        row, worst = [], 0j
+        for ns in node_sets:
+            solver = DynamicCollocation(rod, m, time_step=dt, node_set=ns)
+            s = solver.rest_spectrum()
+            amp = solver.newmark.amplification(s)
+            metrics[f"rest_amplification_m{m}_{ns}"] = float(amp.max())
+            row.append(f"{amp.max():12.5f}")
+            worst = s[np.argmax(amp)]
+        print(f"{m:5d} " + " ".join(row) + f" {worst.real:13.3g} {worst.imag:+13.3g}i")
+    return metrics
