@@ -51,7 +51,7 @@ def main(argv=None) -> int:
         v, w = scripted_commands(i * dt, args.duration)
         sim.command(insertion_rate=v, rotation_rate=w)
         state = sim.step(dt)
-        failed += not state.converged
+        failed += not (state.converged or state.relaxing)
         iters += state.iterations
         step_times.append(state.wall_time)
         t_hist.append(state.time)

@@ -117,12 +117,16 @@ class Evaluation:
 
 @dataclass
 class EquilibriumResult:
+    """A per-tick equilibrium solve: ``exhausted`` when it stopped only because its iterations ran out (the
+    residual was still falling), not on a failed line search or a singular tangent."""
+
     q: np.ndarray
     evaluation: Evaluation
     converged: bool
     iterations: int
     residual: float
     message: str = ""
+    exhausted: bool = False
 
 
 class QuasiStaticRod:
@@ -338,7 +342,6 @@ class QuasiStaticRod:
             raise ValueError(f"solver.method: must be one of BDF, Radau, RK45, LSODA (got {method!r})")
         if jacobian not in ("analytic", "numerical"):
             raise ValueError(f"solver.jacobian: must be 'analytic' or 'numerical' (got {jacobian!r})")
-        inv_mu = 1.0 / damping
         start = time.perf_counter()
 
         class _Timeout(RuntimeError):
@@ -353,22 +356,7 @@ class QuasiStaticRod:
             if max_wall_time is not None and time.perf_counter() - start > max_wall_time:
                 raise _Timeout()
 
-        def rhs(t, q):
-            charge(1)
-            L, g0 = boundary(t)
-            with np.errstate(all="ignore"):   # an explicit trial stage may blow up; scipy rejects it
-                ev = self.evaluate(q, L, g0, anchors, jacobian=False)
-                _, _, chol, _, _ = self.prepare(L)
-                return -inv_mu * cho_solve(chol, ev.residual, check_finite=False)
-
-        def jac(t, q):
-            charge(5)
-            L, g0 = boundary(t)
-            with np.errstate(all="ignore"):
-                ev = self.evaluate(q, L, g0, anchors, jacobian=True)
-                self.nfev -= 1
-                _, _, chol, _, _ = self.prepare(L)
-                return -inv_mu * cho_solve(chol, ev.jacobian, check_finite=False)
+        rhs, jac = self._flow_functions(boundary, damping, anchors, charge)
 
         kwargs = {}
         if method in ("BDF", "Radau", "LSODA") and jacobian == "analytic":
@@ -404,6 +392,48 @@ class QuasiStaticRod:
         out.nlu = sum(p.nlu for p in pieces)
         out.success = all(p.success for p in pieces)
         return out
+
+    def _flow_functions(self, boundary, damping: float, anchors, charge):
+        """The right-hand side of (5.21) and its analytic Jacobian for scipy's integrators, each calling
+        ``charge(cost)`` first (1 for a residual, 5 for a Jacobian)."""
+        inv_mu = 1.0 / damping
+
+        def rhs(t, q):
+            charge(1)
+            L, g0 = boundary(t)
+            with np.errstate(all="ignore"):   # an explicit trial stage may blow up; scipy rejects it
+                ev = self.evaluate(q, L, g0, anchors, jacobian=False)
+                _, _, chol, _, _ = self.prepare(L)
+                return -inv_mu * cho_solve(chol, ev.residual, check_finite=False)
+
+        def jac(t, q):
+            charge(5)
+            L, g0 = boundary(t)
+            with np.errstate(all="ignore"):
+                ev = self.evaluate(q, L, g0, anchors, jacobian=True)
+                self.nfev -= 1
+                _, _, chol, _, _ = self.prepare(L)
+                return -inv_mu * cho_solve(chol, ev.jacobian, check_finite=False)
+
+        return rhs, jac
+
+    def flow(self, q0: np.ndarray, duration: float, inserted_length: float, g0: np.ndarray, damping: float,
+             anchors=None, rtol: float = 1e-6, atol: float = 1e-9):
+        """The damped flow of (5.21) at a fixed device pose as a resumable integrator: scipy's ``BDF`` with the
+        analytic Jacobian from ``q0`` over ``duration`` (s of fictitious time), advanced by the caller one
+        ``step()`` at a time (so that a relaxation can be spread over several ticks). Its ``work`` attribute
+        counts the residual evaluations and Jacobians it has made."""
+        from scipy.integrate import BDF
+
+        work = [0]
+
+        def charge(cost):
+            work[0] += 1                  # an evaluation or a Jacobian: the units of a tick's work budget
+
+        rhs, jac = self._flow_functions(lambda t: (inserted_length, g0), damping, anchors, charge)
+        solver = BDF(rhs, 0.0, np.asarray(q0, dtype=float), float(duration), jac=jac, rtol=rtol, atol=atol)
+        solver.work = work
+        return solver
 
     # -- per-tick equilibrium (real-time path) ------------------------------------------------------
     def _attraction_convexification(self, ev: Evaluation):
@@ -488,9 +518,10 @@ class QuasiStaticRod:
             ev = trial
             gn, rel = tgn, trel
         converged = bool(rel <= settings.tolerance and np.all(np.isfinite(q)))
-        if not converged and not message:
+        exhausted = not converged and not message
+        if exhausted:
             message = f"no convergence in {settings.max_iterations} iterations (residual {rel:.3g})"
-        return EquilibriumResult(q, ev, converged, it, rel, message)
+        return EquilibriumResult(q, ev, converged, it, rel, message, exhausted)
 
 
 def _contact_step_limit(ev: Evaluation, dq: np.ndarray, activation: float) -> float:

@@ -15,7 +15,9 @@ scene's *stepper* (:mod:`catheter_sim_ros.steppers`, chosen by ``solver.name``):
 A step that fails (budget exhausted, integrator failure, non-finite values) never raises: the returned
 state says ``converged=False`` with a message and shows the last good equilibrium, and the device holds
 at the pose that equilibrium belongs to, so it never runs ahead of a frozen catheter; the next step
-starts from there again, towards the commanded speed or target.
+starts from there again, towards the commanded speed or target. A state with ``relaxing=True`` (also not
+converged) is a point of the damped flow toward the equilibrium at its pose, which the stepper spreads over
+several ticks of bounded cost (a fold); the device holds there too until the flow has settled.
 """
 from __future__ import annotations
 
@@ -38,6 +40,11 @@ def _finite_number(v) -> bool:
     """A finite real scalar (Python or numpy), not a bool."""
     return (not isinstance(v, (bool, np.bool_)) and isinstance(v, (int, float, np.integer, np.floating))
             and math.isfinite(v))
+
+
+#: A stepper's pose further than this (m, rad) from the requested one is a tick that fell short (rounding of
+#: the substeps' interpolation stays far below it).
+_POSE_TOLERANCE = 1e-12
 
 
 @dataclass
@@ -64,6 +71,7 @@ class State:
     message: str = ""
     solver: str = "newton"
     q: np.ndarray = field(default=None, repr=False)
+    relaxing: bool = False           # on the damped flow toward the equilibrium at this pose (not converged)
 
     @property
     def tip_position(self) -> np.ndarray:
@@ -131,12 +139,14 @@ class Simulation:
     def move_to(self, insertion: float | None = None, rotation: float | None = None, dt: float = 0.05,
                 max_time: float = 600.0) -> State:
         """Drive the device to an absolute pose at the speed limits (position mode), stepping
-        ``dt``, and return the state on arrival (or after ``max_time`` s of simulated time)."""
+        ``dt``, and return the state on arrival, once a relaxation there has settled (or after ``max_time`` s of
+        simulated time)."""
         self.command(insertion=insertion, rotation=rotation)
         state = self.state
         for _ in range(max(1, int(math.ceil(max_time / dt)))):
             state = self.step(dt)
-            if abs(self._device[0] - self._targets[0]) < 1e-12 and abs(self._device[1] - self._targets[1]) < 1e-12:
+            if abs(self._device[0] - self._targets[0]) < 1e-12 and abs(self._device[1] - self._targets[1]) < 1e-12 \
+                    and not state.relaxing:
                 break
         return state
 
@@ -185,9 +195,12 @@ class Simulation:
             outcome = self.stepper.advance(reached, DevicePose(L, th), dt)
         except Exception as exc:  # noqa: BLE001 - steppers do not raise; this keeps a broken one from escaping
             outcome = self._failed(exc)
-        if not outcome.converged:
+        behind = (abs(outcome.pose.inserted_length - L) > _POSE_TOLERANCE
+                  or abs(outcome.pose.rotation - th) > _POSE_TOLERANCE)
+        if not outcome.converged or behind:
             # hold the device where the catheter is: a device that kept moving would leave the frozen rod
-            # ever further behind, and the solve would never catch up
+            # ever further behind, and the solve would never catch up (a relaxation that converges at its own
+            # pose also ends a tick short of the command)
             self._device = [outcome.pose.inserted_length, outcome.pose.rotation]
             vL = vth = 0.0
         self.state = self._make_state(outcome, vL, vth, time.perf_counter() - start)
@@ -210,4 +223,4 @@ class Simulation:
             contact_gaps=outcome.contact_gaps, base_wrench=outcome.base_wrench, tip_wrench=outcome.tip_wrench,
             converged=bool(outcome.converged), iterations=int(outcome.iterations),
             residual=float(outcome.residual), wall_time=wall, message=outcome.message,
-            solver=self.stepper.name, q=outcome.q)
+            solver=self.stepper.name, q=outcome.q, relaxing=bool(getattr(outcome, "relaxing", False)))
