@@ -12,7 +12,7 @@ depend on the tick rate) and implement :class:`~catheter_sim_ros.steppers.Steppe
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -23,12 +23,25 @@ from .quasi_static import QuasiStaticRod, SolverSettings
 from .steppers import DevicePose, StepOutcome
 
 __all__ = ["NewtonStepper", "FlowStepper", "QuasiStaticSettings", "parse_settings", "RELAX_EVALUATIONS",
-           "SUBSTEP_NODE_FRACTION", "SUBSTEP_ROTATION",
-           "MIN_SUBSTEP_FRACTION", "TICK_BUDGET_FACTOR"]
+           "RELAX_DURATION", "RELAX_RTOL", "RELAX_ATOL", "RELAX_POLISH_ITERATIONS", "RELAX_POLISH_BELOW",
+           "SUBSTEP_NODE_FRACTION", "SUBSTEP_ROTATION", "MIN_SUBSTEP_FRACTION", "DEFAULT_TICK_WORK",
+           "NEWTON_ITERATION_WORK", "MAX_CARRIED_TICKS"]
 
-#: Budget of the fold relaxation in residual evaluations (a Jacobian counts 5). A count, not a wall-clock
-#: limit, so that the same commands give the same states on any machine and under any load.
+#: Budget of the fold relaxation in residual evaluations plus Jacobians (the units of ``solver.tick_work``). A
+#: count, not a wall-clock limit, so that the same commands give the same states on any machine and under any
+#: load. A tick spends at most ``tick_work`` of it (the one that finds the fold: what is left of its own);
+#: then the tick returns the flow's state, ``relaxing``, and the next tick goes on, so that a fold no longer
+#: stalls the node for 0.1-0.6 s in one tick. The flow runs for RELAX_DURATION relaxation times at most.
 RELAX_EVALUATIONS = 2500
+RELAX_DURATION = 20.0
+#: Tolerances of the relaxation's BDF: the flow only has to bring the rod into the new branch's Newton basin
+#: (the polish makes it an equilibrium), so scipy's defaults, which the thesis integrates with.
+RELAX_RTOL, RELAX_ATOL = 1e-3, 1e-6
+#: Newton iterations of the polish tried after a tick of relaxation whose state has a relative residual below
+#: RELAX_POLISH_BELOW (or when the flow has run its course): from a settled flow Newton converges in one to
+#: three; tried earlier it would only spend the tick's budget on a flow still far from equilibrium.
+RELAX_POLISH_ITERATIONS = 3
+RELAX_POLISH_BELOW = 1e-4
 #: Newton substeps keep the insertion change per solve below this fraction of the contact-node spacing:
 #: penalty contact converges from a small neighbourhood only where a node is about to touch the wall.
 SUBSTEP_NODE_FRACTION = 0.5
@@ -36,8 +49,19 @@ SUBSTEP_NODE_FRACTION = 0.5
 SUBSTEP_ROTATION = 0.2
 #: A substep that does not converge is bisected down to this fraction of the nominal substep ...
 MIN_SUBSTEP_FRACTION = 1.0 / 16.0
-#: ... or until the tick has spent this many times ``solver.max_iterations`` Newton iterations.
-TICK_BUDGET_FACTOR = 4
+#: ... within a bounded budget of work per tick and substep, ``solver.tick_work``, in residual evaluations plus
+#: Jacobians (on the default scene an evaluation costs 0.7 ms and a Jacobian 0.4 ms more on a 2-core VM; with
+#: the bookkeeping about 0.85 ms per unit in a hard tick). A solve the budget cuts short goes on in the next
+#: tick; a count, not a clock, so that a re-simulation takes the same path. The default is about the old
+#: budget of 48 Newton iterations, so ordinary ticks are unchanged and only folds are spread; 24 bounds a
+#: real-time tick near 35 ms (see the README).
+DEFAULT_TICK_WORK = 150
+#: What a Newton iteration costs in those units (a Jacobian and a residual, and the line search's extra
+#: trial now and then): a solve gets no more iterations than the rest of the tick's work pays for.
+NEWTON_ITERATION_WORK = 3
+#: A solve cut short by the work budget goes on for at most this many more ticks before the fold relaxation
+#: takes over (a residual that falls this slowly is no longer Newton's quadratic phase).
+MAX_CARRIED_TICKS = 4
 #: Time scale (s) the secant predictor's insertion rate is measured in (one 100 Hz tick): it weighs an
 #: insertion change against a rotation change (rad) when comparing two device motions.
 _PREDICTOR_TICK = 0.01
@@ -48,7 +72,8 @@ class QuasiStaticSettings:
     """``solver:`` settings of the quasi-static steppers: ``newton`` (per-tick equilibrium, the real-time
     default) or the thesis' fictitious-time integration with ``bdf`` / ``radau`` (implicit) or ``rk45``
     (explicit); ``jacobian`` ``analytic`` or ``numerical`` for the implicit ones; ``damping`` mu~ (5.13);
-    ``rtol`` / ``atol`` the integrators' tolerances; ``equilibrium`` the Newton solve's settings."""
+    ``rtol`` / ``atol`` the integrators' tolerances; ``equilibrium`` the Newton solve's settings; ``tick_work``
+    the work budget of a ``newton`` tick per substep (residual evaluations plus Jacobians)."""
 
     name: str = "newton"
     jacobian: str = "analytic"
@@ -56,13 +81,14 @@ class QuasiStaticSettings:
     equilibrium: SolverSettings = field(default_factory=SolverSettings)
     rtol: float = 1e-3
     atol: float = 1e-6
+    tick_work: int = DEFAULT_TICK_WORK
 
 
 def parse_settings(name: str, raw: dict) -> QuasiStaticSettings:
     """The scene's ``solver:`` mapping for the quasi-static steppers, validated (errors name the key and the
     allowed range)."""
-    check_keys(raw, ("name", "jacobian", "damping", "max_iterations", "tolerance", "pseudo_step", "rtol", "atol"),
-               "solver")
+    check_keys(raw, ("name", "jacobian", "damping", "max_iterations", "tolerance", "pseudo_step", "rtol", "atol",
+                     "tick_work"), "solver")
     jac = choice(raw, "jacobian", "solver", ("analytic", "numerical"), "analytic")
     eq = SolverSettings(
         max_iterations=number(raw, "max_iterations", "solver", default=12, low=1, high=1000, low_open=False,
@@ -72,18 +98,33 @@ def parse_settings(name: str, raw: dict) -> QuasiStaticSettings:
     return QuasiStaticSettings(
         name=name, jacobian=jac, damping=number(raw, "damping", "solver", default=1e-3, low=0.0), equilibrium=eq,
         rtol=number(raw, "rtol", "solver", default=1e-3, low=0.0, high=1.0),
-        atol=number(raw, "atol", "solver", default=1e-6, low=0.0, high=1.0))
+        atol=number(raw, "atol", "solver", default=1e-6, low=0.0, high=1.0),
+        tick_work=number(raw, "tick_work", "solver", default=DEFAULT_TICK_WORK, low=10, high=100000,
+                         low_open=False, integer=True))
 
 
 class _Equilibrium:
     """One solved (or attempted) equilibrium of the quasi-static rod."""
 
-    __slots__ = ("q", "ev", "converged", "iterations", "residual", "message", "L", "theta", "anchors")
+    __slots__ = ("q", "ev", "converged", "iterations", "residual", "message", "L", "theta", "anchors", "relaxing",
+                 "exhausted")
 
-    def __init__(self, q, ev, converged, iterations, residual, message, L, theta, anchors):
+    def __init__(self, q, ev, converged, iterations, residual, message, L, theta, anchors, relaxing=False,
+                 exhausted=False):
         self.q, self.ev, self.converged = q, ev, bool(converged)
         self.iterations, self.residual, self.message = int(iterations), float(residual), message
         self.L, self.theta, self.anchors = float(L), float(theta), anchors
+        self.relaxing, self.exhausted = bool(relaxing), bool(exhausted)
+
+
+class _Relaxation:
+    """A fold relaxation under way: the resumable flow integrator, its device pose and friction anchors, and why
+    Newton gave up."""
+
+    __slots__ = ("flow", "L", "theta", "anchors", "reason")
+
+    def __init__(self, flow, L, theta, anchors, reason):
+        self.flow, self.L, self.theta, self.anchors, self.reason = flow, float(L), float(theta), anchors, reason
 
 
 class _QuasiStaticStepper:
@@ -104,6 +145,8 @@ class _QuasiStaticStepper:
         self._previous = None          # (L, theta, q) of the equilibrium before the last good one
         self._anchor = None            # (X, r, R, s, R_base): the contact nodes' material coordinates, anchor
         #                                positions and frames, the insertion point's s and the base frame
+        self._relaxation = None        # a fold relaxation spread over ticks (NewtonStepper)
+        self._carried = None           # (solve, ticks): a Newton solve the tick's work budget cut short
 
     @property
     def size(self) -> int:
@@ -119,6 +162,8 @@ class _QuasiStaticStepper:
         self._good = None
         self._previous = None
         self._anchor = None
+        self._relaxation = None
+        self._carried = None
         self.rod.nfev = self.rod.njev = 0
         result = self._solve(pose.inserted_length, pose.rotation, np.zeros(self.rod.size), None)
         self._commit(result)           # the initial state is the first "good" one, converged or not
@@ -132,7 +177,7 @@ class _QuasiStaticStepper:
             message, iterations, residual = f"solver error: {type(exc).__name__}: {exc}", 0, math.inf
         else:
             message, iterations, residual = result.message, result.iterations, result.residual
-        if result is not None and result.converged:
+        if result is not None and (result.converged or result.relaxing):
             return self._outcome(result)
         outcome = self._outcome(self._good)
         outcome.converged = False
@@ -140,10 +185,14 @@ class _QuasiStaticStepper:
         return outcome
 
     # -- equilibria ------------------------------------------------------------------------------------------
-    def _solve(self, L: float, theta: float, q0: np.ndarray, anchors) -> _Equilibrium:
-        res = self.rod.equilibrium(q0, L, self.pose(theta), anchors, self.settings.equilibrium)
+    def _solve(self, L: float, theta: float, q0: np.ndarray, anchors, max_iterations: int | None = None
+               ) -> _Equilibrium:
+        settings = self.settings.equilibrium
+        if max_iterations is not None and max_iterations < settings.max_iterations:
+            settings = replace(settings, max_iterations=max(int(max_iterations), 1))
+        res = self.rod.equilibrium(q0, L, self.pose(theta), anchors, settings)
         return _Equilibrium(res.q, res.evaluation, res.converged, res.iterations, res.residual, res.message,
-                            L, theta, anchors)
+                            L, theta, anchors, exhausted=res.exhausted)
 
     def _commit(self, result: _Equilibrium) -> None:
         good = self._good
@@ -207,7 +256,7 @@ class _QuasiStaticStepper:
             positions=pos.copy(), rotations=ev.kin.rotations.copy(),
             contact_points=pos[grid.contact][active].copy(), contact_forces=ev.contact_force[active].copy(),
             contact_gaps=ev.gap[active].copy(), base_wrench=ev.base_wrench.copy(),
-            tip_wrench=np.concatenate((tip_force, np.zeros(3))))
+            tip_wrench=np.concatenate((tip_force, np.zeros(3))), relaxing=result.relaxing)
 
     def _advance(self, L0: float, th0: float, L: float, th: float, dt: float) -> _Equilibrium:
         raise NotImplementedError
@@ -220,61 +269,136 @@ class NewtonStepper(_QuasiStaticStepper):
         """Move the equilibrium from the device pose (L0, th0) to (L, th).
 
         Substeps keep the insertion change per solve below ``SUBSTEP_NODE_FRACTION`` of a contact-node spacing
-        and the rotation change below ``SUBSTEP_ROTATION``; a substep that does not converge is bisected (down
-        to ``MIN_SUBSTEP_FRACTION`` of its length) until the tick's budget of ``TICK_BUDGET_FACTOR`` x
-        max_iterations is spent, then relaxed along the damped flow (:meth:`_relax`)."""
+        and the rotation change below ``SUBSTEP_ROTATION``. The tick's work is bounded (``tick_work`` per
+        substep): a solve that runs out of it while its residual still falls is carried into the next tick
+        (``MAX_CARRIED_TICKS`` at most), its iterate returned flagged ``relaxing``. A substep that fails
+        otherwise is bisected down to ``MIN_SUBSTEP_FRACTION`` of its length, then relaxed along the damped flow
+        over the next ticks (:meth:`_relax`, a fold). While a solve is carried or a relaxation is under way the
+        device holds at its pose (the façade's rule for a state short of the command)."""
+        work0 = self._work()
+        if self._relaxation is not None:
+            return self._relax(self.settings.tick_work)
         spacing = (self.rod.rod.length if self._contact.grid == "fixed" else L) / max(self._contact.nodes - 1, 1)
         n_sub = max(1, int(math.ceil(abs(L - L0) / (SUBSTEP_NODE_FRACTION * spacing))),
                     int(math.ceil(abs(th - th0) / SUBSTEP_ROTATION)))
+        budget = self.settings.tick_work * n_sub
+        if self._carried is not None:
+            carried, ticks = self._carried
+            self._carried = None
+            result = self._solve(carried.L, carried.theta, carried.q, carried.anchors,
+                                 self._iterations_left(work0, budget))
+            if not result.converged:
+                return self._carry_or_relax(result, ticks + 1, work0, budget)
+            self._commit(result)
+            if self._iterations_left(work0, budget) <= 0:
+                return result                          # the tick's work is spent: the device holds here
+            L0, th0 = result.L, result.theta
         nominal = 1.0 / n_sub
         frac, width = 0.0, nominal
-        budget = TICK_BUDGET_FACTOR * self.settings.equilibrium.max_iterations
         used = 0
-        result = None
+        result = self._good
         while frac < 1.0 - 1e-12:
             f = min(frac + width, 1.0)
             Li, thi = L0 + (L - L0) * f, th0 + (th - th0) * f
             start, anchors = self._predict(Li, thi), self._anchors_for(Li)
-            result = self._solve(Li, thi, start, anchors)
+            result = self._solve(Li, thi, start, anchors, self._iterations_left(work0, budget))
             used += result.iterations
-            if not result.converged and start is not self._good.q:
+            if not result.converged and not result.exhausted and start is not self._good.q:
                 # the secant step can carry a node deep into the wall, where the residual is all penalty force and
                 # no Newton direction decreases it; the last equilibrium is an unbiased start
-                result = self._solve(Li, thi, self._good.q, anchors)
+                result = self._solve(Li, thi, self._good.q, anchors, self._iterations_left(work0, budget))
                 used += result.iterations
             if result.converged:
                 self._commit(result)
                 frac, width = f, min(2.0 * width, nominal)
                 continue
-            if width <= nominal * MIN_SUBSTEP_FRACTION or used >= budget:
-                result, evaluations = self._relax(Li, thi, result)
-                used += evaluations
-                if result.converged:
-                    self._commit(result)
-                    frac, width = f, min(2.0 * width, nominal)
-                    continue
-                break
+            if (result.exhausted and result.iterations < self.settings.equilibrium.max_iterations) \
+                    or self._iterations_left(work0, budget) <= 0:
+                # cut short by the tick's budget, not failed: go on next tick
+                carried = self._carry_or_relax(result, 1, work0, budget)
+                carried.iterations += used - result.iterations
+                return carried
+            if width <= nominal * MIN_SUBSTEP_FRACTION:
+                relaxed = self._start_relaxation(Li, thi, anchors, result.message, work0, budget)
+                relaxed.iterations += used
+                return relaxed
             width *= 0.5
         result.iterations = used
         return result
 
-    def _relax(self, L: float, theta: float, failed: _Equilibrium) -> tuple[_Equilibrium, int]:
-        """Last resort for a substep Newton cannot finish (a fold of the equilibrium path: the rod snaps to
-        another branch as contact moves between nodes): follow the damped flow (5.21) from the last good
-        equilibrium with an implicit BDF integrator over 20 relaxation times, then polish with Newton.
-        Returns the result and the residual evaluations the relaxation spent."""
-        anchors = self._anchors_for(L)
-        mu = 1.0
-        sol = self.rod.integrate(self._good.q, (0.0, 20.0 * mu), lambda t: (L, self.pose(theta)), mu,
-                                 "BDF", "analytic", rtol=1e-6, atol=1e-9, anchors=anchors,
-                                 max_evaluations=RELAX_EVALUATIONS)
-        if sol is None or not sol.success or not np.all(np.isfinite(sol.y[:, -1])):
-            failed.message += "; relaxation failed"
-            return failed, 0
-        res = self._solve(L, theta, sol.y[:, -1], anchors)
-        if not res.converged:
-            res.message = "relaxation did not reach equilibrium: " + res.message
-        return res, int(sol.nfev)
+    def _carry_or_relax(self, result: _Equilibrium, ticks: int, work0: int, budget: int) -> _Equilibrium:
+        """A solve that did not converge: carried into the next tick when its iterations ran out while the
+        residual fell (its iterate is the tick's state, flagged ``relaxing``), else, or after
+        ``MAX_CARRIED_TICKS``, a fold relaxation from the last equilibrium at the solve's pose."""
+        if result.exhausted and ticks <= MAX_CARRIED_TICKS and np.all(np.isfinite(result.q)):
+            self._carried = (result, ticks)
+            return _Equilibrium(result.q, result.ev, False, result.iterations, result.residual,
+                                f"relaxing toward equilibrium: the solve goes on next tick ({ticks} of "
+                                f"{MAX_CARRIED_TICKS}; residual {result.residual:.3g})", result.L, result.theta,
+                                result.anchors, relaxing=True)
+        return self._start_relaxation(result.L, result.theta, result.anchors, result.message, work0, budget)
+
+    def _start_relaxation(self, L: float, theta: float, anchors, reason: str, work0: int,
+                          budget: int) -> _Equilibrium:
+        """Begin a fold relaxation at the device pose (L, theta) from the last good equilibrium, with the rest
+        of this tick's work."""
+        flow = self.rod.flow(self._good.q, RELAX_DURATION, L, self.pose(theta), 1.0, anchors, rtol=RELAX_RTOL,
+                             atol=RELAX_ATOL)
+        self._relaxation = _Relaxation(flow, L, theta, anchors, reason)
+        return self._relax(min(budget - (self._work() - work0), self.settings.tick_work))
+
+    def _work(self) -> int:
+        """Work done by the rod solver so far: residual evaluations plus Jacobians."""
+        return self.rod.nfev + self.rod.njev
+
+    def _iterations_left(self, work0: int, budget: int) -> int:
+        """Newton iterations the rest of the tick's ``budget`` pays for (the tick started at ``work0``)."""
+        return (budget - (self._work() - work0)) // NEWTON_ITERATION_WORK
+
+    def _relax(self, work: int) -> _Equilibrium:
+        """One tick of the fold relaxation (the rod snaps to another branch as contact moves between nodes):
+        the damped flow (5.21) at the relaxation's device pose, from the last good equilibrium, by an implicit
+        BDF integrator over at most RELAX_DURATION relaxation times, ``work`` evaluations and Jacobians in this
+        tick (none: only the flow's state) and RELAX_EVALUATIONS in all; then a Newton polish of at most
+        ``RELAX_POLISH_ITERATIONS``. Returns the converged equilibrium (committed, the relaxation ends), the
+        flow's state flagged ``relaxing`` (the next tick goes on), or a failure (the relaxation ends; the
+        last good equilibrium stands)."""
+        relax = self._relaxation
+        flow = relax.flow
+        start = flow.work[0]
+        message = None
+        while flow.status == "running" and flow.work[0] - start < work:
+            step_message = flow.step()
+            if flow.status == "failed" or not np.all(np.isfinite(flow.y)):
+                message = f"{relax.reason}; relaxation failed: {step_message or 'non-finite state'}"
+                break
+        spent = flow.work[0] - start
+        if message is None:
+            g0 = self.pose(relax.theta)
+            q = flow.y.copy()
+            ev = self.rod.evaluate(q, relax.L, g0, relax.anchors, jacobian=False)
+            residual = self.rod.residual_norms(ev, relax.L)[1]
+            going = flow.status == "running" and flow.work[0] < RELAX_EVALUATIONS
+            res = None
+            if residual < RELAX_POLISH_BELOW or not going:
+                polish = replace(self.settings.equilibrium, max_iterations=RELAX_POLISH_ITERATIONS)
+                res = self.rod.equilibrium(q, relax.L, g0, relax.anchors, polish)
+                if res.converged:
+                    result = _Equilibrium(res.q, res.evaluation, True, res.iterations + spent, res.residual, "",
+                                          relax.L, relax.theta, relax.anchors)
+                    self._relaxation = None
+                    self._commit(result)
+                    return result
+            if going:
+                return _Equilibrium(q, ev, False, spent, residual,
+                                    f"relaxing toward equilibrium at t = {flow.t:.3g} of {RELAX_DURATION:g} "
+                                    f"relaxation times ({relax.reason})", relax.L, relax.theta, relax.anchors,
+                                    relaxing=True)
+            message = f"relaxation did not reach equilibrium: {res.message}"
+        self._relaxation = None
+        failed = self._good
+        return _Equilibrium(failed.q, failed.ev, False, spent, math.inf, message, failed.L, failed.theta,
+                            failed.anchors)
 
     def _predict(self, L: float, theta: float) -> np.ndarray:
         """Secant predictor: extrapolate q along the last device motion (the Newton start for the real-time

@@ -76,12 +76,17 @@ def test_failed_tick_is_reported_and_the_next_starts_from_the_last_good_equilibr
 
 
 def test_budget_exhaustion_is_reported_not_raised():
-    sim = _sim(max_iterations=1, tolerance=1e-12)
+    """An unreachable tolerance with a tight work budget: the ticks that cannot converge relax over several
+    ticks, then report the failure; every one says why, and the device never runs ahead of the catheter."""
+    sim = _sim(max_iterations=1, tolerance=1e-12, tick_work=24)
     sim.command(insertion=0.06)
-    states = [sim.step(0.05) for _ in range(10)]
+    states = [sim.step(0.05) for _ in range(30)]
     assert all(isinstance(s.converged, bool) for s in states)
     failed = [s for s in states if not s.converged]
     assert failed and all(s.message for s in failed)
+    assert any(s.relaxing for s in failed) and any(not s.relaxing for s in failed)
+    assert all("relaxing toward equilibrium" in s.message for s in failed if s.relaxing)
+    assert max(s.inserted_length for s in states) < 0.06
 
 
 def test_reset_restores_the_initial_state():
@@ -262,3 +267,64 @@ def test_runs_are_bit_for_bit_reproducible_whatever_the_wall_query_history():
         assert st.contact_points.shape[0] > 0
         runs.append(np.array(out))
     assert np.array_equal(runs[0], runs[1])
+
+
+def _fold_run(ticks=40, tick_work=24):
+    """The thesis catheter in the curved tube with lumen contact, advanced at 10 mm/s from 27 mm: at 28.1 mm
+    Newton meets a fold (the tip snaps along the wall). Per tick: the state and the rod solver's work."""
+    from catheter_sim_ros.quasi_static_steppers import NewtonStepper
+
+    data = copy.deepcopy(BASE)
+    data["contact"]["surface"] = "catheter"
+    data["solver"]["tick_work"] = tick_work
+    sim = Simulation.from_dict(data)
+    assert isinstance(sim.stepper, NewtonStepper)
+    sim.move_to(insertion=0.027)
+    rod, rows = sim.stepper.rod, []
+    for _ in range(ticks):
+        work = rod.nfev + rod.njev
+        sim.command(insertion_rate=0.01)
+        st = sim.step(0.01)
+        rows.append((st, rod.nfev + rod.njev - work))
+    return rows
+
+
+def test_a_fold_relaxes_over_several_ticks_of_bounded_work():
+    """Issue 15, bounded latency with ``tick_work: 24``: the snap is spread over ticks of ordinary cost (the old
+    single-tick relaxation spent 622 evaluations and 41 Jacobians, 0.5 s, in one tick here). While relaxing, the state is
+    the damped flow's, flagged, not converged and not failed, and the device holds; then the catheter advances
+    again."""
+    from catheter_sim_ros.quasi_static_steppers import NEWTON_ITERATION_WORK, RELAX_POLISH_ITERATIONS
+
+    tick_work = 24
+    rows = _fold_run(tick_work=tick_work)
+    relaxing = [k for k, (st, _) in enumerate(rows) if st.relaxing]
+    assert len(relaxing) >= 3, relaxing
+    assert relaxing == list(range(relaxing[0], relaxing[-1] + 1))          # one relaxation, tick after tick
+    assert all(st.converged or st.relaxing for st, _ in rows)             # nothing failed
+    assert all(not st.converged for st, _ in rows if st.relaxing)
+    held = rows[relaxing[0]][0].inserted_length
+    assert all(rows[k][0].inserted_length == held for k in relaxing)
+    after = rows[relaxing[-1] + 1][0]
+    assert after.converged and after.inserted_length == held and "relaxing" not in after.message
+    # then advancing again at the commanded 0.1 mm per tick
+    assert rows[-1][0].inserted_length == pytest.approx(held + 1e-4 * (len(rows) - relaxing[-1] - 2), abs=1e-9)
+    # the work of every tick: the budget, and at most one line search or BDF step and a polish beyond it
+    polish = RELAX_POLISH_ITERATIONS * NEWTON_ITERATION_WORK
+    overrun = 3 * NEWTON_ITERATION_WORK
+    assert max(w for _, w in rows) <= tick_work + overrun + polish, [w for _, w in rows]
+    # and with the default budget the same fold takes fewer, larger ticks, to the same equilibrium
+    default = _fold_run(ticks=relaxing[-1] + 2, tick_work=150)
+    assert 1 <= sum(st.relaxing for st, _ in default) < len(relaxing)
+    assert max(w for _, w in default) <= 150 + overrun + polish
+    settled = next(st for st, _ in default[relaxing[0] + 1:] if st.converged)
+    assert settled.inserted_length == held
+    np.testing.assert_allclose(settled.positions, after.positions, atol=1e-6)
+
+
+def test_a_relaxation_is_deterministic():
+    """verify re-simulates a log from its commands: the relaxation must take the same path every time."""
+    first, second = _fold_run(30), _fold_run(30)
+    for (a, _), (b, _) in zip(first, second):
+        assert a.relaxing == b.relaxing
+        np.testing.assert_array_equal(a.positions, b.positions)

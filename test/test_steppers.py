@@ -133,7 +133,7 @@ def test_a_hard_tick_costs_tens_of_evaluations_not_hundreds():
     predictor starts some ticks with the tip deep in the wall, where no Newton direction decreases the residual.
     Newton gives up after two line-search failures and restarts from the last equilibrium (it used to spend
     12 iterations of 8 trial evaluations, 110 evaluations in one tick); the states are those of a solve that
-    converges from there."""
+    converges from there, or relax toward it over a few ticks (issue 15's bounded ticks), never failed."""
     from catheter_sim_ros.profile import DEMO_PROFILE, load_profile
 
     sim = Simulation.from_yaml("carotid")
@@ -144,6 +144,7 @@ def test_a_hard_tick_costs_tens_of_evaluations_not_hundreds():
         seg = profile.at((k + 0.5) * 0.01)[1]
         sim.command(insertion_rate=seg.insertion_rate or 0.0, rotation_rate=seg.rotation_rate or 0.0)
         before = rod.nfev
-        assert sim.step(0.01).converged
+        st = sim.step(0.01)
+        assert st.converged or st.relaxing, st.message
         worst = max(worst, rod.nfev - before)
     assert 10 < worst <= 50, worst

@@ -81,20 +81,27 @@ def _nearest_branch(p, branches):
 def test_carotid_branch_is_chosen_by_base_rotation(rotation, expected):
     sim = Simulation.from_yaml("carotid")
     sim.move_to(rotation=rotation)
-    sim.command(insertion_rate=0.02)
-    worst = 0.0
-    for _ in range(300):                               # 60 mm at 20 mm/s
+    worst = relaxing = 0.0
+    for _ in range(450):                               # 60 mm at 20 mm/s, and the ticks held by relaxations
+        sim.command(insertion_rate=min(0.02, (0.065 - sim.state.inserted_length) / 0.01))
         st = sim.step(0.01)
-        assert st.converged
-        worst = max(worst, st.max_penetration)
-    assert st.inserted_length == pytest.approx(0.065)
+        assert st.converged or st.relaxing, st.message
+        if st.relaxing:
+            relaxing = max(relaxing, st.max_penetration)
+        else:
+            worst = max(worst, st.max_penetration)
+        if st.converged and st.inserted_length >= 0.065 - 1e-12:
+            break
+    assert st.converged and st.inserted_length == pytest.approx(0.065)
     branches = vessels.carotid_bifurcation()
     assert _nearest_branch(st.tip_position, branches) == expected
     # stays inside: no node deeper in the wall than 1 % of the smallest radius (penalty contact lets a
-    # touching node sit a few micrometres outside zeta = 0), at any tick
+    # touching node sit a few micrometres outside zeta = 0), at any converged tick; while a fold relaxes, the
+    # damped flow starts from the old shape at the new insertion and sinks deeper for a few ticks
     ev = sim.scene.wall.evaluate(st.positions, hessian=False)
     distance = ev.zeta / np.linalg.norm(ev.gradient, axis=1)
     assert distance.max() < 0.01 * 2.15e-3 and worst < 0.01 * 2.15e-3
+    assert relaxing < 0.05 * 2.15e-3
 
 
 @pytest.mark.parametrize("tortuosity", [0.5, 1.0, 1.25])

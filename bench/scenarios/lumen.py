@@ -40,7 +40,7 @@ def _run(scene_name: str, preset: str, surface: str, advance: float, radius_of):
     for _ in range(n):
         sim.command(insertion_rate=SPEED)
         st = sim.step(DT)
-        conv += st.converged
+        conv += st.converged or st.relaxing           # a tick relaxing through a fold has not failed
         times.append(st.wall_time)
         # penetration of the catheter's surface at every node, whichever gap the contact law used: the
         # centreline's Taubin distance plus the section radius there

@@ -59,7 +59,7 @@ def _run(preset: str, tortuosity: float, steered: bool, sim_cache: dict):
     route, s_route = branch.points, branch.arc
     tree = cKDTree(route)
     end = min(TARGET, s_route[-1] - 0.005)
-    times, conv, streak, start = [], [], 0, time.perf_counter()
+    times, conv, relaxing, streak, start = [], [], 0, 0, time.perf_counter()
     ahead_of_catheter = 0.0
     while True:
         st = sim.state
@@ -68,7 +68,8 @@ def _run(preset: str, tortuosity: float, steered: bool, sim_cache: dict):
         st = sim.step(DT)
         times.append(st.wall_time)
         conv.append(st.converged)
-        streak = 0 if st.converged else streak + 1
+        relaxing += st.relaxing
+        streak = 0 if st.converged or st.relaxing else streak + 1
         ahead_of_catheter = max(ahead_of_catheter, abs(sim._device[0] - st.inserted_length))
         if st.inserted_length >= end - 1e-9:
             why = "reached"
@@ -81,18 +82,20 @@ def _run(preset: str, tortuosity: float, steered: bool, sim_cache: dict):
             break
     ms = np.array(times) * 1e3
     return dict(inserted=float(st.inserted_length), target=float(end), why=why, ticks=len(ms),
-                converged=int(np.sum(conv)), median_ms=float(np.median(ms)), p99_ms=float(np.percentile(ms, 99)),
-                max_ms=float(ms.max()), device_lead_m=float(ahead_of_catheter), message=st.message[:120])
+                converged=int(np.sum(conv)), relaxing=relaxing, median_ms=float(np.median(ms)),
+                p99_ms=float(np.percentile(ms, 99)), max_ms=float(ms.max()), device_lead_m=float(ahead_of_catheter),
+                message=st.message[:120])
 
 
 def run(quick: bool = False) -> dict:
     """The thesis catheter and the 5 Fr preset, both with the default scene's J tip, advanced at 10 mm/s from
     the inlet of the procedural carotid siphon (tortuosity 1; also 1.25 unless quick) until 80 mm inserted or the
     end of the vessel, straight and steered (base turned so the J points along the route). Per run: inserted
-    length, converged ticks, tick times; a run stops when jammed (100 failed ticks in a row)."""
+    length, converged ticks (and those relaxing through a fold, not failed), tick times; a run stops when jammed
+    (100 failed ticks in a row)."""
     tortuosities = (1.0,) if quick else (1.0, 1.25)
     metrics, ok, cache = {}, True, {}
-    print(f"{'device':18} {'tort':>4} {'mode':>8} {'inserted':>9} {'conv':>11} {'median':>8} {'p99':>8} "
+    print(f"{'device':18} {'tort':>4} {'mode':>8} {'inserted':>9} {'conv':>11} {'relax':>5} {'median':>8} {'p99':>8} "
           f"{'max':>8}  outcome")
     for tort in tortuosities:
         for name, preset in DEVICES.items():
@@ -101,14 +104,18 @@ def run(quick: bool = False) -> dict:
                 mode = "steered" if steered else "straight"
                 frac = r["converged"] / r["ticks"]
                 print(f"{name:18} {tort:4.2f} {mode:>8} {r['inserted'] * 1e3:7.1f}mm "
-                      f"{r['converged']:5d}/{r['ticks']:<5d} {r['median_ms']:7.2f}ms {r['p99_ms']:7.2f}ms "
+                      f"{r['converged']:5d}/{r['ticks']:<5d} {r['relaxing']:5d} {r['median_ms']:7.2f}ms "
+                      f"{r['p99_ms']:7.2f}ms "
                       f"{r['max_ms']:7.1f}ms  {r['why']}"
                       + (f": {r['message']}" if r["why"] != "reached" else ""))
                 key = f"{name}_t{tort:g}_{mode}"
                 metrics.update({f"{key}_inserted_m": r["inserted"], f"{key}_converged_fraction": frac,
+                                f"{key}_relaxing_ticks": r["relaxing"],
                                 f"{key}_p99_ms": r["p99_ms"], f"{key}_max_ms": r["max_ms"],
                                 f"{key}_median_ms": r["median_ms"], f"{key}_device_lead_m": r["device_lead_m"]})
-                ok = ok and r["why"] == "reached" and frac >= 0.999 and r["p99_ms"] <= 20.0
+                # a tick relaxing through a fold has not failed; the must-show counts both as served
+                served = (r["converged"] + r["relaxing"]) / r["ticks"]
+                ok = ok and r["why"] == "reached" and served >= 0.999 and r["p99_ms"] <= 20.0
                 assert r["device_lead_m"] <= SPEED * DT + 1e-12, "the device ran ahead of the catheter"
     return {"scenario": "siphon", "solver": "newton",
             "params": {"speed_m_s": SPEED, "target_m": TARGET, "tortuosity": list(tortuosities), "tip": J_TIP},
