@@ -1,7 +1,8 @@
 # Thesis §3.5.2: a rod bent by a -5 N tip force (z), then released at t = 0, by the dynamic Lagrangian model
-# ((2.27), 8 Legendre modes per strain). For the thesis' collocation run use
-# solver: {name: collocation, mode: dynamic, points: 100, time_step: 2.5e-4, start: static, release_at: 0}
-# (bench ch3_bent_release compares both).
+# ((2.27), 8 Legendre modes per strain). For the collocation run use
+# solver: {name: collocation, mode: dynamic, points: 30, time_step: 2.5e-4, start: static, release_at: 0}
+# (the default Lobatto nodes; the thesis' nodes, nodes: roots, need points: 100; bench ch3_bent_release
+# compares all of them).
 name: bent_release
 description: Steel-like rod (l = 0.4 m, square 2 mm) bent by a tip force, released at t = 0, clamped at the origin.
 catheter:
