@@ -291,9 +291,9 @@ def _fold_run(ticks=40, tick_work=24):
 
 def test_a_fold_relaxes_over_several_ticks_of_bounded_work():
     """Issue 15, bounded latency with ``tick_work: 24``: the snap is spread over ticks of ordinary cost (the old
-    single-tick relaxation spent 622 evaluations and 41 Jacobians, 0.5 s, in one tick here). While relaxing, the state is
-    the damped flow's, flagged, not converged and not failed, and the device holds; then the catheter advances
-    again."""
+    single-tick relaxation spent 622 evaluations and 41 Jacobians, 0.5 s, in one tick here). While relaxing, the
+    state is the damped flow's, flagged, not converged and not failed, and the device holds; then the catheter
+    advances again."""
     from catheter_sim_ros.quasi_static_steppers import NEWTON_ITERATION_WORK, RELAX_POLISH_ITERATIONS
 
     tick_work = 24
