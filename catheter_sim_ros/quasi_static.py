@@ -312,8 +312,7 @@ class QuasiStaticRod:
     # -- fictitious-time integration (the thesis method) -----------------------------------------
     def integrate(self, q0, t_span, boundary, damping: float, method: str = "BDF",
                   jacobian: str = "analytic", t_eval=None, rtol: float = 1e-3, atol: float = 1e-6,
-                  anchors=None, max_wall_time: float | None = None, breakpoints=(),
-                  max_evaluations: int | None = None):
+                  anchors=None, max_wall_time: float | None = None, breakpoints=()):
         """Integrate (5.21) ``qdot = -(mu~ K)^{-1} G(q, t)`` with scipy's solve_ivp.
 
         Args:
@@ -330,11 +329,9 @@ class QuasiStaticRod:
             max_wall_time: wall-clock budget (s), or None.
             breakpoints: times where s(t) or the base motion has a kink (e.g. T/2 where insertion
                 turns into removal); the integration restarts there so no step straddles it.
-            max_evaluations: budget of residual evaluations, a Jacobian counting as 5 (deterministic,
-                unlike ``max_wall_time``, so a re-simulation takes the same path).
 
         Returns the ``OdeResult`` of solve_ivp (with nfev / njev summed over the pieces), or None
-        when ``max_wall_time`` (s) or ``max_evaluations`` ran out.
+        when ``max_wall_time`` (s) ran out (a deterministic, resumable flow with a work count is :meth:`flow`).
         """
         if not (damping > 0):
             raise ValueError(f"solver.damping: must be > 0 (got {damping!r})")
@@ -347,12 +344,7 @@ class QuasiStaticRod:
         class _Timeout(RuntimeError):
             pass
 
-        spent = [0]
-
-        def charge(cost):
-            spent[0] += cost
-            if max_evaluations is not None and spent[0] > max_evaluations:
-                raise _Timeout()
+        def charge():
             if max_wall_time is not None and time.perf_counter() - start > max_wall_time:
                 raise _Timeout()
 
@@ -395,11 +387,11 @@ class QuasiStaticRod:
 
     def _flow_functions(self, boundary, damping: float, anchors, charge):
         """The right-hand side of (5.21) and its analytic Jacobian for scipy's integrators, each calling
-        ``charge(cost)`` first (1 for a residual, 5 for a Jacobian)."""
+        ``charge()`` first (a budget's hook)."""
         inv_mu = 1.0 / damping
 
         def rhs(t, q):
-            charge(1)
+            charge()
             L, g0 = boundary(t)
             with np.errstate(all="ignore"):   # an explicit trial stage may blow up; scipy rejects it
                 ev = self.evaluate(q, L, g0, anchors, jacobian=False)
@@ -407,7 +399,7 @@ class QuasiStaticRod:
                 return -inv_mu * cho_solve(chol, ev.residual, check_finite=False)
 
         def jac(t, q):
-            charge(5)
+            charge()
             L, g0 = boundary(t)
             with np.errstate(all="ignore"):
                 ev = self.evaluate(q, L, g0, anchors, jacobian=True)
@@ -427,7 +419,7 @@ class QuasiStaticRod:
 
         work = [0]
 
-        def charge(cost):
+        def charge():
             work[0] += 1                  # an evaluation or a Jacobian: the units of a tick's work budget
 
         rhs, jac = self._flow_functions(lambda t: (inserted_length, g0), damping, anchors, charge)
