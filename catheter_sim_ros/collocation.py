@@ -188,8 +188,6 @@ class StaticCollocation:
         bps = self.rod.breakpoints()
         ends = np.concatenate(([s0], bps[bps > s0 + 1e-12 * l], [l]))
         m = int(self.points)
-        if self.node_set not in NODE_SETS:
-            raise ValueError(f"collocation nodes: must be one of {', '.join(NODE_SETS)} (got {self.node_set!r})")
         pieces = tuple((float(a), ChebyshevGrid(m, float(b - a), self.node_set))
                        for a, b in zip(ends[:-1], ends[1:]))
         object.__setattr__(self, "pieces", pieces)
