@@ -18,6 +18,7 @@ from rcl_interfaces.srv import SetParameters
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
+from catheter_sim_ros.scene import find_scene
 from msg_tools import convert
 from msg_tools.bag import BagReader
 from msg_tools.catheter_log import main as catheter_log_main
@@ -526,3 +527,37 @@ def test_own_clock_runs_faster_than_real_time(tmp_path):
     finally:
         stop_node(proc)
         obs.close()
+
+
+def test_a_fold_is_reported_as_relaxing_not_as_failed(tmp_path):
+    """The curved tube with lumen contact and a tight work budget (tick_work: 24) meets a fold at 28.1 mm: the
+    node spreads it over several ticks and says so in /diagnostics (``relaxing_steps``, level OK), without
+    counting failed steps or warning."""
+    scene = yaml.safe_load(open(find_scene("catheter_tube")))
+    scene["contact"]["surface"] = "catheter"
+    scene["solver"]["tick_work"] = 24
+    scene["insertion"]["initial_length"] = 0.027
+    path = tmp_path / "fold.yaml"
+    path.write_text(yaml.safe_dump(scene))
+    obs = Observer("catheter_test_fold")
+    proc = start_node(tmp_path, FAST_MESH, f"scene:={path}")
+    try:
+        obs.wait_for(lambda: obs.cmd_vel.get_subscription_count() > 0 and len(obs.joints) > 5, 60.0, "sim_node")
+
+        found, end = None, time.monotonic() + 20.0
+        while found is None and time.monotonic() < end:          # 10 mm/s: the fold is 1.1 mm away
+            obs.twist(0.010)
+            time.sleep(0.05)
+            with obs.lock:
+                statuses = [s for d in obs.diagnostics for s in d.status if s.name.endswith("solver")]
+            found = next((s for s in statuses if int({kv.key: kv.value for kv in s.values}.get(
+                "relaxing_steps", 0)) > 0), None)
+        obs.twist(0.0)
+        assert found is not None, "no solver status with relaxing steps in 20 s"
+        values = {kv.key: kv.value for kv in found.values}
+        assert found.level == found.OK and "relaxing through a fold" in found.message, found.message
+        assert values["failed_steps_total"] == "0"
+    finally:
+        stop_node(proc)
+        obs.close()
+    assert "did not converge" not in proc.output_path.read_text()
