@@ -296,7 +296,7 @@ class NewtonStepper(_QuasiStaticStepper):
         nominal = 1.0 / n_sub
         frac, width = 0.0, nominal
         used = 0
-        result = self._good
+        result = None
         while frac < 1.0 - 1e-12:
             f = min(frac + width, 1.0)
             Li, thi = L0 + (L - L0) * f, th0 + (th - th0) * f
@@ -381,6 +381,7 @@ class NewtonStepper(_QuasiStaticStepper):
             going = flow.status == "running" and flow.work[0] < RELAX_EVALUATIONS
             res = None
             if residual < RELAX_POLISH_BELOW or not going:
+                # a fixed polish, even when solver.max_iterations is smaller (the flow has already done the work)
                 polish = replace(self.settings.equilibrium, max_iterations=RELAX_POLISH_ITERATIONS)
                 res = self.rod.equilibrium(q, relax.L, g0, relax.anchors, polish)
                 if res.converged:

@@ -223,4 +223,4 @@ class Simulation:
             contact_gaps=outcome.contact_gaps, base_wrench=outcome.base_wrench, tip_wrench=outcome.tip_wrench,
             converged=bool(outcome.converged), iterations=int(outcome.iterations),
             residual=float(outcome.residual), wall_time=wall, message=outcome.message,
-            solver=self.stepper.name, q=outcome.q, relaxing=bool(getattr(outcome, "relaxing", False)))
+            solver=self.stepper.name, q=outcome.q, relaxing=bool(outcome.relaxing))

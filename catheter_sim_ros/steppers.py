@@ -40,10 +40,11 @@ class DevicePose:
 class StepOutcome:
     """What a stepper returns for a reset or a tick (SI units, world frame).
 
-    ``pose`` is the device pose the arrays belong to: the requested end pose when ``converged``, the last pose
-    the solver reached otherwise. ``relaxing`` (with ``converged`` False) marks a state on the way to the
-    equilibrium at ``pose``, a point of the damped flow that a solver spreads over several ticks to keep each
-    tick's cost bounded; the façade holds the device there, as for a failed tick, until it converges.
+    ``pose`` is the device pose the arrays belong to: the requested end pose when ``converged`` (or the pose a
+    relaxation converged at, short of it), the last pose the solver reached otherwise. ``relaxing`` (with
+    ``converged`` False) marks a state on the way to the equilibrium at ``pose``, a point of the damped flow that a
+    solver spreads over several ticks to keep each tick's cost bounded; the façade holds the device there, as for
+    a failed tick, until it converges.
     Arrays: ``arc_length`` (N,) from the insertion point, ``positions`` (N, 3), ``rotations`` (N, 3, 3),
     penetrating contacts ``contact_points`` / ``contact_forces`` (M, 3) (wall on catheter) / ``contact_gaps``
     (M,) (> 0 is penetration), ``base_wrench`` (6,) (force then torque the catheter applies on the device),
