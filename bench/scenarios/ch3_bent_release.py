@@ -11,7 +11,7 @@ import numpy as np
 from catheter_sim_ros.collocation import CollocationLoads
 from catheter_sim_ros.rod import RodModel
 
-from .common import collocation_vs_lagrangian, rest_amplification
+from .common import collocation_entry, collocation_vs_lagrangian, rest_amplification
 
 LENGTH, SIDE, E, NU, RHO, FORCE, DT, DURATION = 0.4, 0.002, 207e8, 0.2, 8000.0, -5.0, 2.5e-4, 0.3
 THESIS = {100: 11.9}
@@ -23,7 +23,7 @@ def run(quick: bool = False) -> dict:
     points, modes, duration = ([20, 30, 40, 60, 100, 120, (60, "roots"), (100, "roots")], (8, 12), DURATION)
     if quick:
         points, modes, duration = [30, (60, "roots")], (8,), 0.05
-    stability = rest_amplification(rod, DT, sorted({p if isinstance(p, int) else p[0] for p in points}))
+    stability = rest_amplification(rod, DT, sorted({collocation_entry(p)[0] for p in points}))
     runs, metrics, reference = collocation_vs_lagrangian(
         "bent and released", rod, CollocationLoads(tip_force=(0.0, 0.0, FORCE)), CollocationLoads(), DT, duration,
         points, modes, thesis=THESIS, shooting_budget_s=10.0 if quick else 120.0)
@@ -36,7 +36,7 @@ def run(quick: bool = False) -> dict:
     return {"scenario": "ch3_bent_release", "solver": "collocation",
             "params": {"length": LENGTH, "side": SIDE, "E": E, "poissons_ratio": NU, "density": RHO,
                        "initial_tip_force_N": FORCE, "dt": DT, "duration_s": duration,
-                       "points": [p if isinstance(p, int) else f"{p[0]} {p[1]}" for p in points],
+                       "points": [collocation_entry(p)[3] for p in points],
                        "lagrangian_modes": list(modes)},
             "wall_time_s": wall, "sim_time_s": duration, "steps": len(t),
             "samples": {"t": t.tolist(), "tip": reference["positions"][:, -1].tolist() if reference else []},

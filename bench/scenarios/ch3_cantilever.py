@@ -16,7 +16,7 @@ from catheter_sim_ros.lagrangian_dynamic import DynamicLagrangian
 from catheter_sim_ros.rod import RodModel
 from catheter_sim_ros.shooting import Shooting
 
-from .common import dynamic_run, rest_amplification, rod_distance_percent
+from .common import collocation_entry, dynamic_run, rest_amplification, rod_distance_percent
 
 LENGTH, SIDE, E, RHO, NU, FORCE, DURATION = 1.0, 0.01, 210e9, 7800.0, 0.2, -10.0, 0.5
 #: the thesis' times per step (s) on a 3.9 GHz Xeon W-2245: collocation m = 30 at 2 ms, m = 70 at 0.5 ms
@@ -46,7 +46,7 @@ def run(quick: bool = False) -> dict:
     metrics, runs, lagrangian = {}, {}, {}
     for dt, points in plan.items():
         metrics.update({f"{k}_dt{dt:g}": v for k, v in rest_amplification(
-            rod, dt, sorted({p if isinstance(p, int) else p[0] for p in points})).items()})
+            rod, dt, sorted({collocation_entry(p)[0] for p in points})).items()})
     wall = 0.0
     print(f"cantilever, tip force {FORCE} N for {duration} s from rest (l^2 sqrt(rho A / EI) = "
           f"{LENGTH ** 2 * np.sqrt(RHO * SIDE ** 2 / (E * SIDE ** 4 / 12)):.4f} s; thesis 0.0667 s)")
@@ -64,11 +64,10 @@ def run(quick: bool = False) -> dict:
                            budget_s=None if dt >= 0.002 else (10.0 if quick else SHOOTING_BUDGET_S))
         rows.append(("shooting", "shooting", shot))
         for entry in points:
-            m, node_set = (entry, "lobatto") if isinstance(entry, int) else entry
+            m, node_set, key, shown = collocation_entry(entry)
             solver = DynamicCollocation(rod, m, loads, time_step=dt, node_set=node_set)
-            key, label = (m, f"collocation m = {m}") if node_set == "lobatto" else \
-                (f"{m}_{node_set}", f"coll. m = {m} {node_set}")
             runs[(key, dt)] = dynamic_run(solver, solver.rest(np.zeros(solver.size)), steps)
+            label = f"collocation m = {m}" if node_set == "lobatto" else f"coll. m = {shown}"
             rows.append((label, key, runs[(key, dt)]))
         for name, m, r in rows:
             wall += r["wall_s"]
@@ -101,8 +100,8 @@ def run(quick: bool = False) -> dict:
                 shot["positions"][:, -1] - runs[(30, dt)]["positions"][:len(shot["positions"]), -1], axis=1).max())
     converging = [m for m in plan[0.0005] if isinstance(m, int) and runs[(m, 0.0005)]["failed_at"] is None]
     metrics["smallest_converging_m_dt0.0005"] = min(converging) if converging else None
-    roots = [p[0] for p in plan[0.0005] if not isinstance(p, int) and runs[(f"{p[0]}_{p[1]}", 0.0005)]["failed_at"]
-             is None]
+    roots = [m for m, node_set, key, _ in map(collocation_entry, plan[0.0005])
+             if node_set == "roots" and runs[(key, 0.0005)]["failed_at"] is None]
     metrics["smallest_converging_m_roots_dt0.0005"] = min(roots) if roots else None
     print(f"smallest m that converges at dt = 0.5 ms: {metrics['smallest_converging_m_dt0.0005']} (Lobatto nodes), "
           f"{metrics['smallest_converging_m_roots_dt0.0005']} (the thesis' roots) of those tried (thesis: 70); "
@@ -115,8 +114,7 @@ def run(quick: bool = False) -> dict:
     return {"scenario": "ch3_cantilever", "solver": "collocation",
             "params": {"length": LENGTH, "side": SIDE, "E": E, "density": RHO, "poissons_ratio": NU,
                        "tip_force_N": FORCE, "duration_s": duration,
-                       "plan": {str(k): [p if isinstance(p, int) else f"{p[0]} {p[1]}" for p in v]
-                                for k, v in plan.items()},
+                       "plan": {str(k): [collocation_entry(p)[3] for p in v] for k, v in plan.items()},
                        "lagrangian_modes": 8, "lagrangian_segment_m": LAGRANGIAN_SEGMENT},
             "wall_time_s": wall, "sim_time_s": duration, "steps": len(t),
             "samples": {"t": t.tolist(), "tip": reference["positions"][:, -1].tolist()},

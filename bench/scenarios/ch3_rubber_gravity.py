@@ -12,7 +12,7 @@ import numpy as np
 from catheter_sim_ros.collocation import CollocationLoads
 from catheter_sim_ros.rod import RodModel
 
-from .common import collocation_vs_lagrangian, rest_amplification
+from .common import collocation_entry, collocation_vs_lagrangian, rest_amplification
 
 LENGTH, SIDE, E, NU, RHO, DT, DURATION = 0.3, 0.005, 5e6, 0.5, 1100.0, 2.5e-4, 0.85
 THESIS = {200: 15.6}
@@ -37,7 +37,7 @@ def run(quick: bool = False) -> dict:
     return {"scenario": "ch3_rubber_gravity", "solver": "collocation",
             "params": {"length": LENGTH, "side": SIDE, "E": E, "poissons_ratio": NU, "density": RHO, "dt": DT,
                        "duration_s": duration,
-                       "points": [p if isinstance(p, int) else f"{p[0]} {p[1]}" for p in points],
+                       "points": [collocation_entry(p)[3] for p in points],
                        "lagrangian_modes": list(modes)},
             "wall_time_s": reference["wall_s"] if reference else 0.0, "sim_time_s": duration, "steps": len(t),
             "samples": {"t": t.tolist(), "tip": reference["positions"][:, -1].tolist() if reference else []},

@@ -109,18 +109,27 @@ def _loaded(loads) -> bool:
     return any(np.any(np.asarray(getattr(loads, k)) != 0) for k, _ in loads._KEYS)
 
 
+def collocation_entry(entry):
+    """An entry of a bench's list of collocation runs, m (the default Lobatto nodes) or (m, node_set):
+    ``(m, node_set, key, name)``, ``key`` the run's tag in metrics (m, or "m_roots") and ``name`` its printable
+    form (m, or "m roots")."""
+    m, node_set = (entry, "lobatto") if isinstance(entry, int) else entry
+    if node_set == "lobatto":
+        return m, node_set, m, m
+    return m, node_set, f"{m}_{node_set}", f"{m} {node_set}"
+
+
 def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, duration: float, points,
                               modes=(8,), lagrangian_segment: float = 0.005, thesis: dict | None = None,
-                              shooting_budget_s: float | None = None, shooting_step: float = 0.005,
-                              damped=()):
+                              shooting_budget_s: float | None = None, shooting_step: float = 0.005):
     """A release study of thesis §3.5.2: the rod at rest in its static equilibrium under ``initial_loads`` (None:
     straight), then ``loads`` for ``duration`` s at time step ``dt``, by dynamic collocation for every m in
     ``points`` and by the dynamic Lagrangian model for every number of ``modes``. Prints and returns (runs,
     metrics, reference): for each run whether it converged (or when it failed), its median time per step, and e_r3
     (3.35) against the finest converged collocation (the Lagrangian run against it is the thesis' e_r3). With
-    ``shooting_budget_s`` the shooting method is tried too, for at most that wall time; ``damped`` lists (m, gamma)
-    collocation runs with Newmark damping (beta = (gamma + 1/2)^2 / 4), reported beside the undamped ones. An entry
-    of ``points`` is m (the default Lobatto nodes) or (m, node_set), e.g. (200, "roots") for the thesis' nodes."""
+    ``shooting_budget_s`` the shooting method is tried too, for at most that wall time. An entry of ``points`` is
+    m (the default Lobatto nodes) or (m, node_set), e.g. (200, "roots") for the thesis' nodes
+    (:func:`collocation_entry`)."""
     from catheter_sim_ros.bases import StrainBasis
     from catheter_sim_ros.collocation import DynamicCollocation, StaticCollocation
     from catheter_sim_ros.lagrangian_dynamic import DynamicLagrangian
@@ -129,9 +138,9 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
     steps = int(round(duration / dt))
     length = rod.length
     runs, metrics = {}, {}
-    undamped = []
+    collocations = []
     for entry in points:
-        m, node_set = (entry, "lobatto") if isinstance(entry, int) else entry
+        m, node_set, key, shown = collocation_entry(entry)
         solver = DynamicCollocation(rod, m, loads, time_step=dt, node_set=node_set)
         x0 = np.zeros(solver.size)
         if initial_loads is not None:
@@ -139,18 +148,9 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
             if not start.converged:
                 raise RuntimeError(f"{name}: static start at m = {m}: {start.message}")
             x0 = start.x
-        label, key = f"collocation m = {m}", m
-        if node_set != "lobatto":
-            label, key = f"{label} {node_set}", f"{m}_{node_set}"
-        undamped.append((m, label))
+        label = f"collocation m = {shown}"
+        collocations.append((m, node_set == "lobatto", label))
         runs[label] = (key, None, _with_energy(solver, solver.rest(x0), steps, loads))
-    for m, gamma in damped:
-        solver = DynamicCollocation(rod, m, loads, time_step=dt, gamma=gamma, beta=(gamma + 0.5) ** 2 / 4.0)
-        x0 = np.zeros(solver.size)
-        if initial_loads is not None:
-            x0 = StaticCollocation(rod, m, initial_loads).solve_with_load_steps(10).x
-        runs[f"colloc. m = {m}, g = {gamma}"] = (f"{m}_gamma{gamma:g}", None,
-                                                 _with_energy(solver, solver.rest(x0), steps, loads))
     for k in modes:
         solver = DynamicLagrangian(rod, StrainBasis(k), loads, time_step=dt, max_segment_length=lagrangian_segment)
         q0 = np.zeros(solver.size)
@@ -171,16 +171,10 @@ def collocation_vs_lagrangian(name: str, rod, initial_loads, loads, dt: float, d
             x0 = start.x
         runs["shooting"] = ("shooting", None,
                             dynamic_run(shooting, shooting.rest(x0), steps, budget_s=shooting_budget_s))
-    converged = [(m, label) for m, label in undamped if runs[label][2]["failed_at"] is None]
+    converged = [(m, default, label) for m, default, label in collocations if runs[label][2]["failed_at"] is None]
     reference, reference_name = None, "none (no collocation run converged)"
     if converged:                          # the finest on the default nodes, else the finest on any
-        default = [(m, label) for m, label in converged if label == f"collocation m = {m}"]
-        reference_name = max(default or converged)[1]
-    else:                                  # no undamped run converged: the finest damped one, if any
-        damped_ok = [(m, g) for m, g in damped if runs[f"colloc. m = {m}, g = {g}"][2]["failed_at"] is None]
-        if damped_ok:
-            m, g = max(damped_ok)
-            reference_name = f"colloc. m = {m}, g = {g}"
+        reference_name = max(converged, key=lambda c: (c[1], c[0]))[2]
     if reference_name in runs:
         reference = runs[reference_name][2]
     print(f"{name}: dt = {dt * 1e3:g} ms, {duration} s ({steps} steps); e_r3 against {reference_name}")
