@@ -27,9 +27,11 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
   <!-- setup.py's install_requires without a rosdep key (install them with pip, as the README says:
-       pip install "mcap>=1.6" "threadpoolctl>=3.0"):
+       pip install "mcap>=1.6" "threadpoolctl>=3.0" "numba>=0.59"):
          mcap           run logs (MCAP writer and reader)
          threadpoolctl  limits BLAS threads; without it small products are many times slower on big machines
+         numba          compiles the solver's kernels; without it the NumPy reference code runs, ~2.5x slower
+                        (a rosdep key for it was not confirmed, so it is installed with pip like the others)
        test/test_packaging.py checks that every install_requires entry is either a key here or in that line. -->
 
   <test_depend>python3-pytest</test_depend>

@@ -43,12 +43,15 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import expit
 
-from .lie import hat3
+from . import _kernels
+from .lie import cross, hat3
 from .surfaces import BlobSurface
 
 __all__ = ["ContactParams", "ContactResponse", "SURFACES", "GRIDS", "silu", "contact_forces", "contact_response",
            "friction_profile", "return_map"]
 
+#: A (1, 3, 3) placeholder for the kernel's frame argument when there is no friction in twist.
+_IDENTITY_FRAMES = np.eye(3)[None]
 #: ``contact.surface`` values: the gap at the centreline (thesis 5.14) or at the catheter's outer surface.
 SURFACES = ("centerline", "catheter")
 #: ``contact.grid`` values: nodes at fixed fractions of the inserted length (thesis 5.36) or at fixed distances
@@ -186,7 +189,7 @@ def contact_forces(r: np.ndarray, wall: BlobSurface, params: ContactParams,
 def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
                      anchors: np.ndarray | None = None, derivatives: bool = True, offset=None,
                      rotations: np.ndarray | None = None, anchor_rotations: np.ndarray | None = None,
-                     lever: np.ndarray | None = None) -> ContactResponse:
+                     lever: np.ndarray | None = None, compiled: bool | None = None) -> ContactResponse:
     """Wall force and moment on each node and their derivatives.
 
     Args:
@@ -201,6 +204,8 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
         anchor_rotations: section frames (M, 3, 3) at the anchors.
         lever: (M,) m from the centreline to the surface where the wall touches: friction acts on that surface
             point's slip and has a moment about the centreline.
+        compiled: evaluate the law node by node with the numba kernel of :mod:`._kernels` (None: where numba is
+            installed) or with the NumPy code below, its tested reference.
     """
     ARt = _relative_frames(rotations, anchor_rotations)
     twist = lever is not None and ARt is not None and params.friction > 0.0 and anchors is not None
@@ -213,7 +218,21 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
     def near(zeta, grad):
         return z * zeta > (-40.0 - z * off) * np.sqrt(np.einsum("mi,mi->m", grad, grad))
 
-    sample = wall.evaluate(r, hessian=near if derivatives else False)
+    sample = wall.evaluate(r, hessian=near if derivatives else False, compiled=compiled)
+    if compiled or (compiled is None and _kernels.AVAILABLE):
+        use_friction = params.friction > 0.0 and anchors is not None
+        empty = np.zeros((r.shape[0], 3, 3)) if not derivatives or sample.hessian is None else None
+        force, moment, gap, D, D_rot, M_r, M_rot, dgap = _kernels.contact_law(
+            np.ascontiguousarray(r, dtype=float), np.ascontiguousarray(sample.zeta),
+            np.ascontiguousarray(sample.gradient), np.ascontiguousarray(sample.hessian) if empty is None else empty,
+            np.ascontiguousarray(off), float(params.stiffness), float(z),
+            float(params.friction), float(params.slip_length),
+            np.ascontiguousarray(anchors, dtype=float) if use_friction else r, ARt if twist else _IDENTITY_FRAMES,
+            np.ascontiguousarray(lever, dtype=float) if twist else off, use_friction, twist, bool(derivatives))
+        if not derivatives:
+            return ContactResponse(force, moment, gap)
+        return ContactResponse(force, moment, gap, D=D, D_rot=D_rot if twist else None, M_r=M_r if twist else None,
+                               M_rot=M_rot if twist else None, dgap=dgap)
     gnorm = np.maximum(sample.grad_norm, 1e-300)
     w = -sample.gradient / gnorm[:, None]
     taubin = sample.zeta / gnorm
@@ -236,7 +255,7 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
         friction = -(mu * lam) * a_plus[:, None] * t
         force += friction
         if twist:
-            moment = -lever[:, None] * np.cross(w, friction)      # at c = r - lever w
+            moment = -lever[:, None] * cross(w, friction)      # at c = r - lever w
     if not derivatives:
         return ContactResponse(force, moment, phi)
     Hn = sample.hessian / gnorm[:, None, None]                        # Hessian / |grad|

@@ -26,11 +26,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import _kernels
 from .bases import StrainBasis
-from .lie import Ad, Ad_inv, ad, coad_matrix, dexp_series, exp_se3, hat3, series_terms
+from .lie import Ad, Ad_inv, ad, coad_matrix, dexp_series, exp_se3, hat3, series_terms, series_terms_for_bound
 from .rod import RodModel
 
-__all__ = ["Grid", "build_grid", "Kinematics", "forward", "stiffness_matrix", "MAGNUS_C",
+__all__ = ["Grid", "build_grid", "Kinematics", "forward", "add_tangents", "generalized_force", "stiffness_matrix",
+           "MAGNUS_C",
            "base_pose", "compliance_weights", "DEFAULT_MAX_SEGMENT_LENGTH", "split_to_length", "gram",
            "transmitted_wrench_hessian"]
 
@@ -257,25 +259,63 @@ def _cumulative_poses(g0: np.ndarray, E: np.ndarray) -> np.ndarray:
     return out
 
 
-def forward(q: np.ndarray, grid: Grid, g0: np.ndarray, derivatives: bool = True) -> Kinematics:
-    """Node poses (and Jacobians) for generalised strains q with base pose ``g0`` (4, 4)."""
-    h = grid.h
-    xi_g = grid.Phi_g @ q + grid.xi_o[:, None, :]                       # (n, 2, 6)
-    x1, x2 = xi_g[:, 0], xi_g[:, 1]
-    ad1 = ad(x1)
-    Omega = 0.5 * h[:, None] * (x1 + x2) + MAGNUS_C * (h * h)[:, None] * (ad1 @ x2[..., None])[..., 0]
-    g = _cumulative_poses(g0, exp_se3(Omega))
-    if not derivatives:
-        return Kinematics(g, Omega, None, None, None, None, xi_g, 0)
-    K = series_terms(Omega)
+def _use_kernels(compiled: bool | None) -> bool:
+    return bool(compiled) or (compiled is None and _kernels.AVAILABLE)
+
+
+def forward(q: np.ndarray, grid: Grid, g0: np.ndarray, derivatives: bool = True,
+            compiled: bool | None = None) -> Kinematics:
+    """Node poses (and Jacobians) for generalised strains q with base pose ``g0`` (4, 4). ``compiled``: use the
+    numba kernels of :mod:`._kernels` (None: where numba is installed) or this module's NumPy code, the
+    reference they are tested against; both give the same result to rounding. Without ``derivatives`` the
+    Jacobians can be added later by :func:`add_tangents` (a residual alone needs none:
+    :func:`generalized_force`)."""
+    if _use_kernels(compiled):
+        q = np.ascontiguousarray(q, dtype=float)
+        xi_g, Omega, g, bound = _kernels.forward_poses(q, grid.Phi_g, grid.xi_o, grid.h,
+                                                       np.ascontiguousarray(g0, dtype=float), MAGNUS_C)
+        K = series_terms_for_bound(bound)
+    else:
+        h = grid.h
+        xi_g = grid.Phi_g @ q + grid.xi_o[:, None, :]                       # (n, 2, 6)
+        x1, x2 = xi_g[:, 0], xi_g[:, 1]
+        Omega = 0.5 * h[:, None] * (x1 + x2) + MAGNUS_C * (h * h)[:, None] * (ad(x1) @ x2[..., None])[..., 0]
+        g = _cumulative_poses(g0, exp_se3(Omega))
+        K = series_terms(Omega)
+    kin = Kinematics(g, Omega, None, None, None, None, xi_g, K)
+    return add_tangents(kin, grid, compiled) if derivatives else kin
+
+
+def add_tangents(kin: Kinematics, grid: Grid, compiled: bool | None = None) -> Kinematics:
+    """Fill dexp S, dOmega/dq B, the increments C and the Jacobians J of ``kin`` (made by :func:`forward` on
+    ``grid``) if it has none yet; returns ``kin``."""
+    if kin.S is not None:
+        return kin
+    h, K, g, Omega = grid.h, kin.terms, kin.g, kin.Omega
+    if _use_kernels(compiled):
+        kin.S, kin.B, kin.C, kin.J = _kernels.forward_tangents(Omega, kin.xi_g, grid.Phi_g, h, g, K, MAGNUS_C)
+        return kin
     S = dexp_series(Omega, K)
     Phi1, Phi2 = grid.Phi_g[:, 0], grid.Phi_g[:, 1]
-    ad2 = ad(x2)
+    ad1, ad2 = ad(kin.xi_g[:, 0]), ad(kin.xi_g[:, 1])
     B = 0.5 * h[:, None, None] * (Phi1 + Phi2) + MAGNUS_C * (h * h)[:, None, None] * (ad1 @ Phi2 - ad2 @ Phi1)
     C = Ad(g[:-1]) @ (S @ B)
     J = np.zeros((g.shape[0],) + C.shape[1:])
     np.cumsum(C, axis=0, out=J[1:])
-    return Kinematics(g, Omega, S, B, C, J, xi_g, K)
+    kin.S, kin.B, kin.C, kin.J = S, B, C, J
+    return kin
+
+
+def generalized_force(kin: Kinematics, grid: Grid, W: np.ndarray, compiled: bool | None = None) -> np.ndarray:
+    """``sum_i C_i^T W_i`` (k,) for spatial wrenches W (n, 6) transmitted through the segments: the generalised
+    force of the node wrenches (the ``-Q_e`` of (5.20)). The kernel contracts ``C_i^T W_i = B_i^T dexp^T
+    Ad_{g_i}^T W_i`` from the wrench side, 6-vectors only, so a residual needs none of the Jacobians; the NumPy
+    path uses them."""
+    if _use_kernels(compiled):
+        return _kernels.generalized_force(np.ascontiguousarray(W, dtype=float), kin.g, kin.Omega, kin.xi_g,
+                                          grid.Phi_g, grid.h, kin.terms, MAGNUS_C)
+    add_tangents(kin, grid, compiled=False)
+    return np.einsum("iak,ia->k", kin.C, W)
 
 
 def gram(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
@@ -305,7 +345,8 @@ def _Ad_T_apply(g: np.ndarray, W: np.ndarray) -> np.ndarray:
     return np.concatenate(((Rt @ (m - np.cross(r, f))[..., None])[..., 0], (Rt @ f[..., None])[..., 0]), axis=1)
 
 
-def transmitted_wrench_hessian(kin: Kinematics, grid: Grid, W: np.ndarray) -> np.ndarray:
+def transmitted_wrench_hessian(kin: Kinematics, grid: Grid, W: np.ndarray,
+                               compiled: bool | None = None) -> np.ndarray:
     """``d/dq sum_i C_i^T W_i`` with the spatial wrenches W (n, 6) held fixed, (k, k): the second derivative of the
     discrete map contracted with the wrench W_i transmitted through every segment (5.24)-(5.25). With node wrenches
     f_j and ``W_i = sum_{j > i} f_j`` it is ``d/dq sum_j J_j^T f_j`` at fixed f, exact for the discrete map:
@@ -314,10 +355,18 @@ def transmitted_wrench_hessian(kin: Kinematics, grid: Grid, W: np.ndarray) -> np
         T2[a, b] = sum_i L_i . d(dexp)_{Omega_i}[B_ib] B_ia         (variation of dexp, L_i = Ad_{g_i}^T W_i)
         T3[a, b] = sum_i (dexp^T L_i) . d^2 Omega_i / dq_a dq_b      (Magnus commutator term)
 
-    T2 is contracted through the dexp series with the forward map's truncation, so it is exact to rounding."""
+    T2 is contracted through the dexp series with the forward map's truncation, so it is exact to rounding.
+    ``compiled`` as for :func:`forward`."""
+    add_tangents(kin, grid, compiled)
     C, Jn = kin.C, kin.J
-    T = -gram(coad_matrix(W) @ C, Jn[:-1])
     Kt = kin.terms
+    if _use_kernels(compiled):
+        A1, A2, A3 = _kernels.wrench_hessian_factors(np.ascontiguousarray(W, dtype=float), C, kin.g, kin.Omega,
+                                                     kin.S, kin.B, grid.Phi_g, grid.h, _hankel_coefficients(Kt),
+                                                     Kt, MAGNUS_C)
+        M3 = gram(A3, grid.Phi_g[:, 1])
+        return M3 + M3.T - gram(A1, Jn[:-1]) - gram(A2, kin.B)
+    T = -gram(coad_matrix(W) @ C, Jn[:-1])
     L0 = _Ad_T_apply(kin.g[:-1], W)
     adO = ad(kin.Omega)
     adOT = np.swapaxes(adO, 1, 2)

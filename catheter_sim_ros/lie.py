@@ -19,7 +19,7 @@ import numpy as np
 
 __all__ = [
     "hat3", "vee3", "hat6", "vee6", "ad", "coad_T", "coad_matrix", "Ad", "Ad_inv", "exp_so3", "exp_se3",
-    "dexp_series", "series_terms", "inverse_se3", "cross",
+    "dexp_series", "series_terms", "series_terms_for_bound", "inverse_se3", "cross",
 ]
 
 
@@ -180,6 +180,11 @@ def series_terms(u: np.ndarray, tol: float = 1e-17) -> int:
     u = np.asarray(u, dtype=float)
     rho = float(np.max(np.linalg.norm(u[..., :3], axis=-1) + np.linalg.norm(u[..., 3:], axis=-1),
                        initial=0.0))
+    return series_terms_for_bound(rho, tol)
+
+
+def series_terms_for_bound(rho: float, tol: float = 1e-17) -> int:
+    """:func:`series_terms` for a known bound ``rho`` of ``max(|w| + |v|)`` over the batch."""
     k, term = 0, 1.0
     while term > tol and k < 60:
         k += 1

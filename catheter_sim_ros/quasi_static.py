@@ -31,11 +31,12 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.linalg import cho_factor, cho_solve, lu_factor, lu_solve
 
+from . import _kernels
 from ._blas import limit_blas_threads
 from .bases import StrainBasis
 from .contact import ContactParams, contact_response, silu
-from .kinematics import (DEFAULT_MAX_SEGMENT_LENGTH, Kinematics, build_grid, forward, gram, stiffness_matrix,
-                         transmitted_wrench_hessian)
+from .kinematics import (DEFAULT_MAX_SEGMENT_LENGTH, Kinematics, add_tangents, build_grid, forward,
+                         generalized_force, gram, stiffness_matrix, transmitted_wrench_hessian)
 from .lie import cross, hat3
 from .rod import RodModel
 from .surfaces import BlobSurface
@@ -117,8 +118,8 @@ class Evaluation:
 
 @dataclass
 class EquilibriumResult:
-    """A per-tick equilibrium solve: ``exhausted`` when it stopped only because its iterations ran out (the
-    residual was still falling), not on a failed line search or a singular tangent."""
+    """A per-tick equilibrium solve: ``exhausted`` when it stopped only because its iterations or its work budget
+    ran out (the residual was still falling), not on a failed line search or a singular tangent."""
 
     q: np.ndarray
     evaluation: Evaluation
@@ -145,6 +146,7 @@ class QuasiStaticRod:
                  contact: ContactParams | None = None, loads: Loads | None = None,
                  max_segment_length: float = DEFAULT_MAX_SEGMENT_LENGTH):
         limit_blas_threads()
+        _kernels.warm_up()
         if not (isinstance(max_segment_length, (int, float)) and math.isfinite(max_segment_length)
                 and max_segment_length > 0):
             raise ValueError(f"model.max_segment_length: must be a finite number > 0 m (got {max_segment_length!r})")
@@ -202,7 +204,7 @@ class QuasiStaticRod:
         them for a later :meth:`add_jacobian` (Newton's trial points, most of which get one)."""
         grid, K, _, applied, moment = self.prepare(inserted_length)
         q = np.asarray(q, dtype=float)
-        kin = forward(q, grid, g0, derivatives=True)
+        kin = forward(q, grid, g0, derivatives=False)       # add_jacobian adds the derivatives if asked
         r = kin.positions
         force = applied.copy()
         m_c = grid.contact.shape[0]
@@ -222,13 +224,13 @@ class QuasiStaticRod:
         f = np.concatenate((cross(r, force) + moment, force), axis=1)     # (n+1, 6)
         tail = np.cumsum(f[::-1], axis=0)[::-1]                               # tail[j] = sum_{j' >= j}
         W = tail[1:]                                                          # W_i, i = 0..n-1
-        Qe = -np.einsum("iak,ia->k", kin.C, W)
+        Qe = -generalized_force(kin, grid, W)
         G = K @ q + Qe
         self.nfev += 1
         # reaction: total external wrench about the insertion point (force, then torque)
         r0 = g0[:3, 3]
         total = tail[0]
-        base = np.concatenate((total[3:], total[:3] - np.cross(r0, total[3:])))
+        base = np.concatenate((total[3:], total[:3] - cross(r0, total[3:])))
         ev = Evaluation(q, kin, G, Qe, force, fc, gap, base)
         ev._context = (inserted_length, anchors, W)
         ev._contact = contact if contact is not None and contact.D is not None else None
@@ -266,7 +268,7 @@ class QuasiStaticRod:
             return ev
         inserted_length, anchors, W = ev._context
         grid, K, _, _, _ = self.prepare(inserted_length)
-        kin, q, force = ev.kin, ev.q, ev.node_force
+        kin, q, force = add_tangents(ev.kin, grid), ev.q, ev.node_force
         r = kin.positions
         n_nodes = r.shape[0]
         Jn = kin.J
@@ -304,9 +306,10 @@ class QuasiStaticRod:
         norm of a 1e-9 strain, for a rod at rest)."""
         _, K, chol, _, _ = self.prepare(inserted_length)
         G = ev.residual
-        gn = math.sqrt(max(float(G @ cho_solve(chol, G)), 0.0))
-        scale = math.sqrt(max(float(ev.q @ K @ ev.q), 0.0)) + \
-            math.sqrt(max(float(ev.Qe @ cho_solve(chol, ev.Qe)), 0.0))
+        # one solve for both right-hand sides; NaN passes through as NaN (the callers test finiteness)
+        solved = cho_solve(chol, np.stack((G, ev.Qe), axis=1), check_finite=False)
+        gn = math.sqrt(max(float(G @ solved[:, 0]), 0.0))
+        scale = math.sqrt(max(float(ev.q @ K @ ev.q), 0.0)) + math.sqrt(max(float(ev.Qe @ solved[:, 1]), 0.0))
         return gn, gn / (scale + 1e-9 * math.sqrt(float(np.trace(K))))
 
     # -- fictitious-time integration (the thesis method) -----------------------------------------
@@ -452,22 +455,31 @@ class QuasiStaticRod:
 
     def equilibrium(self, q0: np.ndarray, inserted_length: float, g0: np.ndarray,
                     anchors: np.ndarray | None = None,
-                    settings: SolverSettings | None = None) -> EquilibriumResult:
+                    settings: SolverSettings | None = None, max_work: int | None = None) -> EquilibriumResult:
         """Solve G(q) = 0 from ``q0`` by pseudo-transient continuation (implicit Euler in pseudo-time
         with the K-scaled mass ``K/tau``, tau grown as the residual falls; tau -> inf is Newton)
-        with a backtracking line search on ``|G|_{K^-1}``. Never raises for a failed solve: the
-        result says ``converged=False``."""
+        with a backtracking line search on ``|G|_{K^-1}``. ``max_work`` bounds the residual evaluations plus
+        Jacobians of the call (None: only ``settings.max_iterations`` does); a solve it stops is ``exhausted``,
+        with the last accepted iterate. Never raises for a failed solve: the result says ``converged=False``."""
         settings = settings or SolverSettings()
         _, K, _, _, _ = self.prepare(inserted_length)
         q = np.array(q0, dtype=float)
         tau = settings.pseudo_step
+        work0 = self.nfev + self.njev
         ev = self.evaluate(q, inserted_length, g0, anchors, jacobian=False, keep_contact_derivatives=True)
         norm_of = lambda e: self.residual_norms(e, inserted_length)  # noqa: E731
+        # an iteration needs a Jacobian and at least one trial evaluation
+        work_left = (lambda: max_work - (self.nfev + self.njev - work0)) if max_work is not None else (
+            lambda: math.inf)
         gn, rel = norm_of(ev)
         it = 0
         failures = 0
         message = ""
+        out_of_work = False
         while rel > settings.tolerance and it < settings.max_iterations:
+            if work_left() < (1 if ev.jacobian is not None else 2):
+                out_of_work = True
+                break
             it += 1
             self.add_jacobian(ev)        # only where another iteration is needed
             if not np.all(np.isfinite(ev.jacobian)):
@@ -484,6 +496,9 @@ class QuasiStaticRod:
             step = _contact_step_limit(ev, dq, self.contact.activation)
             accepted = False
             for _ in range(8):
+                if work_left() < 1:
+                    out_of_work = True
+                    break
                 trial = self.evaluate(q + step * dq, inserted_length, g0, anchors, jacobian=False,
                                       keep_contact_derivatives=True)
                 if np.all(np.isfinite(trial.residual)):
@@ -492,6 +507,8 @@ class QuasiStaticRod:
                         accepted = True
                         break
                 step *= 0.5
+            if out_of_work:
+                break
             if not accepted:
                 tau *= 0.1          # more pseudo-time damping: closer to a gradient step
                 failures += 1
@@ -512,7 +529,9 @@ class QuasiStaticRod:
         converged = bool(rel <= settings.tolerance and np.all(np.isfinite(q)))
         exhausted = not converged and not message
         if exhausted:
-            message = f"no convergence in {settings.max_iterations} iterations (residual {rel:.3g})"
+            message = (f"work budget of {max_work} evaluations spent after {it} iterations (residual {rel:.3g})"
+                       if out_of_work else
+                       f"no convergence in {settings.max_iterations} iterations (residual {rel:.3g})")
         return EquilibriumResult(q, ev, converged, it, rel, message, exhausted)
 
 

@@ -43,7 +43,7 @@ from visualization_msgs.msg import MarkerArray
 from msg_tools import convert
 from msg_tools.bag import LATCHED, RELIABLE, BagWriter
 
-from . import __version__
+from . import __version__, _kernels
 from .scene import DEFAULT_SCENE, find_scene
 from .session import CommandError, Limits, Session, build_simulation
 from .surfaces import isosurface
@@ -219,6 +219,9 @@ class CatheterSimNode(Node):
     # -- set-up -------------------------------------------------------------------------------------
     def _setup(self, p: dict) -> None:
         scene_path = find_scene(str(p["scene"])).resolve()
+        self.get_logger().info("loading the solver's compiled kernels (numba compiles them once after an install, "
+                               "about 30 s; later starts load them from its cache in about a second)")
+        self.get_logger().info(f"solver kernels ready in {_kernels.warm_up():.1f} s")
         sim = build_simulation(str(scene_path), p["solver"])
         self.session = Session(sim, p["rate"], Limits(p["max_insertion_speed"], p["max_rotation_speed"],
                                                       p["cmd_timeout"]))

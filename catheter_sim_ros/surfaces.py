@@ -25,6 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import _kernels
+
 __all__ = ["BlobSurface", "WallSample", "cauchy_profile", "sphere", "tube_from_centerline",
            "straight_tube", "curved_tube", "helix_tube", "helix_centerline", "threshold_for_radius",
            "isosurface", "save_blobs", "load_blobs", "vessel_from_centerline",
@@ -91,7 +93,7 @@ class BlobSurface:
         if not (0 < truncation_tolerance < 1):
             raise ValueError(f"{name}: truncation_tolerance must be in (0, 1) (got {truncation_tolerance!r})")
         self.name = name
-        self.centers = centers
+        self.centers = np.ascontiguousarray(centers)
         self.widths = widths
         self.threshold = float(threshold)
         self.truncation_tolerance = float(truncation_tolerance)
@@ -144,10 +146,12 @@ class BlobSurface:
         return self._cache_pairs
 
     # -- evaluation ---------------------------------------------------------------------------------
-    def evaluate(self, points: np.ndarray, hessian=True) -> WallSample:
+    def evaluate(self, points: np.ndarray, hessian=True, compiled: bool | None = None) -> WallSample:
         """zeta, grad zeta and the Hessian at ``points`` (M, 3). ``hessian`` is a bool, a boolean
         mask (M,) of the points that need it, or a function ``(zeta, grad) -> mask`` (the others get
-        zeros): the contact law needs it only where the activation is not negligible."""
+        zeros): the contact law needs it only where the activation is not negligible. ``compiled``: sum the
+        culled pairs with the numba kernel of :mod:`._kernels` (None: where numba is installed; it computes
+        every Hessian, which costs less than selecting) or with the NumPy code below, its tested reference."""
         points = np.asarray(points, dtype=float)
         M = points.shape[0]
         mask = None
@@ -174,6 +178,15 @@ class BlobSurface:
                 H = np.zeros((M, 3, 3))
             return WallSample(zeta, grad, H)
         pi, bj = self._pairs(points)
+        if compiled or (compiled is None and _kernels.AVAILABLE):
+            zeta, grad, H = _kernels.blob_field(np.ascontiguousarray(points), pi, bj, self.centers, self.widths,
+                                                self._blob_taper2, self._blob_cutoff2, self.threshold)
+            mask, hessian = _hessian_mask(want, zeta, grad)
+            if not hessian and mask is None:
+                H = None
+            elif mask is not None:
+                H[~mask] = 0.0
+            return WallSample(zeta, grad, H)
         # Pair arrays are laid out component-major, (3, P), with take() gathers: per-component
         # contiguous rows make the products and the segment sums several times faster than (P, 3).
         d = points.T.take(pi, axis=1)

@@ -1,0 +1,601 @@
+"""Compiled per-segment kernels of the Lagrangian kinematics and of the blob field (numba).
+
+The NumPy code of :mod:`kinematics` and :mod:`surfaces` is vectorised over segments and blob pairs, but a
+catheter has only ~50 segments and ~50 contact nodes, so each of its ~600 array operations per residual
+costs its call overhead more than its arithmetic (0.7 ms of a 2 ms Newton iteration on the default scene
+went to forward kinematics and 0.8 ms to the wrench Hessian). These kernels compute the same quantities
+with explicit loops over segments, 3-vectors and pairs, using the cross-product structure of ``ad`` and
+``Ad`` instead of 6x6 products, and leave the k x k Gram products to BLAS.
+
+They are the default when numba imports; :data:`AVAILABLE` is False otherwise and the callers use their
+NumPy code, which stays the reference: ``test/test_kernels.py`` checks both against each other to
+rounding. No ``fastmath``: the kernels keep IEEE semantics, so a run is bit-for-bit repeatable
+(``catheter_log verify``). ``cache=True`` stores the machine code beside the module (or in numba's user
+cache where that is read-only); the first use in a fresh install compiles for a few seconds.
+"""
+from __future__ import annotations
+
+import functools
+import math
+import time
+
+import numpy as np
+
+try:                                   # numba is an install requirement, but keep a system ROS build working
+    from numba import njit
+    AVAILABLE = True
+except ImportError:                    # pragma: no cover - exercised only where numba is missing
+    AVAILABLE = False
+
+    def njit(*args, **kwargs):
+        def wrap(f):
+            return f
+        return wrap
+
+__all__ = ["AVAILABLE", "forward_poses", "forward_tangents", "generalized_force", "wrench_hessian_factors",
+           "blob_field", "contact_law", "warm_up"]
+
+_FACTORIALS = np.array([float(math.factorial(j)) for j in range(80)])
+
+
+@njit(cache=True, nogil=True)
+def _ad_apply(u, X, out):
+    """out = ad_u X for a twist u (6,) and X (6, c): per column (a, b) -> (w x a, v x a + w x b)."""
+    w0, w1, w2, v0, v1, v2 = u[0], u[1], u[2], u[3], u[4], u[5]
+    for c in range(X.shape[1]):
+        a0, a1, a2, b0, b1, b2 = X[0, c], X[1, c], X[2, c], X[3, c], X[4, c], X[5, c]
+        out[0, c] = w1 * a2 - w2 * a1
+        out[1, c] = w2 * a0 - w0 * a2
+        out[2, c] = w0 * a1 - w1 * a0
+        out[3, c] = (v1 * a2 - v2 * a1) + (w1 * b2 - w2 * b1)
+        out[4, c] = (v2 * a0 - v0 * a2) + (w2 * b0 - w0 * b2)
+        out[5, c] = (v0 * a1 - v1 * a0) + (w0 * b1 - w1 * b0)
+
+
+@njit(cache=True, nogil=True)
+def _coad_apply(wr, Y, out, scale):
+    """out = scale * M(wr) Y with ``M(wr) y = ad_y^T wr`` (lie.coad_matrix): per column y = (a, b) of Y,
+    (m x a + f x b, f x a) for the wrench wr = (m, f)."""
+    m0, m1, m2, f0, f1, f2 = wr[0], wr[1], wr[2], wr[3], wr[4], wr[5]
+    for c in range(Y.shape[1]):
+        a0, a1, a2, b0, b1, b2 = Y[0, c], Y[1, c], Y[2, c], Y[3, c], Y[4, c], Y[5, c]
+        out[0, c] = scale * ((m1 * a2 - m2 * a1) + (f1 * b2 - f2 * b1))
+        out[1, c] = scale * ((m2 * a0 - m0 * a2) + (f2 * b0 - f0 * b2))
+        out[2, c] = scale * ((m0 * a1 - m1 * a0) + (f0 * b1 - f1 * b0))
+        out[3, c] = scale * (f1 * a2 - f2 * a1)
+        out[4, c] = scale * (f2 * a0 - f0 * a2)
+        out[5, c] = scale * (f0 * a1 - f1 * a0)
+
+
+@njit(cache=True, nogil=True)
+def _rodrigues(theta):
+    """sin t / t, (1 - cos t) / t^2, (t - sin t) / t^3 with lie._rodrigues_coefficients' Taylor branch."""
+    t2 = theta * theta
+    if theta < 1e-3:
+        return (1.0 - t2 / 6.0 + t2 * t2 / 120.0, 0.5 - t2 / 24.0 + t2 * t2 / 720.0,
+                1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0)
+    s, c = math.sin(theta), math.cos(theta)
+    return s / theta, (1.0 - c) / (theta * theta), (theta - s) / (theta ** 3)
+
+
+@njit(cache=True, nogil=True)
+def forward_poses(q, Phi_g, xi_o, h, g0, magnus_c):
+    """Strains at the Gauss points xi_g (n, 2, 6), Magnus twists Omega (n, 6) and node poses g (n+1, 4, 4)
+    of :func:`kinematics.forward` (the two-point Magnus step and the exact SE(3) exponential), and
+    ``max(|w| + |v|)`` over the twists (the bound :func:`lie.series_terms` takes)."""
+    n = h.shape[0]
+    k = q.shape[0]
+    xi_g = np.empty((n, 2, 6))
+    Omega = np.empty((n, 6))
+    g = np.zeros((n + 1, 4, 4))
+    g[0] = g0
+    bound = 0.0
+    for i in range(n):
+        for p in range(2):
+            for a in range(6):
+                s = 0.0
+                for b in range(k):
+                    s += Phi_g[i, p, a, b] * q[b]
+                xi_g[i, p, a] = s + xi_o[i, a]
+        x1 = xi_g[i, 0]
+        x2 = xi_g[i, 1]
+        hh = 0.5 * h[i]
+        ch = magnus_c * h[i] * h[i]
+        # ad_{x1} x2 = (w1 x w2, v1 x w2 + w1 x v2)
+        c0 = x1[1] * x2[2] - x1[2] * x2[1]
+        c1 = x1[2] * x2[0] - x1[0] * x2[2]
+        c2 = x1[0] * x2[1] - x1[1] * x2[0]
+        d0 = (x1[4] * x2[2] - x1[5] * x2[1]) + (x1[1] * x2[5] - x1[2] * x2[4])
+        d1 = (x1[5] * x2[0] - x1[3] * x2[2]) + (x1[2] * x2[3] - x1[0] * x2[5])
+        d2 = (x1[3] * x2[1] - x1[4] * x2[0]) + (x1[0] * x2[4] - x1[1] * x2[3])
+        O = Omega[i]
+        O[0] = hh * (x1[0] + x2[0]) + ch * c0
+        O[1] = hh * (x1[1] + x2[1]) + ch * c1
+        O[2] = hh * (x1[2] + x2[2]) + ch * c2
+        O[3] = hh * (x1[3] + x2[3]) + ch * d0
+        O[4] = hh * (x1[4] + x2[4]) + ch * d1
+        O[5] = hh * (x1[5] + x2[5]) + ch * d2
+        # E = exp(Omega^): R = I + a W + b W^2, p = (I + b W + c W^2) v, W^2 = w w^T - t^2 I
+        w0, w1, w2 = O[0], O[1], O[2]
+        t2 = w0 * w0 + w1 * w1 + w2 * w2
+        bound = max(bound, math.sqrt(t2) + math.sqrt(O[3] * O[3] + O[4] * O[4] + O[5] * O[5]))
+        ca, cb, cc = _rodrigues(math.sqrt(t2))
+        E = np.empty((3, 3))
+        W = ((0.0, -w2, w1), (w2, 0.0, -w0), (-w1, w0, 0.0))
+        ww = (w0, w1, w2)
+        for r in range(3):
+            for c in range(3):
+                W2 = ww[r] * ww[c] - (t2 if r == c else 0.0)
+                E[r, c] = (1.0 if r == c else 0.0) + ca * W[r][c] + cb * W2
+        v = (O[3], O[4], O[5])
+        wv = ww[0] * v[0] + ww[1] * v[1] + ww[2] * v[2]
+        wxv = (w1 * v[2] - w2 * v[1], w2 * v[0] - w0 * v[2], w0 * v[1] - w1 * v[0])
+        pe = np.empty(3)
+        for r in range(3):
+            pe[r] = v[r] + cb * wxv[r] + cc * (ww[r] * wv - t2 * v[r])
+        # g_{i+1} = g_i E_i
+        Rg = g[i, :3, :3]
+        for r in range(3):
+            for c in range(3):
+                g[i + 1, r, c] = Rg[r, 0] * E[0, c] + Rg[r, 1] * E[1, c] + Rg[r, 2] * E[2, c]
+            g[i + 1, r, 3] = g[i, r, 3] + Rg[r, 0] * pe[0] + Rg[r, 1] * pe[1] + Rg[r, 2] * pe[2]
+        g[i + 1, 3, 3] = 1.0
+    return xi_g, Omega, g, bound
+
+
+@njit(cache=True, nogil=True)
+def forward_tangents(Omega, xi_g, Phi_g, h, g, terms, magnus_c):
+    """dexp S (n, 6, 6) by Horner's rule on the series with ``terms`` terms (lie.dexp_series), dOmega/dq
+    B (n, 6, k), the spatial increments C_i = Ad_{g_i} S_i B_i (n, 6, k) and their cumulative sums J
+    (n+1, 6, k) of :func:`kinematics.forward`."""
+    n = h.shape[0]
+    k = Phi_g.shape[3]
+    S = np.empty((n, 6, 6))
+    B = np.empty((n, 6, k))
+    C = np.empty((n, 6, k))
+    J = np.zeros((n + 1, 6, k))
+    tmp6 = np.empty((6, 6))
+    tmpk = np.empty((6, k))
+    SB = np.empty((6, k))
+    for i in range(n):
+        u = Omega[i]
+        Si = S[i]
+        Si[:, :] = 0.0
+        for a in range(6):
+            Si[a, a] = 1.0 / _FACTORIALS[terms + 1]
+        for j in range(terms - 1, -1, -1):
+            _ad_apply(u, Si, tmp6)
+            Si[:, :] = tmp6
+            for a in range(6):
+                Si[a, a] += 1.0 / _FACTORIALS[j + 1]
+        # B = h/2 (Phi1 + Phi2) + c h^2 (ad_{x1} Phi2 - ad_{x2} Phi1)
+        Bi = B[i]
+        ch = magnus_c * h[i] * h[i]
+        _ad_apply(xi_g[i, 0], Phi_g[i, 1], Bi)
+        _ad_apply(xi_g[i, 1], Phi_g[i, 0], tmpk)
+        hh = 0.5 * h[i]
+        for a in range(6):
+            for b in range(k):
+                Bi[a, b] = hh * (Phi_g[i, 0, a, b] + Phi_g[i, 1, a, b]) + ch * (Bi[a, b] - tmpk[a, b])
+        # C = Ad_g (S B) = [R X_top; r x (R X_top) + R X_bot]
+        for a in range(6):
+            for b in range(k):
+                s = 0.0
+                for c in range(6):
+                    s += Si[a, c] * Bi[c, b]
+                SB[a, b] = s
+        Ci = C[i]
+        R = g[i, :3, :3]
+        r0, r1, r2 = g[i, 0, 3], g[i, 1, 3], g[i, 2, 3]
+        for b in range(k):
+            t0 = R[0, 0] * SB[0, b] + R[0, 1] * SB[1, b] + R[0, 2] * SB[2, b]
+            t1 = R[1, 0] * SB[0, b] + R[1, 1] * SB[1, b] + R[1, 2] * SB[2, b]
+            t2 = R[2, 0] * SB[0, b] + R[2, 1] * SB[1, b] + R[2, 2] * SB[2, b]
+            Ci[0, b], Ci[1, b], Ci[2, b] = t0, t1, t2
+            Ci[3, b] = (r1 * t2 - r2 * t1) + R[0, 0] * SB[3, b] + R[0, 1] * SB[4, b] + R[0, 2] * SB[5, b]
+            Ci[4, b] = (r2 * t0 - r0 * t2) + R[1, 0] * SB[3, b] + R[1, 1] * SB[4, b] + R[1, 2] * SB[5, b]
+            Ci[5, b] = (r0 * t1 - r1 * t0) + R[2, 0] * SB[3, b] + R[2, 1] * SB[4, b] + R[2, 2] * SB[5, b]
+        for a in range(6):
+            for b in range(k):
+                J[i + 1, a, b] = J[i, a, b] + Ci[a, b]
+    return S, B, C, J
+
+
+@njit(cache=True, nogil=True)
+def generalized_force(W, g, Omega, xi_g, Phi_g, h, terms, magnus_c):
+    """``sum_i C_i^T W_i`` (k,) = ``sum_i B_i^T V_i`` with ``V_i = dexp_i^T Ad_{g_i}^T W_i`` (Horner's rule on
+    6-vectors with the series' ``terms``) and ``B_i^T V = Phi1^T (h/2 V - c h^2 ad_{x2}^T V) + Phi2^T (h/2 V +
+    c h^2 ad_{x1}^T V)``: the generalised force without forming dexp, B or C."""
+    n = h.shape[0]
+    k = Phi_g.shape[3]
+    out = np.zeros(k)
+    L0 = np.empty(6)
+    V = np.empty(6)
+    nxt = np.empty(6)
+    a1 = np.empty(6)
+    a2 = np.empty(6)
+    for i in range(n):
+        R = g[i, :3, :3]
+        r0, r1, r2 = g[i, 0, 3], g[i, 1, 3], g[i, 2, 3]
+        m0, m1, m2, f0, f1, f2 = W[i, 0], W[i, 1], W[i, 2], W[i, 3], W[i, 4], W[i, 5]
+        e0 = m0 - (r1 * f2 - r2 * f1)
+        e1 = m1 - (r2 * f0 - r0 * f2)
+        e2 = m2 - (r0 * f1 - r1 * f0)
+        for a in range(3):
+            L0[a] = R[0, a] * e0 + R[1, a] * e1 + R[2, a] * e2
+            L0[3 + a] = R[0, a] * f0 + R[1, a] * f1 + R[2, a] * f2
+        # V = sum_j (ad_Omega^T)^j L0 / (j+1)!  (dexp^T L0), by Horner
+        u = Omega[i]
+        for a in range(6):
+            V[a] = L0[a] / _FACTORIALS[terms + 1]
+        for j in range(terms - 1, -1, -1):
+            _coad_vector(V, u, nxt)
+            for a in range(6):
+                V[a] = L0[a] / _FACTORIALS[j + 1] + nxt[a]
+        _coad_vector(V, xi_g[i, 0], a1)
+        _coad_vector(V, xi_g[i, 1], a2)
+        hh = 0.5 * h[i]
+        ch = magnus_c * h[i] * h[i]
+        for a in range(6):
+            c1 = hh * V[a] - ch * a2[a]
+            c2 = hh * V[a] + ch * a1[a]
+            for b in range(k):
+                out[b] += Phi_g[i, 0, a, b] * c1 + Phi_g[i, 1, a, b] * c2
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _coad_vector(y, u, out):
+    """out = ad_u^T y = (m x a + f x b, f x a) for a twist u = (a, b) and a wrench y = (m, f)."""
+    out[0] = (y[1] * u[2] - y[2] * u[1]) + (y[4] * u[5] - y[5] * u[4])
+    out[1] = (y[2] * u[0] - y[0] * u[2]) + (y[5] * u[3] - y[3] * u[5])
+    out[2] = (y[0] * u[1] - y[1] * u[0]) + (y[3] * u[4] - y[4] * u[3])
+    out[3] = y[4] * u[2] - y[5] * u[1]
+    out[4] = y[5] * u[0] - y[3] * u[2]
+    out[5] = y[3] * u[1] - y[4] * u[0]
+
+
+@njit(cache=True, nogil=True)
+def wrench_hessian_factors(W, C, g, Omega, S, B, Phi_g, h, hankel, terms, magnus_c):
+    """The stacks whose Gram products make :func:`kinematics.transmitted_wrench_hessian`:
+
+        T = -A1^T J[:-1] - A2^T B + M3 + M3^T,   M3 = A3^T Phi2
+
+    with A1_i = M(W_i) C_i (variation of Ad), A2_i = (sum_r M(Lbar_r) ad_Omega^r) B_i (variation of dexp,
+    through the series with the Hankel coefficients) and A3_i = c h_i^2 M(S_i^T L0_i) Phi1_i (Magnus term);
+    each (n, 6, k)."""
+    n = h.shape[0]
+    k = B.shape[2]
+    A1 = np.empty((n, 6, k))
+    A2 = np.empty((n, 6, k))
+    A3 = np.empty((n, 6, k))
+    Lp = np.empty((terms, 6))
+    Lbar = np.empty((terms, 6))
+    Mtot = np.empty((6, 6))
+    nxt = np.empty((6, 6))
+    V = np.empty(6)
+    for i in range(n):
+        _coad_apply(W[i], C[i], A1[i], 1.0)
+        # L0 = Ad_g^T W = (R^T (m - r x f), R^T f)
+        R = g[i, :3, :3]
+        r0, r1, r2 = g[i, 0, 3], g[i, 1, 3], g[i, 2, 3]
+        m0, m1, m2, f0, f1, f2 = W[i, 0], W[i, 1], W[i, 2], W[i, 3], W[i, 4], W[i, 5]
+        e0 = m0 - (r1 * f2 - r2 * f1)
+        e1 = m1 - (r2 * f0 - r0 * f2)
+        e2 = m2 - (r0 * f1 - r1 * f0)
+        for a in range(3):
+            Lp[0, a] = R[0, a] * e0 + R[1, a] * e1 + R[2, a] * e2
+            Lp[0, 3 + a] = R[0, a] * f0 + R[1, a] * f1 + R[2, a] * f2
+        # Lp[p] = ad_Omega^T Lp[p-1] = (m x a + f x b, f x a) for Omega = (a, b), Lp[p-1] = (m, f)
+        u = Omega[i]
+        for p in range(1, terms):
+            y = Lp[p - 1]
+            Lp[p, 0] = (y[1] * u[2] - y[2] * u[1]) + (y[4] * u[5] - y[5] * u[4])
+            Lp[p, 1] = (y[2] * u[0] - y[0] * u[2]) + (y[5] * u[3] - y[3] * u[5])
+            Lp[p, 2] = (y[0] * u[1] - y[1] * u[0]) + (y[3] * u[4] - y[4] * u[3])
+            Lp[p, 3] = y[4] * u[2] - y[5] * u[1]
+            Lp[p, 4] = y[5] * u[0] - y[3] * u[2]
+            Lp[p, 5] = y[3] * u[1] - y[4] * u[0]
+        for r in range(terms):
+            for a in range(6):
+                s = 0.0
+                for p in range(terms):
+                    s += hankel[r, p] * Lp[p, a]
+                Lbar[r, a] = s
+        # Mtot = Gam[K-1]; Mtot = Gam[r] + Mtot ad_Omega, with Gam[r] = M(Lbar[r]) = [[m^, f^], [f^, 0]].
+        # A row (x1, x2) of X times ad_Omega is (x1 x w + x2 x v, x2 x w).
+        Mtot[:, :] = 0.0
+        for r in range(terms - 1, -1, -1):
+            if r < terms - 1:
+                for a in range(6):
+                    x = Mtot[a]
+                    nxt[a, 0] = (x[1] * u[2] - x[2] * u[1]) + (x[4] * u[5] - x[5] * u[4])
+                    nxt[a, 1] = (x[2] * u[0] - x[0] * u[2]) + (x[5] * u[3] - x[3] * u[5])
+                    nxt[a, 2] = (x[0] * u[1] - x[1] * u[0]) + (x[3] * u[4] - x[4] * u[3])
+                    nxt[a, 3] = x[4] * u[2] - x[5] * u[1]
+                    nxt[a, 4] = x[5] * u[0] - x[3] * u[2]
+                    nxt[a, 5] = x[3] * u[1] - x[4] * u[0]
+                Mtot[:, :] = nxt
+            lm0, lm1, lm2, lf0, lf1, lf2 = Lbar[r, 0], Lbar[r, 1], Lbar[r, 2], Lbar[r, 3], Lbar[r, 4], Lbar[r, 5]
+            Mtot[0, 1] -= lm2
+            Mtot[0, 2] += lm1
+            Mtot[1, 0] += lm2
+            Mtot[1, 2] -= lm0
+            Mtot[2, 0] -= lm1
+            Mtot[2, 1] += lm0
+            Mtot[0, 4] -= lf2
+            Mtot[0, 5] += lf1
+            Mtot[1, 3] += lf2
+            Mtot[1, 5] -= lf0
+            Mtot[2, 3] -= lf1
+            Mtot[2, 4] += lf0
+            Mtot[3, 1] -= lf2
+            Mtot[3, 2] += lf1
+            Mtot[4, 0] += lf2
+            Mtot[4, 2] -= lf0
+            Mtot[5, 0] -= lf1
+            Mtot[5, 1] += lf0
+        Bi = B[i]
+        for a in range(6):
+            for b in range(k):
+                s = 0.0
+                for c in range(6):
+                    s += Mtot[a, c] * Bi[c, b]
+                A2[i, a, b] = s
+        # V = S^T L0; A3 = c h^2 M(V) Phi1
+        for a in range(6):
+            s = 0.0
+            for c in range(6):
+                s += S[i, c, a] * Lp[0, c]
+            V[a] = s
+        _coad_apply(V, Phi_g[i, 0], A3[i], magnus_c * h[i] * h[i])
+    return A1, A2, A3
+
+
+@njit(cache=True, nogil=True)
+def blob_field(points, pi, bj, centers, widths, taper2, cutoff2, threshold):
+    """zeta (M,), grad zeta (M, 3) and the Hessian (M, 3, 3) of the culled blob field over the candidate
+    pairs (pi, bj), sorted by point (:meth:`surfaces.BlobSurface.evaluate`): pairs beyond their blob's
+    cut-off are skipped, terms beyond its taper start are windowed (C2 smootherstep in r^2)."""
+    M = points.shape[0]
+    zeta = np.full(M, threshold)
+    grad = np.zeros((M, 3))
+    H = np.zeros((M, 3, 3))
+    for t in range(pi.shape[0]):
+        i = pi[t]
+        j = bj[t]
+        d0 = points[i, 0] - centers[j, 0]
+        d1 = points[i, 1] - centers[j, 1]
+        d2 = points[i, 2] - centers[j, 2]
+        r2 = d0 * d0 + d1 * d1 + d2 * d2
+        if not (r2 < cutoff2[j]):
+            continue
+        rho = widths[j]
+        inv = 1.0 / (r2 / (rho * rho) + 5.0)
+        inv2 = inv * inv
+        f = rho * (25.0 * inv2)
+        g1 = (-50.0 * inv2 * inv) / rho
+        g2 = (150.0 * inv2 * inv2) / (rho * rho * rho)
+        a = taper2[j]
+        if r2 > a:
+            span = cutoff2[j] - a
+            s = min(max((r2 - a) / span, 0.0), 1.0)
+            w = 1.0 - s * s * s * (s * (6.0 * s - 15.0) + 10.0)
+            dw = -30.0 * s * s * (s - 1.0) ** 2 / span
+            d2w = -60.0 * s * (s - 1.0) * (2.0 * s - 1.0) / (span * span)
+            g2 = g2 * w + 2.0 * g1 * dw + f * d2w
+            g1 = g1 * w + f * dw
+            f = f * w
+        c1 = 2.0 * g1
+        c2 = 4.0 * g2
+        zeta[i] -= f
+        grad[i, 0] -= c1 * d0
+        grad[i, 1] -= c1 * d1
+        grad[i, 2] -= c1 * d2
+        dd = (d0, d1, d2)
+        for r in range(3):
+            for c in range(3):
+                H[i, r, c] -= c2 * dd[r] * dd[c]
+            H[i, r, r] -= c1
+    return zeta, grad, H
+
+
+@njit(cache=True, nogil=True)
+def _mm3(A, B, out):
+    """out = A @ B for 3x3 arrays (out must not alias A or B)."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+
+
+@njit(cache=True, nogil=True)
+def _hat_into(v, out):
+    out[0, 0] = 0.0
+    out[0, 1] = -v[2]
+    out[0, 2] = v[1]
+    out[1, 0] = v[2]
+    out[1, 1] = 0.0
+    out[1, 2] = -v[0]
+    out[2, 0] = -v[1]
+    out[2, 1] = v[0]
+    out[2, 2] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def contact_law(r, zeta, grad, hessian, offset, stiffness, activation, friction, slip_length, anchors, ARt, lever,
+                use_friction, twist, derivatives):
+    """The penalty and friction law of :func:`contact.contact_response` at M nodes, node by node: returns force,
+    moment, gap (M,), D = d force/d r, D_rot, M_r, M_rot (M, 3, 3) and dgap/dr (M, 3); the derivative arrays are
+    zeros when not asked for (the caller returns None for them). ``anchors``, ``ARt`` (A R^T) and ``lever`` are
+    read only with ``use_friction`` / ``twist``."""
+    M = r.shape[0]
+    force = np.zeros((M, 3))
+    moment = np.zeros((M, 3))
+    gap = np.empty(M)
+    nd = M if derivatives else 0
+    D = np.zeros((nd, 3, 3))
+    D_rot = np.zeros((nd if twist else 0, 3, 3))
+    M_r = np.zeros((nd if twist else 0, 3, 3))
+    M_rot = np.zeros((nd if twist else 0, 3, 3))
+    dgap = np.zeros((nd, 3))
+    lam, z, mu, eps = stiffness, activation, friction, slip_length
+    w = np.empty(3)
+    u = np.empty(3)
+    t = np.empty(3)
+    delta = np.empty(3)
+    fr = np.empty(3)
+    Hn = np.empty((3, 3))
+    dw = np.empty((3, 3))
+    P = np.empty((3, 3))
+    ddelta = np.empty((3, 3))
+    du = np.empty((3, 3))
+    dT = np.empty((3, 3))
+    tmp = np.empty((3, 3))
+    tmp2 = np.empty((3, 3))
+    hw = np.empty((3, 3))
+    hf = np.empty((3, 3))
+    Df = np.empty((3, 3))
+    dphi = np.empty(3)
+    dwd = np.empty(3)
+    for m in range(M):
+        gn = max(math.sqrt(grad[m, 0] ** 2 + grad[m, 1] ** 2 + grad[m, 2] ** 2), 1e-300)
+        for i in range(3):
+            w[i] = -grad[m, i] / gn
+        taubin = zeta[m] / gn
+        phi = taubin + offset[m]
+        gap[m] = phi
+        x = z * phi                                      # SiLU (5.16), with a stable logistic
+        if x >= 0.0:
+            sig = 1.0 / (1.0 + math.exp(-x))
+        else:
+            ex = math.exp(x)
+            sig = ex / (1.0 + ex)
+        a = phi * sig
+        da = sig + z * phi * sig * (1.0 - sig)
+        for i in range(3):
+            force[m, i] = lam * a * w[i]
+        a_plus = a if a > 0.0 else 0.0
+        rho = 0.0
+        ratio = 0.0
+        dratio = 0.0
+        wd = 0.0
+        if use_friction:
+            for i in range(3):
+                delta[i] = r[m, i] - anchors[m, i]
+            if twist:
+                for i in range(3):
+                    delta[i] -= lever[m] * (w[i] - (ARt[m, i, 0] * w[0] + ARt[m, i, 1] * w[1] + ARt[m, i, 2] * w[2]))
+            wd = w[0] * delta[0] + w[1] * delta[1] + w[2] * delta[2]
+            for i in range(3):
+                u[i] = delta[i] - wd * w[i]
+            rho = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+            if rho < eps:
+                ratio = 2.0 / eps - rho / (eps * eps)
+                dratio = -1.0 / (eps * eps)
+            else:
+                ratio = 1.0 / rho
+                dratio = -1.0 / (rho * rho)
+            for i in range(3):
+                t[i] = ratio * u[i]
+                fr[i] = -(mu * lam) * a_plus * t[i]
+                force[m, i] += fr[i]
+            if twist:
+                moment[m, 0] = -lever[m] * (w[1] * fr[2] - w[2] * fr[1])
+                moment[m, 1] = -lever[m] * (w[2] * fr[0] - w[0] * fr[2])
+                moment[m, 2] = -lever[m] * (w[0] * fr[1] - w[1] * fr[0])
+        if not derivatives:
+            continue
+        for i in range(3):
+            for j in range(3):
+                Hn[i, j] = hessian[m, i, j] / gn
+        for i in range(3):                               # (5.30)
+            dphi[i] = taubin * (Hn[i, 0] * w[0] + Hn[i, 1] * w[1] + Hn[i, 2] * w[2]) - w[i]
+            dgap[m, i] = dphi[i]
+        for i in range(3):                               # (5.31): dw = (w w^T - I) Hn
+            for j in range(3):
+                P[i, j] = w[i] * w[j] - (1.0 if i == j else 0.0)
+        _mm3(P, Hn, dw)
+        for i in range(3):
+            for j in range(3):
+                D[m, i, j] = lam * (da * w[i] * dphi[j] + a * dw[i, j])
+        if not use_friction:
+            continue
+        for i in range(3):
+            for j in range(3):
+                P[i, j] = (1.0 if i == j else 0.0) - w[i] * w[j]
+        if twist:
+            for i in range(3):
+                for j in range(3):
+                    tmp[i, j] = (1.0 if i == j else 0.0) - ARt[m, i, j]
+            _mm3(tmp, dw, tmp2)
+            for i in range(3):
+                for j in range(3):
+                    ddelta[i, j] = (1.0 if i == j else 0.0) - lever[m] * tmp2[i, j]
+        else:
+            for i in range(3):
+                for j in range(3):
+                    ddelta[i, j] = 1.0 if i == j else 0.0
+        _mm3(P, ddelta, du)
+        for j in range(3):
+            dwd[j] = dw[0, j] * delta[0] + dw[1, j] * delta[1] + dw[2, j] * delta[2]
+        for i in range(3):
+            for j in range(3):
+                du[i, j] -= wd * dw[i, j] + w[i] * dwd[j]
+        rinv = 1.0 / max(rho, 1e-300)
+        for i in range(3):
+            for j in range(3):
+                dT[i, j] = (ratio if i == j else 0.0) + dratio * u[i] * u[j] * rinv
+        da_plus = da if a > 0.0 else 0.0
+        _mm3(dT, du, tmp)
+        for i in range(3):
+            for j in range(3):
+                Df[i, j] = -(mu * lam) * (da_plus * t[i] * dphi[j] + a_plus * tmp[i, j])
+                D[m, i, j] += Df[i, j]
+        if twist:
+            _hat_into(w, hw)
+            for i in range(3):                           # du_rot = P (lever A R^T hat(w))
+                for j in range(3):
+                    tmp[i, j] = lever[m] * (ARt[m, i, 0] * hw[0, j] + ARt[m, i, 1] * hw[1, j] + ARt[m, i, 2] * hw[2, j])
+            _mm3(P, tmp, tmp2)
+            _mm3(dT, tmp2, tmp)
+            for i in range(3):
+                for j in range(3):
+                    D_rot[m, i, j] = -(mu * lam) * a_plus * tmp[i, j]
+            _hat_into(fr, hf)
+            _mm3(hw, Df, tmp)
+            _mm3(hf, dw, tmp2)
+            for i in range(3):
+                for j in range(3):
+                    M_r[m, i, j] = -lever[m] * tmp[i, j] + lever[m] * tmp2[i, j]
+            _mm3(hw, D_rot[m], tmp)
+            for i in range(3):
+                for j in range(3):
+                    M_rot[m, i, j] = -lever[m] * tmp[i, j]
+    return force, moment, gap, D, D_rot, M_r, M_rot, dgap
+
+
+@functools.cache
+def warm_up() -> float:
+    """Compile (first use of an install, ~30 s) or load from numba's cache (~1 s) every kernel, with the
+    argument types the solvers pass, so that no tick pays for it: a kernel is otherwise loaded at its first
+    call, which on the demo fell on a tick in the middle of the run (30 ms). Once per process; returns the
+    seconds it took."""
+    if not AVAILABLE:
+        return 0.0
+    start = time.perf_counter()
+    n, k = 2, 3
+    q = np.zeros(k)
+    Phi_g = np.zeros((n, 2, 6, k))
+    h = np.full(n, 1e-3)
+    xi_g, Omega, g, _ = forward_poses(q, Phi_g, np.zeros((n, 6)), h, np.eye(4), 0.1)
+    S, B, C, J = forward_tangents(Omega, xi_g, Phi_g, h, g, 2, 0.1)
+    hankel = np.zeros((2, 2))
+    hankel.setflags(write=False)             # kinematics caches the coefficients read-only
+    wrench_hessian_factors(np.zeros((n, 6)), C, g, Omega, S, B, Phi_g, h, hankel, 2, 0.1)
+    generalized_force(np.zeros((n, 6)), g, Omega, xi_g, Phi_g, h, 2, 0.1)
+    index = np.zeros(1, dtype=np.intp)
+    blob_field(np.zeros((1, 3)), index, index, np.zeros((1, 3)), np.ones(1), np.ones(1), np.ones(1), 1.0)
+    one, frames = np.ones((1, 3)), np.ones((1, 3, 3))
+    contact_law(one, np.ones(1), one, frames, np.ones(1), 1.0, 1.0, 0.1, 1.0, one, frames, np.ones(1), True, True,
+                True)
+    return time.perf_counter() - start
