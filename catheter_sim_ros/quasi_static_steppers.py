@@ -25,7 +25,7 @@ from .steppers import DevicePose, StepOutcome
 __all__ = ["NewtonStepper", "FlowStepper", "QuasiStaticSettings", "parse_settings", "RELAX_EVALUATIONS",
            "RELAX_DURATION", "RELAX_RTOL", "RELAX_ATOL", "RELAX_POLISH_ITERATIONS", "RELAX_POLISH_BELOW",
            "SUBSTEP_NODE_FRACTION", "SUBSTEP_ROTATION", "MIN_SUBSTEP_FRACTION", "DEFAULT_TICK_WORK",
-           "NEWTON_ITERATION_WORK", "MAX_CARRIED_TICKS"]
+           "NEWTON_ITERATION_WORK", "MAX_CARRIED_TICKS", "RELAX_STEP_WORK"]
 
 #: Budget of the fold relaxation in residual evaluations plus Jacobians (the units of ``solver.tick_work``). A
 #: count, not a wall-clock limit, so that the same commands give the same states on any machine and under any
@@ -42,6 +42,10 @@ RELAX_RTOL, RELAX_ATOL = 1e-3, 1e-6
 #: three; tried earlier it would only spend the tick's budget on a flow still far from equilibrium.
 RELAX_POLISH_ITERATIONS = 3
 RELAX_POLISH_BELOW = 1e-4
+#: A BDF step cannot be interrupted, so a relaxation tick begins one only where it fits in the tick's work: its
+#: cost is taken as the costliest step of the relaxation so far, starting from this (a Jacobian and scipy's
+#: four Newton evaluations per step), so a tick exceeds its work only on a step costlier than all before it.
+RELAX_STEP_WORK = 5
 #: Newton substeps keep the insertion change per solve below this fraction of the contact-node spacing:
 #: penalty contact converges from a small neighbourhood only where a node is about to touch the wall.
 SUBSTEP_NODE_FRACTION = 0.5
@@ -57,7 +61,8 @@ MIN_SUBSTEP_FRACTION = 1.0 / 16.0
 #: real-time tick near 35 ms (see the README).
 DEFAULT_TICK_WORK = 150
 #: What a Newton iteration costs in those units (a Jacobian and a residual, and the line search's extra
-#: trial now and then): a solve gets no more iterations than the rest of the tick's work pays for.
+#: trial now and then): no solve, retry or polish is begun with less work than this left in the tick (a solve
+#: stops where the tick's work runs out, ``QuasiStaticRod.equilibrium(max_work=...)``).
 NEWTON_ITERATION_WORK = 3
 #: A solve cut short by the work budget goes on for at most this many more ticks before the fold relaxation
 #: takes over (a residual that falls this slowly is no longer Newton's quadratic phase).
@@ -121,10 +126,12 @@ class _Relaxation:
     """A fold relaxation under way: the resumable flow integrator, its device pose and friction anchors, and why
     Newton gave up."""
 
-    __slots__ = ("flow", "L", "theta", "anchors", "reason")
+    __slots__ = ("flow", "L", "theta", "anchors", "reason", "step_work", "polish_tries")
 
     def __init__(self, flow, L, theta, anchors, reason):
         self.flow, self.L, self.theta, self.anchors, self.reason = flow, float(L), float(theta), anchors, reason
+        self.step_work = RELAX_STEP_WORK       # the costliest BDF step so far, in work units
+        self.polish_tries = 0
 
 
 class _QuasiStaticStepper:
@@ -185,12 +192,10 @@ class _QuasiStaticStepper:
         return outcome
 
     # -- equilibria ------------------------------------------------------------------------------------------
-    def _solve(self, L: float, theta: float, q0: np.ndarray, anchors, max_iterations: int | None = None
+    def _solve(self, L: float, theta: float, q0: np.ndarray, anchors, max_work: int | None = None
                ) -> _Equilibrium:
-        settings = self.settings.equilibrium
-        if max_iterations is not None and max_iterations < settings.max_iterations:
-            settings = replace(settings, max_iterations=max(int(max_iterations), 1))
-        res = self.rod.equilibrium(q0, L, self.pose(theta), anchors, settings)
+        res = self.rod.equilibrium(q0, L, self.pose(theta), anchors, self.settings.equilibrium,
+                                   max_work=None if max_work is None else max(int(max_work), 1))
         return _Equilibrium(res.q, res.evaluation, res.converged, res.iterations, res.residual, res.message,
                             L, theta, anchors, exhausted=res.exhausted)
 
@@ -285,12 +290,11 @@ class NewtonStepper(_QuasiStaticStepper):
         if self._carried is not None:
             carried, ticks = self._carried
             self._carried = None
-            result = self._solve(carried.L, carried.theta, carried.q, carried.anchors,
-                                 self._iterations_left(work0, budget))
+            result = self._solve(carried.L, carried.theta, carried.q, carried.anchors, self._work_left(work0, budget))
             if not result.converged:
                 return self._carry_or_relax(result, ticks + 1, work0, budget)
             self._commit(result)
-            if self._iterations_left(work0, budget) <= 0:
+            if self._work_left(work0, budget) < NEWTON_ITERATION_WORK:
                 return result                          # the tick's work is spent: the device holds here
             L0, th0 = result.L, result.theta
         nominal = 1.0 / n_sub
@@ -301,19 +305,20 @@ class NewtonStepper(_QuasiStaticStepper):
             f = min(frac + width, 1.0)
             Li, thi = L0 + (L - L0) * f, th0 + (th - th0) * f
             start, anchors = self._predict(Li, thi), self._anchors_for(Li)
-            result = self._solve(Li, thi, start, anchors, self._iterations_left(work0, budget))
+            result = self._solve(Li, thi, start, anchors, self._work_left(work0, budget))
             used += result.iterations
-            if not result.converged and not result.exhausted and start is not self._good.q:
+            if not result.converged and not result.exhausted and start is not self._good.q \
+                    and self._work_left(work0, budget) >= NEWTON_ITERATION_WORK:
                 # the secant step can carry a node deep into the wall, where the residual is all penalty force and
                 # no Newton direction decreases it; the last equilibrium is an unbiased start
-                result = self._solve(Li, thi, self._good.q, anchors, self._iterations_left(work0, budget))
+                result = self._solve(Li, thi, self._good.q, anchors, self._work_left(work0, budget))
                 used += result.iterations
             if result.converged:
                 self._commit(result)
                 frac, width = f, min(2.0 * width, nominal)
                 continue
             if (result.exhausted and result.iterations < self.settings.equilibrium.max_iterations) \
-                    or self._iterations_left(work0, budget) <= 0:
+                    or self._work_left(work0, budget) < NEWTON_ITERATION_WORK:
                 # cut short by the tick's budget, not failed: go on next tick
                 carried = self._carry_or_relax(result, 1, work0, budget)
                 carried.iterations += used - result.iterations
@@ -351,9 +356,9 @@ class NewtonStepper(_QuasiStaticStepper):
         """Work done by the rod solver so far: residual evaluations plus Jacobians."""
         return self.rod.nfev + self.rod.njev
 
-    def _iterations_left(self, work0: int, budget: int) -> int:
-        """Newton iterations the rest of the tick's ``budget`` pays for (the tick started at ``work0``)."""
-        return (budget - (self._work() - work0)) // NEWTON_ITERATION_WORK
+    def _work_left(self, work0: int, budget: int) -> int:
+        """What is left of the tick's ``budget`` (the tick started at ``work0``)."""
+        return budget - (self._work() - work0)
 
     def _relax(self, work: int) -> _Equilibrium:
         """One tick of the fold relaxation (the rod snaps to another branch as contact moves between nodes):
@@ -367,8 +372,13 @@ class NewtonStepper(_QuasiStaticStepper):
         flow = relax.flow
         start = flow.work[0]
         message = None
-        while flow.status == "running" and flow.work[0] - start < work:
+        # a BDF step cannot be cut short, so one is begun only where the costliest step so far still fits in the
+        # tick (with the state's evaluation after it)
+        while flow.status == "running" and flow.work[0] < RELAX_EVALUATIONS \
+                and flow.work[0] - start + relax.step_work + 1 <= work:
+            before = flow.work[0]
             step_message = flow.step()
+            relax.step_work = max(relax.step_work, flow.work[0] - before)
             if flow.status == "failed" or not np.all(np.isfinite(flow.y)):
                 message = f"{relax.reason}; relaxation failed: {step_message or 'non-finite state'}"
                 break
@@ -380,16 +390,23 @@ class NewtonStepper(_QuasiStaticStepper):
             residual = self.rod.residual_norms(ev, relax.L)[1]
             going = flow.status == "running" and flow.work[0] < RELAX_EVALUATIONS
             res = None
-            if residual < RELAX_POLISH_BELOW or not going:
+            left = work - spent - 1
+            if (residual < RELAX_POLISH_BELOW or not going) and left < NEWTON_ITERATION_WORK:
+                going = True           # the polish takes the next tick's work (the flow is not stepped again)
+            elif residual < RELAX_POLISH_BELOW or not going:
                 # a fixed polish, even when solver.max_iterations is smaller (the flow has already done the work)
                 polish = replace(self.settings.equilibrium, max_iterations=RELAX_POLISH_ITERATIONS)
-                res = self.rod.equilibrium(q, relax.L, g0, relax.anchors, polish)
+                relax.polish_tries += 1
+                res = self.rod.equilibrium(q, relax.L, g0, relax.anchors, polish, max_work=left)
                 if res.converged:
                     result = _Equilibrium(res.q, res.evaluation, True, res.iterations + spent, res.residual, "",
                                           relax.L, relax.theta, relax.anchors)
                     self._relaxation = None
                     self._commit(result)
                     return result
+                if not going and res.exhausted and res.iterations < RELAX_POLISH_ITERATIONS \
+                        and relax.polish_tries < 2:
+                    going = True       # the flow is done, the polish was cut short by the tick's work: once more
             if going:
                 return _Equilibrium(q, ev, False, spent, residual,
                                     f"relaxing toward equilibrium at t = {flow.t:.3g} of {RELAX_DURATION:g} "

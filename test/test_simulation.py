@@ -294,7 +294,7 @@ def test_a_fold_relaxes_over_several_ticks_of_bounded_work():
     single-tick relaxation spent 622 evaluations and 41 Jacobians, 0.5 s, in one tick here). While relaxing, the
     state is the damped flow's, flagged, not converged and not failed, and the device holds; then the catheter
     advances again."""
-    from catheter_sim_ros.quasi_static_steppers import NEWTON_ITERATION_WORK, RELAX_POLISH_ITERATIONS
+    from catheter_sim_ros.quasi_static_steppers import RELAX_STEP_WORK
 
     tick_work = 24
     rows = _fold_run(tick_work=tick_work)
@@ -309,14 +309,14 @@ def test_a_fold_relaxes_over_several_ticks_of_bounded_work():
     assert after.converged and after.inserted_length == held and "relaxing" not in after.message
     # then advancing again at the commanded 0.1 mm per tick
     assert rows[-1][0].inserted_length == pytest.approx(held + 1e-4 * (len(rows) - relaxing[-1] - 2), abs=1e-9)
-    # the work of every tick: the budget, and at most one line search or BDF step and a polish beyond it
-    polish = RELAX_POLISH_ITERATIONS * NEWTON_ITERATION_WORK
-    overrun = 3 * NEWTON_ITERATION_WORK
-    assert max(w for _, w in rows) <= tick_work + overrun + polish, [w for _, w in rows]
+    # the work of every tick: the budget (Newton and the polish stop at it), overrun only by a BDF step costlier
+    # than every step before it, which cannot be interrupted
+    overrun = RELAX_STEP_WORK
+    assert max(w for _, w in rows) <= tick_work + overrun, [w for _, w in rows]
     # and with the default budget the same fold takes fewer, larger ticks, to the same equilibrium
     default = _fold_run(ticks=relaxing[-1] + 2, tick_work=150)
     assert 1 <= sum(st.relaxing for st, _ in default) < len(relaxing)
-    assert max(w for _, w in default) <= 150 + overrun + polish
+    assert max(w for _, w in default) <= 150 + overrun
     settled = next(st for st, _ in default[relaxing[0] + 1:] if st.converged)
     assert settled.inserted_length == held
     np.testing.assert_allclose(settled.positions, after.positions, atol=1e-6)
