@@ -119,7 +119,8 @@ class Evaluation:
 @dataclass
 class EquilibriumResult:
     """A per-tick equilibrium solve: ``exhausted`` when it stopped only because its iterations or its work budget
-    ran out (the residual was still falling), not on a failed line search or a singular tangent."""
+    ran out (the residual was still falling), not on a failed line search or a singular tangent; ``out_of_work``
+    when it was the work budget (``max_work``)."""
 
     q: np.ndarray
     evaluation: Evaluation
@@ -128,6 +129,7 @@ class EquilibriumResult:
     residual: float
     message: str = ""
     exhausted: bool = False
+    out_of_work: bool = False
 
 
 class QuasiStaticRod:
@@ -140,17 +142,20 @@ class QuasiStaticRod:
         contact: contact / friction settings.
         loads: applied world-frame loads.
         max_segment_length: the kinematic grid's largest segment (m), > 0 (``model.max_segment_length``).
+        compiled: evaluate with the numba kernels (None: where numba is installed) or with the NumPy reference
+            code (False; for comparisons: ``python -m bench run evaluation_cost``).
     """
 
     def __init__(self, rod: RodModel, basis: StrainBasis, wall: BlobSurface | None = None,
                  contact: ContactParams | None = None, loads: Loads | None = None,
-                 max_segment_length: float = DEFAULT_MAX_SEGMENT_LENGTH):
+                 max_segment_length: float = DEFAULT_MAX_SEGMENT_LENGTH, compiled: bool | None = None):
         limit_blas_threads()
         _kernels.warm_up()
         if not (isinstance(max_segment_length, (int, float)) and math.isfinite(max_segment_length)
                 and max_segment_length > 0):
             raise ValueError(f"model.max_segment_length: must be a finite number > 0 m (got {max_segment_length!r})")
         self.max_segment_length = float(max_segment_length)
+        self.compiled = compiled
         self.rod = rod
         self.basis = basis
         self.wall = wall
@@ -204,7 +209,7 @@ class QuasiStaticRod:
         them for a later :meth:`add_jacobian` (Newton's trial points, most of which get one)."""
         grid, K, _, applied, moment = self.prepare(inserted_length)
         q = np.asarray(q, dtype=float)
-        kin = forward(q, grid, g0, derivatives=False)       # add_jacobian adds the derivatives if asked
+        kin = forward(q, grid, g0, derivatives=False, compiled=self.compiled)   # add_jacobian adds derivatives
         r = kin.positions
         force = applied.copy()
         m_c = grid.contact.shape[0]
@@ -224,7 +229,7 @@ class QuasiStaticRod:
         f = np.concatenate((cross(r, force) + moment, force), axis=1)     # (n+1, 6)
         tail = np.cumsum(f[::-1], axis=0)[::-1]                               # tail[j] = sum_{j' >= j}
         W = tail[1:]                                                          # W_i, i = 0..n-1
-        Qe = -generalized_force(kin, grid, W)
+        Qe = -generalized_force(kin, grid, W, compiled=self.compiled)
         G = K @ q + Qe
         self.nfev += 1
         # reaction: total external wrench about the insertion point (force, then torque)
@@ -250,7 +255,7 @@ class QuasiStaticRod:
         radii = self.rod.contact_radius_at(grid.X[c]) if surface or twist else None
         res = contact_response(kin.positions[c], self.wall, self.contact, positions, derivatives=derivatives,
                                offset=radii if surface else None, rotations=kin.rotations[c],
-                               anchor_rotations=frames, lever=radii if twist else None)
+                               anchor_rotations=frames, lever=radii if twist else None, compiled=self.compiled)
         if grid.contact_weight is not None:          # each node carries its share of the rod length
             w = grid.contact_weight
             res.force = res.force * w[:, None]
@@ -268,7 +273,7 @@ class QuasiStaticRod:
             return ev
         inserted_length, anchors, W = ev._context
         grid, K, _, _, _ = self.prepare(inserted_length)
-        kin, q, force = add_tangents(ev.kin, grid), ev.q, ev.node_force
+        kin, q, force = add_tangents(ev.kin, grid, compiled=self.compiled), ev.q, ev.node_force
         r = kin.positions
         n_nodes = r.shape[0]
         Jn = kin.J
@@ -296,7 +301,7 @@ class QuasiStaticRod:
             dmoment += dm
         df = np.concatenate((dmoment, dn), axis=1)                             # (n+1, 6, k)
         A = gram(Jn, df)
-        T = transmitted_wrench_hessian(kin, grid, W)
+        T = transmitted_wrench_hessian(kin, grid, W, compiled=self.compiled)
         ev.jacobian = K - A - T
         return ev
 
@@ -532,7 +537,7 @@ class QuasiStaticRod:
             message = (f"work budget of {max_work} evaluations spent after {it} iterations (residual {rel:.3g})"
                        if out_of_work else
                        f"no convergence in {settings.max_iterations} iterations (residual {rel:.3g})")
-        return EquilibriumResult(q, ev, converged, it, rel, message, exhausted)
+        return EquilibriumResult(q, ev, converged, it, rel, message, exhausted, exhausted and out_of_work)
 
 
 def _contact_step_limit(ev: Evaluation, dq: np.ndarray, activation: float) -> float:

@@ -112,14 +112,14 @@ class _Equilibrium:
     """One solved (or attempted) equilibrium of the quasi-static rod."""
 
     __slots__ = ("q", "ev", "converged", "iterations", "residual", "message", "L", "theta", "anchors", "relaxing",
-                 "exhausted")
+                 "exhausted", "out_of_work")
 
     def __init__(self, q, ev, converged, iterations, residual, message, L, theta, anchors, relaxing=False,
-                 exhausted=False):
+                 exhausted=False, out_of_work=False):
         self.q, self.ev, self.converged = q, ev, bool(converged)
         self.iterations, self.residual, self.message = int(iterations), float(residual), message
         self.L, self.theta, self.anchors = float(L), float(theta), anchors
-        self.relaxing, self.exhausted = bool(relaxing), bool(exhausted)
+        self.relaxing, self.exhausted, self.out_of_work = bool(relaxing), bool(exhausted), bool(out_of_work)
 
 
 class _Relaxation:
@@ -197,7 +197,7 @@ class _QuasiStaticStepper:
         res = self.rod.equilibrium(q0, L, self.pose(theta), anchors, self.settings.equilibrium,
                                    max_work=None if max_work is None else max(int(max_work), 1))
         return _Equilibrium(res.q, res.evaluation, res.converged, res.iterations, res.residual, res.message,
-                            L, theta, anchors, exhausted=res.exhausted)
+                            L, theta, anchors, exhausted=res.exhausted, out_of_work=res.out_of_work)
 
     def _commit(self, result: _Equilibrium) -> None:
         good = self._good
@@ -317,8 +317,7 @@ class NewtonStepper(_QuasiStaticStepper):
                 self._commit(result)
                 frac, width = f, min(2.0 * width, nominal)
                 continue
-            if (result.exhausted and result.iterations < self.settings.equilibrium.max_iterations) \
-                    or self._work_left(work0, budget) < NEWTON_ITERATION_WORK:
+            if result.out_of_work or self._work_left(work0, budget) < NEWTON_ITERATION_WORK:
                 # cut short by the tick's budget, not failed: go on next tick
                 carried = self._carry_or_relax(result, 1, work0, budget)
                 carried.iterations += used - result.iterations
