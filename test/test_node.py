@@ -407,7 +407,12 @@ def test_replay_republishes_with_recorded_timing_and_qos(run, tmp_path):
         assert proc.returncode == 0, proc.stderr
         assert elapsed >= duration / rate                       # paced, not dumped
         time.sleep(0.5)
-        assert abs(obs.counts["poses"] - n_poses) <= 1, (obs.counts["poses"], n_poses)
+        # every message is published (the replay's own count) ...
+        n_markers = reader.topics[f"{NODE}/vessel_markers"]["count"]
+        assert f"published {n_poses + n_markers} messages" in proc.stdout, proc.stdout
+        # ... and reaches a subscriber in the same process as the other node tests: reliable KEEP_LAST 10 (the
+        # recorded QoS) lets a reader short of CPU on this 2-core VM lose some (7 % in one run of four)
+        assert 0.85 * n_poses <= obs.counts["poses"] <= n_poses + 1, (obs.counts["poses"], n_poses)
         assert obs.counts["joint_states"] == 0                    # --topics left it out
         assert obs.counts["vessel_markers"] == 1
         # the vessel was replayed latched: a subscriber that joins after the replay is over... cannot
