@@ -26,6 +26,23 @@ def helix_wall():
     return surfaces.helix_tube()
 
 
+@pytest.fixture
+def carotid_centerline():
+    """A builder of the default carotid scene with the thesis' centreline gap instead of the scene's lumen gap: the
+    grazing and hard-tick states some solver tests reproduce were found with it."""
+    import yaml
+
+    from catheter_sim_ros import Simulation
+    from catheter_sim_ros.scene import find_scene
+
+    def build():
+        path = find_scene("carotid")
+        data = yaml.safe_load(path.read_text())
+        data["contact"]["surface"] = "centerline"
+        return Simulation.from_dict(data, base_dir=path.parent)
+    return build
+
+
 def rubber_rod(length=0.7):
     return RodModel.uniform(length, outer_radius=5e-3, youngs_modulus=5e6, poissons_ratio=0.5, density=1100)
 

@@ -125,14 +125,14 @@ def test_gap_jacobian_matches_finite_differences_and_the_convexification_is_psd(
     assert eig.min() >= -1e-12 * eig.max() and np.sum(eig > 1e-9 * eig.max()) == 2
 
 
-def test_grazing_j_tip_converges_with_the_convexified_tangent(monkeypatch):
-    """A J tip twisted onto a branch wall of the carotid scene: the secant predictor leaves the tip node
-    in the attraction well (no force, negative contact stiffness), where the exact Newton tangent points
+def test_grazing_j_tip_converges_with_the_convexified_tangent(monkeypatch, carotid_centerline):
+    """A J tip twisted onto a branch wall of the carotid scene (centreline gap): the secant predictor leaves the tip
+    node in the attraction well (no force, negative contact stiffness), where the exact Newton tangent points
     away from the wall and stalls. The convexified tangent converges from there."""
     from catheter_sim_ros import quasi_static
     from catheter_sim_ros.contact import silu
 
-    sim = Simulation.from_yaml("carotid")
+    sim = carotid_centerline()
     for k in range(1093):
         sim.command(insertion_rate=0.004, rotation_rate=0.0 if k < 500 else (0.5 if k < 1000 else -0.5))
         assert sim.step(0.01).converged

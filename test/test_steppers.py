@@ -128,15 +128,15 @@ def test_from_dict_resolves_relative_files_against_base_dir(tmp_path):
     assert sim.scene.wall is not None and sim.scene.wall.n_blobs > 100
 
 
-def test_a_hard_tick_costs_tens_of_evaluations_not_hundreds():
-    """Twisting the J tip onto the carotid's branch wall (the README demo, ticks 1000-1100): the secant
+def test_a_hard_tick_costs_tens_of_evaluations_not_hundreds(carotid_centerline):
+    """Twisting the J tip onto the carotid's branch wall (the README demo, ticks 1000-1100, centreline gap): the secant
     predictor starts some ticks with the tip deep in the wall, where no Newton direction decreases the residual.
     Newton gives up after two line-search failures and restarts from the last equilibrium (it used to spend
     12 iterations of 8 trial evaluations, 110 evaluations in one tick); the states are those of a solve that
     converges from there, or relax toward it over a few ticks (issue 15's bounded ticks), never failed."""
     from catheter_sim_ros.profile import DEMO_PROFILE, load_profile
 
-    sim = Simulation.from_yaml("carotid")
+    sim = carotid_centerline()
     profile = load_profile(DEMO_PROFILE)
     rod = sim.stepper.rod
     worst = 0
