@@ -32,8 +32,7 @@ from .lie import Ad, Ad_inv, ad, coad_matrix, dexp_series, exp_se3, hat3, series
 from .rod import RodModel
 
 __all__ = ["Grid", "build_grid", "Kinematics", "forward", "add_tangents", "generalized_force", "stiffness_matrix",
-           "MAGNUS_C",
-           "base_pose", "compliance_weights", "DEFAULT_MAX_SEGMENT_LENGTH", "split_to_length", "gram",
+           "MAGNUS_C", "base_pose", "compliance_weights", "DEFAULT_MAX_SEGMENT_LENGTH", "split_to_length", "gram",
            "transmitted_wrench_hessian"]
 
 MAGNUS_C = math.sqrt(3.0) / 12.0

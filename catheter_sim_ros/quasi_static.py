@@ -473,16 +473,17 @@ class QuasiStaticRod:
         work0 = self.nfev + self.njev
         ev = self.evaluate(q, inserted_length, g0, anchors, jacobian=False, keep_contact_derivatives=True)
         norm_of = lambda e: self.residual_norms(e, inserted_length)  # noqa: E731
-        # an iteration needs a Jacobian and at least one trial evaluation
-        work_left = (lambda: max_work - (self.nfev + self.njev - work0)) if max_work is not None else (
-            lambda: math.inf)
+
+        def work_left():
+            return math.inf if max_work is None else max_work - (self.nfev + self.njev - work0)
+
         gn, rel = norm_of(ev)
         it = 0
         failures = 0
         message = ""
         out_of_work = False
         while rel > settings.tolerance and it < settings.max_iterations:
-            if work_left() < (1 if ev.jacobian is not None else 2):
+            if work_left() < (1 if ev.jacobian is not None else 2):    # a Jacobian and at least one trial
                 out_of_work = True
                 break
             it += 1

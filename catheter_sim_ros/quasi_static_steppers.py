@@ -25,7 +25,7 @@ from .steppers import DevicePose, StepOutcome
 __all__ = ["NewtonStepper", "FlowStepper", "QuasiStaticSettings", "parse_settings", "RELAX_EVALUATIONS",
            "RELAX_DURATION", "RELAX_RTOL", "RELAX_ATOL", "RELAX_POLISH_ITERATIONS", "RELAX_POLISH_BELOW",
            "SUBSTEP_NODE_FRACTION", "SUBSTEP_ROTATION", "MIN_SUBSTEP_FRACTION", "DEFAULT_TICK_WORK",
-           "NEWTON_ITERATION_WORK", "MAX_CARRIED_TICKS", "RELAX_STEP_WORK"]
+           "NEWTON_ITERATION_WORK", "MAX_CARRIED_TICKS", "RELAX_STEP_WORK", "RELAX_POLISH_TRIES"]
 
 #: Budget of the fold relaxation in residual evaluations plus Jacobians (the units of ``solver.tick_work``). A
 #: count, not a wall-clock limit, so that the same commands give the same states on any machine and under any
@@ -42,6 +42,9 @@ RELAX_RTOL, RELAX_ATOL = 1e-3, 1e-6
 #: three; tried earlier it would only spend the tick's budget on a flow still far from equilibrium.
 RELAX_POLISH_ITERATIONS = 3
 RELAX_POLISH_BELOW = 1e-4
+#: Polishes of a finished flow that the tick's work may cut short before the relaxation is given up: the second
+#: starts a tick with its whole budget, which three iterations fit unless their line searches fail.
+RELAX_POLISH_TRIES = 2
 #: A BDF step cannot be interrupted, so a relaxation tick begins one only where it fits in the tick's work: its
 #: cost is taken as the costliest step of the relaxation so far, starting from this (a Jacobian and scipy's
 #: four Newton evaluations per step), so a tick exceeds its work only on a step costlier than all before it.
@@ -54,11 +57,12 @@ SUBSTEP_ROTATION = 0.2
 #: A substep that does not converge is bisected down to this fraction of the nominal substep ...
 MIN_SUBSTEP_FRACTION = 1.0 / 16.0
 #: ... within a bounded budget of work per tick and substep, ``solver.tick_work``, in residual evaluations plus
-#: Jacobians (on the default scene an evaluation costs 0.7 ms and a Jacobian 0.4 ms more on a 2-core VM; with
-#: the bookkeeping about 0.85 ms per unit in a hard tick). A solve the budget cuts short goes on in the next
-#: tick; a count, not a clock, so that a re-simulation takes the same path. The default is about the old
-#: budget of 48 Newton iterations, so ordinary ticks are unchanged and only folds are spread; 24 bounds a
-#: real-time tick near 35 ms (see the README).
+#: Jacobians (on the default scene's states a residual costs 0.3 ms and a Jacobian 0.35 ms with the compiled
+#: kernels on a 2-core VM; with the bookkeeping about 0.8 ms per unit in a hard tick). A solve the budget cuts
+#: short goes on in the next tick; a count, not a clock, so that a re-simulation takes the same path. The
+#: default is about the old budget of 48 Newton iterations, so ordinary ticks are unchanged and only folds are
+#: spread; 24 bounds a real-time tick near 20 ms, at the cost of more ticks with the device held (see the
+#: README).
 DEFAULT_TICK_WORK = 150
 #: What a Newton iteration costs in those units (a Jacobian and a residual, and the line search's extra
 #: trial now and then): no solve, retry or polish is begun with less work than this left in the tick (a solve
@@ -391,7 +395,7 @@ class NewtonStepper(_QuasiStaticStepper):
             res = None
             left = work - spent - 1
             if (residual < RELAX_POLISH_BELOW or not going) and left < NEWTON_ITERATION_WORK:
-                going = True           # the polish takes the next tick's work (the flow is not stepped again)
+                going = True           # the polish waits for the next tick's work
             elif residual < RELAX_POLISH_BELOW or not going:
                 # a fixed polish, even when solver.max_iterations is smaller (the flow has already done the work)
                 polish = replace(self.settings.equilibrium, max_iterations=RELAX_POLISH_ITERATIONS)
@@ -403,9 +407,8 @@ class NewtonStepper(_QuasiStaticStepper):
                     self._relaxation = None
                     self._commit(result)
                     return result
-                if not going and res.exhausted and res.iterations < RELAX_POLISH_ITERATIONS \
-                        and relax.polish_tries < 2:
-                    going = True       # the flow is done, the polish was cut short by the tick's work: once more
+                if not going and res.out_of_work and relax.polish_tries < RELAX_POLISH_TRIES:
+                    going = True       # the flow is done, the polish was cut short by the tick's work: again
             if going:
                 return _Equilibrium(q, ev, False, spent, residual,
                                     f"relaxing toward equilibrium at t = {flow.t:.3g} of {RELAX_DURATION:g} "
