@@ -202,6 +202,19 @@ def forward_tangents(Omega, xi_g, Phi_g, h, g, terms, magnus_c):
 
 
 @njit(cache=True, nogil=True)
+def _body_wrench(g, w, out):
+    """out = Ad_g^T w = (R^T (m - r x f), R^T f) for a pose g (4, 4) and a spatial wrench w = (m, f)."""
+    r0, r1, r2 = g[0, 3], g[1, 3], g[2, 3]
+    m0, m1, m2, f0, f1, f2 = w[0], w[1], w[2], w[3], w[4], w[5]
+    e0 = m0 - (r1 * f2 - r2 * f1)
+    e1 = m1 - (r2 * f0 - r0 * f2)
+    e2 = m2 - (r0 * f1 - r1 * f0)
+    for a in range(3):
+        out[a] = g[0, a] * e0 + g[1, a] * e1 + g[2, a] * e2
+        out[3 + a] = g[0, a] * f0 + g[1, a] * f1 + g[2, a] * f2
+
+
+@njit(cache=True, nogil=True)
 def generalized_force(W, g, Omega, xi_g, Phi_g, h, terms, magnus_c):
     """``sum_i C_i^T W_i`` (k,) = ``sum_i B_i^T V_i`` with ``V_i = dexp_i^T Ad_{g_i}^T W_i`` (Horner's rule on
     6-vectors with the series' ``terms``) and ``B_i^T V = Phi1^T (h/2 V - c h^2 ad_{x2}^T V) + Phi2^T (h/2 V +
@@ -215,15 +228,7 @@ def generalized_force(W, g, Omega, xi_g, Phi_g, h, terms, magnus_c):
     a1 = np.empty(6)
     a2 = np.empty(6)
     for i in range(n):
-        R = g[i, :3, :3]
-        r0, r1, r2 = g[i, 0, 3], g[i, 1, 3], g[i, 2, 3]
-        m0, m1, m2, f0, f1, f2 = W[i, 0], W[i, 1], W[i, 2], W[i, 3], W[i, 4], W[i, 5]
-        e0 = m0 - (r1 * f2 - r2 * f1)
-        e1 = m1 - (r2 * f0 - r0 * f2)
-        e2 = m2 - (r0 * f1 - r1 * f0)
-        for a in range(3):
-            L0[a] = R[0, a] * e0 + R[1, a] * e1 + R[2, a] * e2
-            L0[3 + a] = R[0, a] * f0 + R[1, a] * f1 + R[2, a] * f2
+        _body_wrench(g[i], W[i], L0)
         # V = sum_j (ad_Omega^T)^j L0 / (j+1)!  (dexp^T L0), by Horner
         u = Omega[i]
         for a in range(6):
@@ -256,6 +261,17 @@ def _coad_vector(y, u, out):
 
 
 @njit(cache=True, nogil=True)
+def _add_hat(M, r0, c0, v0, v1, v2):
+    """M[r0:r0+3, c0:c0+3] += hat(v)."""
+    M[r0, c0 + 1] -= v2
+    M[r0, c0 + 2] += v1
+    M[r0 + 1, c0] += v2
+    M[r0 + 1, c0 + 2] -= v0
+    M[r0 + 2, c0] -= v1
+    M[r0 + 2, c0 + 1] += v0
+
+
+@njit(cache=True, nogil=True)
 def wrench_hessian_factors(W, C, g, Omega, S, B, Phi_g, h, hankel, terms, magnus_c):
     """The stacks whose Gram products make :func:`kinematics.transmitted_wrench_hessian`:
 
@@ -276,26 +292,11 @@ def wrench_hessian_factors(W, C, g, Omega, S, B, Phi_g, h, hankel, terms, magnus
     V = np.empty(6)
     for i in range(n):
         _coad_apply(W[i], C[i], A1[i], 1.0)
-        # L0 = Ad_g^T W = (R^T (m - r x f), R^T f)
-        R = g[i, :3, :3]
-        r0, r1, r2 = g[i, 0, 3], g[i, 1, 3], g[i, 2, 3]
-        m0, m1, m2, f0, f1, f2 = W[i, 0], W[i, 1], W[i, 2], W[i, 3], W[i, 4], W[i, 5]
-        e0 = m0 - (r1 * f2 - r2 * f1)
-        e1 = m1 - (r2 * f0 - r0 * f2)
-        e2 = m2 - (r0 * f1 - r1 * f0)
-        for a in range(3):
-            Lp[0, a] = R[0, a] * e0 + R[1, a] * e1 + R[2, a] * e2
-            Lp[0, 3 + a] = R[0, a] * f0 + R[1, a] * f1 + R[2, a] * f2
-        # Lp[p] = ad_Omega^T Lp[p-1] = (m x a + f x b, f x a) for Omega = (a, b), Lp[p-1] = (m, f)
+        _body_wrench(g[i], W[i], Lp[0])
+        # Lp[p] = ad_Omega^T Lp[p-1]
         u = Omega[i]
         for p in range(1, terms):
-            y = Lp[p - 1]
-            Lp[p, 0] = (y[1] * u[2] - y[2] * u[1]) + (y[4] * u[5] - y[5] * u[4])
-            Lp[p, 1] = (y[2] * u[0] - y[0] * u[2]) + (y[5] * u[3] - y[3] * u[5])
-            Lp[p, 2] = (y[0] * u[1] - y[1] * u[0]) + (y[3] * u[4] - y[4] * u[3])
-            Lp[p, 3] = y[4] * u[2] - y[5] * u[1]
-            Lp[p, 4] = y[5] * u[0] - y[3] * u[2]
-            Lp[p, 5] = y[3] * u[1] - y[4] * u[0]
+            _coad_vector(Lp[p - 1], u, Lp[p])
         for r in range(terms):
             for a in range(6):
                 s = 0.0
@@ -303,38 +304,16 @@ def wrench_hessian_factors(W, C, g, Omega, S, B, Phi_g, h, hankel, terms, magnus
                     s += hankel[r, p] * Lp[p, a]
                 Lbar[r, a] = s
         # Mtot = Gam[K-1]; Mtot = Gam[r] + Mtot ad_Omega, with Gam[r] = M(Lbar[r]) = [[m^, f^], [f^, 0]].
-        # A row (x1, x2) of X times ad_Omega is (x1 x w + x2 x v, x2 x w).
+        # A row x of X times ad_Omega is (ad_Omega^T x)^T.
         Mtot[:, :] = 0.0
         for r in range(terms - 1, -1, -1):
             if r < terms - 1:
                 for a in range(6):
-                    x = Mtot[a]
-                    nxt[a, 0] = (x[1] * u[2] - x[2] * u[1]) + (x[4] * u[5] - x[5] * u[4])
-                    nxt[a, 1] = (x[2] * u[0] - x[0] * u[2]) + (x[5] * u[3] - x[3] * u[5])
-                    nxt[a, 2] = (x[0] * u[1] - x[1] * u[0]) + (x[3] * u[4] - x[4] * u[3])
-                    nxt[a, 3] = x[4] * u[2] - x[5] * u[1]
-                    nxt[a, 4] = x[5] * u[0] - x[3] * u[2]
-                    nxt[a, 5] = x[3] * u[1] - x[4] * u[0]
+                    _coad_vector(Mtot[a], u, nxt[a])
                 Mtot[:, :] = nxt
-            lm0, lm1, lm2, lf0, lf1, lf2 = Lbar[r, 0], Lbar[r, 1], Lbar[r, 2], Lbar[r, 3], Lbar[r, 4], Lbar[r, 5]
-            Mtot[0, 1] -= lm2
-            Mtot[0, 2] += lm1
-            Mtot[1, 0] += lm2
-            Mtot[1, 2] -= lm0
-            Mtot[2, 0] -= lm1
-            Mtot[2, 1] += lm0
-            Mtot[0, 4] -= lf2
-            Mtot[0, 5] += lf1
-            Mtot[1, 3] += lf2
-            Mtot[1, 5] -= lf0
-            Mtot[2, 3] -= lf1
-            Mtot[2, 4] += lf0
-            Mtot[3, 1] -= lf2
-            Mtot[3, 2] += lf1
-            Mtot[4, 0] += lf2
-            Mtot[4, 2] -= lf0
-            Mtot[5, 0] -= lf1
-            Mtot[5, 1] += lf0
+            _add_hat(Mtot, 0, 0, Lbar[r, 0], Lbar[r, 1], Lbar[r, 2])
+            _add_hat(Mtot, 0, 3, Lbar[r, 3], Lbar[r, 4], Lbar[r, 5])
+            _add_hat(Mtot, 3, 0, Lbar[r, 3], Lbar[r, 4], Lbar[r, 5])
         Bi = B[i]
         for a in range(6):
             for b in range(k):
