@@ -67,7 +67,16 @@ def test_cmd_vel_advances_at_commanded_speed(run):
     time.sleep(0.3)
     after = obs.wait_joint_after(time.monotonic())
     moved = insertion(after) - insertion(before)
-    assert abs(moved - 0.020) <= 0.001, f"moved {moved * 1e3:.2f} mm, expected 20 +- 1 mm"
+    # the commanded speed holds in simulation time: the displacement is the reported insertion rate integrated
+    # over the node's stamps (a lag the node drops on a CPU-starved machine shortens the simulated time, not
+    # the speed; colcon's run of this test once saw 16.8 mm in 2 s of wall time)
+    with obs.lock:
+        seen = [j for j in obs.joints if before[1] <= j[1] <= after[1]]
+    advancing = [abs(a[2].velocity[0] - 0.010) < 1e-9 for a in seen]
+    commanded = sum((b[1] - a[1]) * 1e-9 for a, b, on in zip(seen, seen[1:], advancing) if on)
+    assert abs(moved - 0.010 * commanded) <= 5e-4, (moved, commanded)
+    assert 1.6 <= commanded <= 2.1, f"advanced for {commanded:.2f} s of simulation time, expected about 2 s"
+    assert max(j[2].velocity[0] for j in seen) <= 0.010 + 1e-9
     assert after[2].velocity[0] == 0.0
 
 
