@@ -1,9 +1,10 @@
 """The compiled kernels (numba) against the NumPy code they replace in the hot path, which stays the reference.
 
-Kinematics, the wrench Hessian and the blob field must agree to rounding on a rod with sections and a pre-shaped
-tip (so the reference strain, the compliance weights and large segment twists are exercised), on a straight rod
-(the Taylor branch of the exponential) and at points in every regime of the blob culling (inside the taper,
-in the window, beyond the cut-off)."""
+Kinematics, the generalised force, the wrench Hessian, the blob field and the contact law must agree to rounding
+on a rod with sections and a pre-shaped tip (so the reference strain, the compliance weights and large segment
+twists are exercised), on a straight rod (the Taylor branch of the exponential), at points in every regime of
+the blob culling (inside the taper, in the window, beyond the cut-off) and at nodes in every regime of the
+contact law."""
 import numpy as np
 import pytest
 
@@ -14,7 +15,8 @@ from catheter_sim_ros.rod import RodModel
 
 
 def test_numba_kernels_are_installed_and_used_by_default():
-    """numba is an install requirement: without it the solver silently runs about 2.4x slower per iteration."""
+    """numba is an install requirement: without it the solver silently runs 3-5.6x slower per Newton iteration
+    (``python -m bench run evaluation_cost``)."""
     assert _kernels.AVAILABLE
 
 
