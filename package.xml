@@ -30,7 +30,7 @@
        pip install "mcap>=1.6" "threadpoolctl>=3.0" "numba>=0.59"):
          mcap           run logs (MCAP writer and reader)
          threadpoolctl  limits BLAS threads; without it small products are many times slower on big machines
-         numba          compiles the solver's kernels; without it the NumPy reference code runs, ~2.5x slower
+         numba          compiles the solver's kernels; without it the NumPy reference code runs, 3-5x slower
                         (a rosdep key for it was not confirmed, so it is installed with pip like the others)
        test/test_packaging.py checks that every install_requires entry is either a key here or in that line. -->
 

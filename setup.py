@@ -33,7 +33,7 @@ setup(
     ],
     python_requires=">=3.10",
     # mcap + rosbags (pure Python) write and read run logs without rclpy; matplotlib draws the plots; numba compiles
-    # the solver's per-segment kernels (catheter_sim_ros/_kernels.py; without it the NumPy code runs, ~2.5x slower)
+    # the solver's per-segment kernels (catheter_sim_ros/_kernels.py; without it the NumPy code runs, 3-5x slower)
     install_requires=["numpy>=1.24", "scipy>=1.10", "PyYAML>=6.0", "threadpoolctl>=3.0", "mcap>=1.6",
                       "rosbags>=0.10", "matplotlib>=3.6", "numba>=0.59", "setuptools"],
     extras_require={

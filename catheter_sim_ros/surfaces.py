@@ -151,7 +151,7 @@ class BlobSurface:
         mask (M,) of the points that need it, or a function ``(zeta, grad) -> mask`` (the others get
         zeros): the contact law needs it only where the activation is not negligible. ``compiled``: sum the
         culled pairs with the numba kernel of :mod:`._kernels` (None: where numba is installed; it computes
-        every Hessian, which costs less than selecting) or with the NumPy code below, its tested reference."""
+        every Hessian and zeroes the rows not asked for) or with the NumPy code below, its tested reference."""
         points = np.asarray(points, dtype=float)
         M = points.shape[0]
         mask = None
