@@ -54,17 +54,13 @@ def _ad_apply(u, X, out):
 
 @njit(cache=True, nogil=True)
 def _coad_apply(wr, Y, out, scale):
-    """out = scale * M(wr) Y with ``M(wr) y = ad_y^T wr`` (lie.coad_matrix): per column y = (a, b) of Y,
-    (m x a + f x b, f x a) for the wrench wr = (m, f)."""
-    m0, m1, m2, f0, f1, f2 = wr[0], wr[1], wr[2], wr[3], wr[4], wr[5]
+    """out = scale * M(wr) Y with ``M(wr) y = ad_y^T wr`` (lie.coad_matrix): :func:`_coad_vector` of the wrench wr
+    with each column y of Y."""
     for c in range(Y.shape[1]):
-        a0, a1, a2, b0, b1, b2 = Y[0, c], Y[1, c], Y[2, c], Y[3, c], Y[4, c], Y[5, c]
-        out[0, c] = scale * ((m1 * a2 - m2 * a1) + (f1 * b2 - f2 * b1))
-        out[1, c] = scale * ((m2 * a0 - m0 * a2) + (f2 * b0 - f0 * b2))
-        out[2, c] = scale * ((m0 * a1 - m1 * a0) + (f0 * b1 - f1 * b0))
-        out[3, c] = scale * (f1 * a2 - f2 * a1)
-        out[4, c] = scale * (f2 * a0 - f0 * a2)
-        out[5, c] = scale * (f0 * a1 - f1 * a0)
+        column = out[:, c]
+        _coad_vector(wr, Y[:, c], column)
+        for a in range(6):
+            column[a] *= scale
 
 
 @njit(cache=True, nogil=True)
