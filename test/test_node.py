@@ -19,6 +19,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
 from catheter_sim_ros.scene import find_scene
+from catheter_sim_ros.sim_node import MAX_LAG
 from msg_tools import convert
 from msg_tools.bag import BagReader
 from msg_tools.catheter_log import main as catheter_log_main
@@ -75,7 +76,8 @@ def test_cmd_vel_advances_at_commanded_speed(run):
     advancing = [abs(a[2].velocity[0] - 0.010) < 1e-9 for a in seen]
     commanded = sum((b[1] - a[1]) * 1e-9 for a, b, on in zip(seen, seen[1:], advancing) if on)
     assert abs(moved - 0.010 * commanded) <= 5e-4, (moved, commanded)
-    assert 1.6 <= commanded <= 2.1, f"advanced for {commanded:.2f} s of simulation time, expected about 2 s"
+    # 2 s of wall time is 2 s of simulated time within the node's pacing promise (MAX_LAG chased or dropped)
+    assert abs(commanded - 2.0) <= MAX_LAG + 0.1, f"advanced for {commanded:.2f} s of simulation time"
     assert max(j[2].velocity[0] for j in seen) <= 0.010 + 1e-9
     assert after[2].velocity[0] == 0.0
 
@@ -115,18 +117,27 @@ def test_cmd_position_reached_at_speed_limits(run):
 
 
 def test_every_output_topic_arrives_at_rate(run):
+    # Every tick publishes every output once, so each topic's count over a window is RATE times the
+    # simulated time that passed in it (from the joint states' stamps). The simulated time follows the wall
+    # clock within MAX_LAG: after a slow tick the node takes the ticks that fell due at once, so a 3 s
+    # window that opens on a lag sees up to MAX_LAG * RATE extra messages in wall time (CI once saw
+    # 112.6 Hz), which is the pacing the node promises, not a fault.
     obs = run["obs"]
     time.sleep(0.2)
     with obs.lock:
         start = {k: obs.counts[k] for k in OUTPUTS}
+        stamp0 = obs.joints[-1][1]
     t0 = time.monotonic()
     time.sleep(3.0)
     with obs.lock:
         counts = {k: obs.counts[k] - start[k] for k in OUTPUTS}
+        stamp1 = obs.joints[-1][1]
     elapsed = time.monotonic() - t0
+    simulated = (stamp1 - stamp0) * 1e-9
+    assert abs(simulated - elapsed) <= MAX_LAG + 2.0 / RATE, (simulated, elapsed)
     for key, n in counts.items():
-        rate = n / elapsed
-        assert abs(rate - RATE) <= 0.1 * RATE, f"{key}: {rate:.1f} Hz, expected {RATE} +- 10 %"
+        # a message of each topic may be in flight at either end of the window
+        assert abs(n - RATE * simulated) <= 3, f"{key}: {n} messages in {simulated:.3f} s of simulated time"
 
 
 def test_late_subscriber_gets_vessel_markers(run):
