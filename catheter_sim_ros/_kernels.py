@@ -397,12 +397,12 @@ def _hat_into(v, out):
 
 
 @njit(cache=True, nogil=True)
-def contact_law(r, zeta, grad, hessian, offset, stiffness, activation, friction, slip_length, anchors, ARt, lever,
-                use_friction, twist, derivatives):
+def contact_law(r, zeta, grad, hessian, offset, stiffness, activation, friction, slip_length, law, anchors, ARt,
+                lever, use_friction, twist, derivatives):
     """The penalty and friction law of :func:`contact.contact_response` at M nodes, node by node: returns force,
     moment, gap (M,), D = d force/d r, D_rot, M_r, M_rot (M, 3, 3) and dgap/dr (M, 3); the derivative arrays are
     zeros when not asked for (the caller returns None for them). ``anchors``, ``ARt`` (A R^T) and ``lever`` are
-    read only with ``use_friction`` / ``twist``."""
+    read only with ``use_friction`` / ``twist``; ``law`` is 0 for SiLU (5.16), 1 for softplus."""
     M = r.shape[0]
     force = np.zeros((M, 3))
     moment = np.zeros((M, 3))
@@ -439,17 +439,24 @@ def contact_law(r, zeta, grad, hessian, offset, stiffness, activation, friction,
         taubin = zeta[m] / gn
         phi = taubin + offset[m]
         gap[m] = phi
-        x = z * phi                                      # SiLU (5.16), with a stable logistic
+        x = z * phi                                      # the logistic, stable
         if x >= 0.0:
             sig = 1.0 / (1.0 + math.exp(-x))
         else:
             ex = math.exp(x)
             sig = ex / (1.0 + ex)
-        a = phi * sig
-        da = sig + z * phi * sig * (1.0 - sig)
+        if law == 1:                                     # softplus
+            a = (max(x, 0.0) + math.log1p(math.exp(-abs(x)))) / z
+            da = sig
+            shift = math.log(2.0) / z
+        else:                                            # SiLU (5.16)
+            a = phi * sig
+            da = sig + z * phi * sig * (1.0 - sig)
+            shift = 0.0
         for i in range(3):
             force[m, i] = lam * a * w[i]
-        a_plus = a if a > 0.0 else 0.0
+        pressing = phi > 0.0                             # friction only on the wall, from 0 there
+        a_plus = a - shift if pressing else 0.0
         rho = 0.0
         ratio = 0.0
         dratio = 0.0
@@ -520,7 +527,7 @@ def contact_law(r, zeta, grad, hessian, offset, stiffness, activation, friction,
         for i in range(3):
             for j in range(3):
                 dT[i, j] = (ratio if i == j else 0.0) + dratio * u[i] * u[j] * rinv
-        da_plus = da if a > 0.0 else 0.0
+        da_plus = da if pressing else 0.0
         _mm3(dT, du, tmp)
         for i in range(3):
             for j in range(3):
@@ -571,6 +578,6 @@ def warm_up() -> float:
     index = np.zeros(1, dtype=np.intp)
     blob_field(np.zeros((1, 3)), index, index, np.zeros((1, 3)), np.ones(1), np.ones(1), np.ones(1), 1.0)
     one, frames = np.ones((1, 3)), np.ones((1, 3, 3))
-    contact_law(one, np.ones(1), one, frames, np.ones(1), 1.0, 1.0, 0.1, 1.0, one, frames, np.ones(1), True, True,
+    contact_law(one, np.ones(1), one, frames, np.ones(1), 1.0, 1.0, 0.1, 1.0, 0, one, frames, np.ones(1), True, True,
                 True)
     return time.perf_counter() - start

@@ -3,6 +3,14 @@
 Normal force on a contact node at r (5.15): ``n_n = lambda a(phi) w`` with the Taubin distance phi
 (5.14), the normal w (4.31) and the SiLU activation ``a(phi) = phi / (1 + exp(-z phi))`` (5.16).
 
+The activation law (``law``). The thesis' SiLU has an attraction well: for ``z phi < 0`` it is negative, down
+to ``-0.28 / z`` at ``z phi = -1.28``, and its slope is negative below that, so a node resting a few ``1/z``
+off the wall is pulled towards it by a negative stiffness, which the Newton tangent has to fight (a grazing
+J tip). ``softplus``, ``a(phi) = log(1 + exp(z phi)) / z``, has the same asymptote ``a -> phi`` in contact
+and ``a -> 0`` away from the wall, but is positive and increasing everywhere (its energy is convex in phi):
+no attraction, no negative stiffness. It pushes with ``lambda log(2) / z`` at ``phi = 0`` (the wall sits
+``0.69 / z`` further out: 0.1 um at the scenes' z), as SiLU pulls with up to ``0.28 lambda / z``.
+
 Friction (beyond the thesis, which leaves it as future work, §5.7). The quasi-static model has no
 velocity, so slip is measured as the tangential displacement of the node's material point since the
 previous equilibrium ``a`` (its *anchor*): ``u = P_t (r - a)`` with ``P_t = I - w w^T``, and
@@ -14,11 +22,12 @@ an elastic-perfectly-plastic Coulomb law: below the slip length eps the node sti
 (tangent ``2 mu |n_n| / eps`` at rest, softening to 0 at eps so that the law is C^1 and Newton sees no
 kink), beyond it the force is exactly ``mu |n_n|`` against the slip. Only the compressive part of the
 activation carries friction: in the SiLU's attraction well (phi < 0, a < 0) the signed activation would
-make friction push along the slip. Between equilibria the anchor keeps the elastic part of the slip and
-drops the rest (the return mapping :func:`return_map`): a node that sticks keeps its force from tick to
-tick, a sliding one restarts at exactly the Coulomb limit, so the force does not depend on the tick rate,
-and a node out of contact forgets its slip. With ``mu = 0`` every friction term is an exact zero, so the
-frictionless result is reproduced bit for bit.
+make friction push along the slip. With ``softplus``, ``a+ = a(phi) - a(0)`` for ``phi > 0`` (else 0), so that
+friction starts at the wall as it does with SiLU, continuously. Between equilibria the anchor keeps the
+elastic part of the slip and drops the rest (the return mapping :func:`return_map`): a node that sticks
+keeps its force from tick to tick, a sliding one restarts at exactly the Coulomb limit, so the force does not
+depend on the tick rate, and a node out of contact forgets its slip. With ``mu = 0`` every friction term is
+an exact zero, so the frictionless result is reproduced bit for bit.
 
 Friction in twist. The wall touches the catheter at its surface, a lever ``rho`` (the section's outer radius)
 from the centreline towards the wall: ``c = r - rho w``. The slip is that of the surface material point there,
@@ -47,8 +56,8 @@ from . import _kernels
 from .lie import cross, hat3
 from .surfaces import BlobSurface
 
-__all__ = ["ContactParams", "ContactResponse", "SURFACES", "GRIDS", "silu", "contact_forces", "contact_response",
-           "friction_profile", "return_map"]
+__all__ = ["ContactParams", "ContactResponse", "SURFACES", "GRIDS", "LAWS", "silu", "softplus", "activation",
+           "contact_forces", "contact_response", "friction_profile", "return_map"]
 
 #: A (1, 3, 3) placeholder for the kernel's frame argument when there is no friction in twist.
 _IDENTITY_FRAMES = np.eye(3)[None]
@@ -57,6 +66,10 @@ SURFACES = ("centerline", "catheter")
 #: ``contact.grid`` values: nodes at fixed fractions of the inserted length (thesis 5.36) or at fixed distances
 #: from the insertion point.
 GRIDS = ("fractional", "fixed")
+#: ``contact.law`` values, the activation a(phi): the thesis' SiLU (5.16) or softplus (no attraction well).
+LAWS = ("silu", "softplus")
+#: The kernel's integer code of each law.
+_LAW_CODES = {"silu": 0, "softplus": 1}
 
 
 @dataclass(frozen=True)
@@ -74,6 +87,8 @@ class ContactParams:
         grid: where the contact nodes are, one of ``GRIDS``: ``fractional`` (the thesis' (5.36): fixed fractions
             of the inserted length, one full penalty each) or ``fixed`` (every catheter length / (nodes - 1) from
             the insertion point, trapezoid-weighted: no force sawtooth as the catheter advances).
+        law: the activation a(phi), one of ``LAWS``: ``silu`` (the thesis' (5.16)) or ``softplus`` (positive and
+            increasing: no attraction well; module docstring).
     """
 
     nodes: int = 50
@@ -83,8 +98,11 @@ class ContactParams:
     slip_length: float = 1e-5
     surface: str = "centerline"
     grid: str = "fractional"
+    law: str = "silu"
 
     def __post_init__(self) -> None:
+        if self.law not in LAWS:
+            raise ValueError(f"contact.law: must be one of {', '.join(LAWS)} (got {self.law!r})")
         if self.surface not in SURFACES:
             raise ValueError(f"contact.surface: must be one of {', '.join(SURFACES)} (got {self.surface!r})")
         if self.grid not in GRIDS:
@@ -106,6 +124,26 @@ def silu(phi: np.ndarray, z: float):
     a = phi * sig
     da = sig + z * phi * sig * (1.0 - sig)
     return a, da
+
+
+def softplus(phi: np.ndarray, z: float):
+    """Softplus activation ``log(1 + exp(z phi)) / z`` and its derivative (the logistic), without overflow."""
+    x = z * np.asarray(phi, dtype=float)
+    a = (np.maximum(x, 0.0) + np.log1p(np.exp(-np.abs(x)))) / z
+    return a, expit(x)
+
+
+def activation(phi: np.ndarray, z: float, law: str = "silu"):
+    """The activation ``law`` (one of ``LAWS``) at gaps ``phi`` (M,) m: a (M,) m and da/dphi (M,)."""
+    return softplus(phi, z) if law == "softplus" else silu(phi, z)
+
+
+def _friction_activation(phi: np.ndarray, a: np.ndarray, da: np.ndarray, z: float, law: str):
+    """``a+`` and its slope: the part of the activation that carries friction, zero off the wall (phi <= 0)
+    and continuous at it (SiLU: a itself, as a > 0 exactly where phi > 0; softplus: a - a(0))."""
+    pressing = phi > 0.0
+    shift = math.log(2.0) / z if law == "softplus" else 0.0
+    return np.where(pressing, a - shift, 0.0), np.where(pressing, da, 0.0)
 
 
 def friction_profile(slip: np.ndarray, slip_length: float):
@@ -226,7 +264,7 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
             np.ascontiguousarray(r, dtype=float), np.ascontiguousarray(sample.zeta),
             np.ascontiguousarray(sample.gradient), np.ascontiguousarray(sample.hessian) if empty is None else empty,
             np.ascontiguousarray(off), float(params.stiffness), float(z),
-            float(params.friction), float(params.slip_length),
+            float(params.friction), float(params.slip_length), _LAW_CODES[params.law],
             np.ascontiguousarray(anchors, dtype=float) if use_friction else r, ARt if twist else _IDENTITY_FRAMES,
             np.ascontiguousarray(lever, dtype=float) if twist else off, use_friction, twist, bool(derivatives))
         if not derivatives:
@@ -238,14 +276,13 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
     taubin = sample.zeta / gnorm
     phi = taubin + off
     lam = params.stiffness
-    a, da = silu(phi, params.activation)
+    a, da = activation(phi, params.activation, params.law)
     force = lam * a[:, None] * w
     moment = np.zeros_like(force)
     mu = params.friction
     use_friction = mu > 0.0 and anchors is not None
     if use_friction:
-        pressing = a > 0.0                   # a > 0 exactly where phi > 0
-        a_plus = np.where(pressing, a, 0.0)
+        a_plus, da_plus = _friction_activation(phi, a, da, params.activation, params.law)
         delta = _slip(r, anchors, w, ARt, lever if twist else None)
         wd = np.einsum("mi,mi->m", w, delta)
         u = delta - wd[:, None] * w
@@ -274,7 +311,6 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
         # d(ratio u)/du = ratio I + ratio'(|u|) u u^T / |u|  (-> ratio I at u = 0)
         uu = (u[:, :, None] * u[:, None, :]) / np.maximum(rho, 1e-300)[:, None, None]
         dT = ratio[:, None, None] * eye + dratio[:, None, None] * uu
-        da_plus = np.where(pressing, da, 0.0)
         Df = -(mu * lam) * (da_plus[:, None, None] * t[:, :, None] * dphi[:, None, :]
                             + a_plus[:, None, None] * (dT @ du))
         out.D = D + Df

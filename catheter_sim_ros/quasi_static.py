@@ -34,7 +34,7 @@ from scipy.linalg import cho_factor, cho_solve, lu_factor, lu_solve
 from . import _kernels
 from ._blas import limit_blas_threads
 from .bases import StrainBasis
-from .contact import ContactParams, contact_response, silu
+from .contact import ContactParams, activation, contact_response
 from .kinematics import (DEFAULT_MAX_SEGMENT_LENGTH, Kinematics, add_tangents, build_grid, forward,
                          generalized_force, gram, stiffness_matrix, transmitted_wrench_hessian)
 from .lie import cross, hat3
@@ -451,7 +451,7 @@ class QuasiStaticRod:
         node is in the well."""
         if ev.gap_jacobian is None:
             return 0.0
-        _, da = silu(ev.gap, self.contact.activation)
+        _, da = activation(ev.gap, self.contact.activation, self.contact.law)
         well = np.flatnonzero(da < 0.0)
         if well.size == 0:
             return 0.0

@@ -23,7 +23,7 @@ from .config_checks import mapping as _mapping
 from .config_checks import number as _number
 from .config_checks import yaml_float as _yaml_float
 from .bases import ACTIVE_STRAIN_SETS, StrainBasis
-from .contact import GRIDS, SURFACES, ContactParams
+from .contact import GRIDS, LAWS, SURFACES, ContactParams
 from .kinematics import DEFAULT_MAX_SEGMENT_LENGTH
 from .quasi_static import Loads
 from .resources import builtin_files
@@ -337,7 +337,8 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
         initial_rotation=_number(ins, "initial_rotation", "insertion", default=0.0))
 
     con = _mapping(data.get("contact"), "contact")
-    _check_keys(con, ("nodes", "stiffness", "activation", "friction", "slip_length", "surface", "grid"), "contact")
+    _check_keys(con, ("nodes", "stiffness", "activation", "friction", "slip_length", "surface", "grid", "law"),
+                "contact")
     contact = ContactParams(
         nodes=_number(con, "nodes", "contact", default=50, low=2, high=2000, low_open=False, integer=True),
         stiffness=_number(con, "stiffness", "contact", default=1000.0, low=0.0),
@@ -345,7 +346,8 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
         friction=_number(con, "friction", "contact", default=0.0, low=0.0, low_open=False, high=10.0),
         slip_length=_number(con, "slip_length", "contact", default=1e-5, low=0.0),
         surface=_choice(con, "surface", "contact", SURFACES, default="centerline"),
-        grid=_choice(con, "grid", "contact", GRIDS, default="fractional"))
+        grid=_choice(con, "grid", "contact", GRIDS, default="fractional"),
+        law=_choice(con, "law", "contact", LAWS, default="silu"))
 
     ld = _mapping(data.get("loads"), "loads")
     _check_keys(ld, ("gravity", "tip_force", "tip_moment", "follower_tip_wrench", "distributed_wrench"), "loads")

@@ -68,7 +68,8 @@ def test_a_node_out_of_contact_forgets_its_slip():
     assert np.all(lag[gap > 0] > 0.0)                      # in contact and sliding: the elastic slip kept
 
 
-def test_friction_in_twist_derivatives_match_central_differences(rng):
+@pytest.mark.parametrize("law", ["silu", "softplus"])
+def test_friction_in_twist_derivatives_match_central_differences(law, rng):
     """Friction on the catheter's surface: the force and its moment about the centreline, differentiated in
     the node position and in the section's rotation (delta R = hat(theta) R), against central differences."""
     from scipy.linalg import expm
@@ -86,7 +87,7 @@ def test_friction_in_twist_derivatives_match_central_differences(rng):
     R = expm(hat3(rng.normal(size=r.shape)))
     frames = R @ expm(hat3(rng.normal(size=r.shape) * 0.02))      # the sections turned since the anchors
     lever = np.full(r.shape[0], 2.8e-4)
-    params = ContactParams(stiffness=1000.0, activation=6.5e6, friction=0.3, slip_length=1e-5)
+    params = ContactParams(stiffness=1000.0, activation=6.5e6, friction=0.3, slip_length=1e-5, law=law)
     anchors = r - rng.normal(size=r.shape) * 3e-6
     res = contact_response(r, wall, params, anchors, rotations=R, anchor_rotations=frames, lever=lever)
     pressing = res.gap > 1e-7

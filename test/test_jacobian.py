@@ -61,6 +61,10 @@ CASES = {
     "catheter_jtip_friction": dict(name="catheter_tube", inserted=0.06, changes={
         "catheter.tip": {"shape": "j", "radius": 0.006, "angle": 1.2},
         "contact.friction": 0.2, "loads.tip_force": [0.0, 1e-4, 0.0]}),
+    # catheter_tube's contact law is softplus: the same with the thesis' SiLU, at the catheter's surface
+    "catheter_jtip_friction_silu_surface": dict(name="catheter_tube", inserted=0.06, changes={
+        "catheter.tip": {"shape": "j", "radius": 0.006, "angle": 1.2}, "contact.law": "silu",
+        "contact.surface": "catheter", "contact.friction": 0.2, "loads.tip_force": [0.0, 1e-4, 0.0]}),
 }
 
 
@@ -92,7 +96,7 @@ def test_gap_jacobian_matches_finite_differences_and_the_convexification_is_psd(
     nodes in the SiLU attraction well, and exactly zero when no node is in it."""
     from catheter_sim_ros.contact import silu
 
-    sim = _scene("catheter_tube")
+    sim = _scene("catheter_tube", **{"contact.law": "silu"})
     st = _equilibrium(sim, 0.06, 0.3)
     solver = sim.stepper.rod
     L, g0 = st.inserted_length, sim.pose(st.base_rotation)

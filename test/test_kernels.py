@@ -95,8 +95,9 @@ def test_warm_up_leaves_no_kernel_to_load_during_a_run():
     assert [list(k.signatures) for k in kernels] == before
 
 
+@pytest.mark.parametrize("law", ["silu", "softplus"])
 @pytest.mark.parametrize("friction, twist", [(0.0, False), (0.2, False), (0.2, True)])
-def test_compiled_contact_law_equals_the_numpy_reference(friction, twist, rng):
+def test_compiled_contact_law_equals_the_numpy_reference(friction, twist, law, rng):
     """Penalty, friction and friction in twist with all their derivatives, at nodes spread across the wall (deep
     in, grazing, in the attraction well, far inside) and anchors from sticking to sliding."""
     from dataclasses import replace
@@ -105,7 +106,7 @@ def test_compiled_contact_law_equals_the_numpy_reference(friction, twist, rng):
     from catheter_sim_ros.lie import exp_so3
 
     sim = Simulation.from_yaml("carotid")
-    wall, params = sim.stepper.rod.wall, replace(sim.stepper.rod.contact, friction=friction)
+    wall, params = sim.stepper.rod.wall, replace(sim.stepper.rod.contact, friction=friction, law=law)
     M = 80
     centre = wall.centers[rng.integers(0, wall.n_blobs, M)]
     sample = wall.evaluate(centre)

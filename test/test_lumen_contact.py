@@ -20,7 +20,8 @@ def _sim(surface, **contact):
     return Simulation.from_dict(data)
 
 
-def test_gap_is_shifted_by_the_offset_and_the_force_derivative_is_exact(rng):
+@pytest.mark.parametrize("law", ["silu", "softplus"])
+def test_gap_is_shifted_by_the_offset_and_the_force_derivative_is_exact(law, rng):
     sim = _sim("centerline")
     wall = sim.scene.wall
     # points from 1.5 radii inside the wall to just through it, where a 0.3 mm offset matters
@@ -30,7 +31,8 @@ def test_gap_is_shifted_by_the_offset_and_the_force_derivative_is_exact(rng):
     normal, distance = sample.normal, sample.zeta / sample.grad_norm
     r = base + (distance[:, None] + rng.uniform(-1e-5, 4e-4, size=(base.shape[0], 1))) * normal
     offset = rng.uniform(2e-4, 4e-4, size=r.shape[0])
-    params = ContactParams(stiffness=1000.0, activation=6.5e6, friction=0.2, slip_length=1e-5, surface="catheter")
+    params = ContactParams(stiffness=1000.0, activation=6.5e6, friction=0.2, slip_length=1e-5, surface="catheter",
+                           law=law)
     anchors = r + rng.normal(size=r.shape) * 1e-5
     f0, _, gap0, dgap0 = contact_forces(r, wall, params, anchors)
     f, D, gap, dgap = contact_forces(r, wall, params, anchors, offset=offset)
