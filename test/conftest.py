@@ -28,8 +28,9 @@ def helix_wall():
 
 @pytest.fixture
 def carotid_centerline():
-    """A builder of the default carotid scene with the thesis' centreline gap instead of the scene's lumen gap: the
-    grazing and hard-tick states some solver tests reproduce were found with it."""
+    """A builder of the default carotid scene with the thesis' contact (centreline gap, nodes at fixed fractions,
+    SiLU) instead of the scene's (lumen gap, fixed nodes, softplus): the grazing and hard-tick states some solver
+    tests reproduce were found with it."""
     import yaml
 
     from catheter_sim_ros import Simulation
@@ -38,7 +39,7 @@ def carotid_centerline():
     def build():
         path = find_scene("carotid")
         data = yaml.safe_load(path.read_text())
-        data["contact"]["surface"] = "centerline"
+        data["contact"].update(surface="centerline", grid="fractional", law="silu")
         return Simulation.from_dict(data, base_dir=path.parent)
     return build
 

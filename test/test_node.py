@@ -555,11 +555,12 @@ def test_own_clock_runs_faster_than_real_time(tmp_path):
 
 
 def test_a_fold_is_reported_as_relaxing_not_as_failed(tmp_path):
-    """The curved tube with lumen contact and a tight work budget (tick_work: 24) meets a fold at 28.1 mm: the
+    """The curved tube with lumen contact, SiLU and a tight work budget (tick_work: 24) meets a fold at 28.1 mm: the
     node spreads it over several ticks and says so in /diagnostics (``relaxing_steps``, level OK), without
     counting failed steps or warning."""
     scene = yaml.safe_load(open(find_scene("catheter_tube")))
     scene["contact"]["surface"] = "catheter"
+    scene["contact"]["law"] = "silu"              # the fold is the SiLU's (the scene's softplus has none here)
     scene["solver"]["tick_work"] = 24
     scene["insertion"]["initial_length"] = 0.027
     path = tmp_path / "fold.yaml"

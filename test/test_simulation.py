@@ -78,7 +78,10 @@ def test_failed_tick_is_reported_and_the_next_starts_from_the_last_good_equilibr
 def test_budget_exhaustion_is_reported_not_raised():
     """An unreachable tolerance with a tight work budget: the ticks that cannot converge relax over several
     ticks, then report the failure; every one says why, and the device never runs ahead of the catheter."""
-    sim = _sim(max_iterations=1, tolerance=1e-12, tick_work=24)
+    data = copy.deepcopy(BASE)
+    data["solver"].update(max_iterations=1, tolerance=1e-12, tick_work=24)
+    data["contact"]["law"] = "silu"         # whose folds end the relaxations sooner than the scene's softplus
+    sim = Simulation.from_dict(data)
     sim.command(insertion=0.06)
     states = [sim.step(0.05) for _ in range(30)]
     assert all(isinstance(s.converged, bool) for s in states)
@@ -270,12 +273,13 @@ def test_runs_are_bit_for_bit_reproducible_whatever_the_wall_query_history():
 
 
 def _fold_run(ticks=40, tick_work=24):
-    """The thesis catheter in the curved tube with lumen contact, advanced at 10 mm/s from 27 mm: at 28.1 mm
+    """The thesis catheter in the curved tube with lumen contact and SiLU, advanced at 10 mm/s from 27 mm: at 28.1 mm
     Newton meets a fold (the tip snaps along the wall). Per tick: the state and the rod solver's work."""
     from catheter_sim_ros.quasi_static_steppers import NewtonStepper
 
     data = copy.deepcopy(BASE)
     data["contact"]["surface"] = "catheter"
+    data["contact"]["law"] = "silu"         # the fold is the SiLU's: the scene's softplus advances through it
     data["solver"]["tick_work"] = tick_work
     sim = Simulation.from_dict(data)
     assert isinstance(sim.stepper, NewtonStepper)

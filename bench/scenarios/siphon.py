@@ -12,8 +12,9 @@ from catheter_sim_ros.vessels import carotid_siphon
 SPEED = 0.01           # m/s
 DT = 0.01              # s, one 100 Hz tick
 TARGET = 0.08          # m inserted, or the end of the vessel
-#: Where the contact gap is measured: at the catheter's surface, as in the anatomy scenes.
-SURFACE = "catheter"
+#: Contact as in the anatomy scenes: the gap at the catheter's surface, nodes at fixed distances from the insertion
+#: point, the softplus activation (no attraction well).
+SURFACE, GRID, LAW = "catheter", "fixed", "softplus"
 #: J tip of the default scene (carotid.yaml), on both devices.
 J_TIP = {"shape": "j", "radius": 0.008, "angle": 0.8, "plane_angle": float(np.pi)}
 DEVICES = {"thesis_catheter_j": "thesis_catheter", "diagnostic_5fr_j": "diagnostic_5fr"}
@@ -31,7 +32,8 @@ def _scene(preset: str, tortuosity: float) -> dict:
             "vessel": {"type": "carotid_siphon", "tortuosity": tortuosity},
             "insertion": {"point": [0, 0, 0], "direction": [1, 0, 0], "up": [0, 0, 1], "initial_length": 0.005,
                           "max_speed": 0.05},
-            "contact": {"nodes": 50, "stiffness": 1000.0, "activation": 0.65e7, "surface": SURFACE}}
+            "contact": {"nodes": 50, "stiffness": 1000.0, "activation": 0.65e7, "surface": SURFACE, "grid": GRID,
+                        "law": LAW}}
 
 
 def _steer(st, route, tree, s_route) -> float:
@@ -121,6 +123,6 @@ def run(quick: bool = False) -> dict:
                 assert r["device_lead_m"] <= SPEED * DT + 1e-12, "the device ran ahead of the catheter"
     return {"scenario": "siphon", "solver": "newton",
             "params": {"speed_m_s": SPEED, "target_m": TARGET, "tortuosity": list(tortuosities), "tip": J_TIP,
-                       "contact_surface": SURFACE},
+                       "contact_surface": SURFACE, "contact_grid": GRID, "contact_law": LAW},
             "sim_time_s": sum(v for k, v in metrics.items() if k.endswith("_inserted_m")) / SPEED,
             "steps": None, "samples": {}, "metrics": metrics, "passed": bool(ok)}

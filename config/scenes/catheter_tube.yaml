@@ -8,5 +8,5 @@ catheter:
 model: {strains: kirchhoff, modes: 8}
 vessel: {type: curved_tube, radius: 2.0e-3, bend_radius: 0.02, bend_angle: 1.5707963267948966, lead_in: 0.02, lead_out: 0.06}
 insertion: {point: [0, 0, 0], direction: [1, 0, 0], up: [0, 0, 1], initial_length: 0.005, max_speed: 0.05}
-contact: {nodes: 50, stiffness: 1000.0, activation: 0.65e7, friction: 0.0, slip_length: 1.0e-5}
+contact: {nodes: 50, stiffness: 1000.0, activation: 0.65e7, friction: 0.0, slip_length: 1.0e-5, law: softplus}
 solver: {name: newton, max_iterations: 12, tolerance: 1.0e-8}
