@@ -56,7 +56,8 @@ from . import _kernels
 from .lie import cross, hat3
 from .surfaces import BlobSurface
 
-__all__ = ["ContactParams", "ContactResponse", "SURFACES", "GRIDS", "LAWS", "silu", "softplus", "activation",
+__all__ = ["ContactParams", "ContactResponse", "SURFACES", "GRIDS", "LAWS", "node_spacing", "silu", "softplus",
+           "activation",
            "contact_forces", "contact_response", "friction_profile", "return_map"]
 
 #: A (1, 3, 3) placeholder for the kernel's frame argument when there is no friction in twist.
@@ -89,6 +90,9 @@ class ContactParams:
             the insertion point, trapezoid-weighted: no force sawtooth as the catheter advances).
         law: the activation a(phi), one of ``LAWS``: ``silu`` (the thesis' (5.16)) or ``softplus`` (positive and
             increasing: no attraction well; module docstring).
+        spacing: the ``fixed`` grid's node spacing (m), > 0, or None: catheter length / (nodes - 1). A device
+            1.5 m long with 50 nodes would otherwise have them 31 mm apart, and a guidewire passes through the
+            wall between two of them; with a spacing the node count follows the inserted length.
     """
 
     nodes: int = 50
@@ -99,8 +103,15 @@ class ContactParams:
     surface: str = "centerline"
     grid: str = "fractional"
     law: str = "silu"
+    spacing: float | None = None
 
     def __post_init__(self) -> None:
+        if self.spacing is not None:
+            if not (isinstance(self.spacing, (int, float)) and math.isfinite(self.spacing) and self.spacing > 0.0):
+                raise ValueError(f"contact.spacing: must be a finite number > 0 m (got {self.spacing!r})")
+            if self.grid != "fixed":
+                raise ValueError("contact.spacing: applies to grid: fixed only (the fractional grid's spacing is the "
+                                 "inserted length / (nodes - 1))")
         if self.law not in LAWS:
             raise ValueError(f"contact.law: must be one of {', '.join(LAWS)} (got {self.law!r})")
         if self.surface not in SURFACES:
@@ -116,6 +127,14 @@ class ContactParams:
         if not (isinstance(self.friction, (int, float)) and math.isfinite(self.friction)
                 and 0.0 <= self.friction <= 10.0):
             raise ValueError(f"contact.friction: must be in [0, 10] (got {self.friction!r})")
+
+
+def node_spacing(params: ContactParams, catheter_length: float, inserted_length: float) -> float:
+    """Distance (m) between neighbouring contact nodes: ``params.spacing`` or catheter length / (nodes - 1) on
+    the fixed grid, inserted length / (nodes - 1) on the fractional one (5.36)."""
+    if params.grid == "fixed":
+        return params.spacing if params.spacing is not None else catheter_length / max(params.nodes - 1, 1)
+    return inserted_length / max(params.nodes - 1, 1)
 
 
 def silu(phi: np.ndarray, z: float):

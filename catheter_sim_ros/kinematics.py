@@ -92,13 +92,15 @@ class Grid:
 
 
 def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_contact: int,
-               fixed: bool = False, max_segment_length: float = DEFAULT_MAX_SEGMENT_LENGTH) -> Grid:
+               fixed: bool = False, max_segment_length: float = DEFAULT_MAX_SEGMENT_LENGTH,
+               spacing: float | None = None) -> Grid:
     """Nodes for ``inserted_length`` (m, > 0): the contact nodes plus the breakpoints, with every segment
     longer than ``max_segment_length`` (m, > 0) split into equal parts, so that the kinematic accuracy does
     not depend on the number of contact nodes.
 
     The contact nodes are m_c = ``n_contact`` nodes at fixed fractions of the inserted length (5.36), or with
-    ``fixed`` nodes every ``l / (m_c - 1)`` from the insertion point and one at the tip: they do not slide
+    ``fixed`` nodes every ``spacing`` (m; None: ``l / (m_c - 1)``) from the insertion point and one at the tip: they
+    do not slide
     along the vessel as the catheter advances (each keeps its place in the lumen while the catheter slides
     through it), and a node is born at the tip, where the last segment has grown to a full spacing, so the
     trapezoid weights (``Grid.contact_weight``) change continuously with the inserted length."""
@@ -110,7 +112,7 @@ def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_cont
     s = l - L
     weight = None
     if fixed:
-        spacing = l / max(n_contact - 1, 1)
+        spacing = l / max(n_contact - 1, 1) if spacing is None else float(spacing)
         d = np.arange(0.0, L, spacing)
         if L - d[-1] <= 1e-9 * l:                         # the tip is (at) a node
             d = d[:-1]

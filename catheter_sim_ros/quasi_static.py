@@ -180,7 +180,8 @@ class QuasiStaticRod:
         if hit is not None:
             return hit
         grid = build_grid(self.rod, self.basis, inserted_length, self.contact.nodes,
-                          fixed=self.contact.grid == "fixed", max_segment_length=self.max_segment_length)
+                          fixed=self.contact.grid == "fixed", max_segment_length=self.max_segment_length,
+                          spacing=self.contact.spacing)
         K = stiffness_matrix(self.rod, self.basis, inserted_length)
         chol = cho_factor(K)
         # applied nodal forces: weight by trapezoidal lumping, tip force on the last node

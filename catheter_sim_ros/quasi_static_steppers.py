@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .config_checks import check_keys, choice, number
-from .contact import return_map
+from .contact import node_spacing, return_map
 from .kinematics import base_pose
 from .quasi_static import QuasiStaticRod, SolverSettings
 from .steppers import DevicePose, StepOutcome
@@ -287,7 +287,7 @@ class NewtonStepper(_QuasiStaticStepper):
         work0 = self._work()
         if self._relaxation is not None:
             return self._relax(self.settings.tick_work)
-        spacing = (self.rod.rod.length if self._contact.grid == "fixed" else L) / max(self._contact.nodes - 1, 1)
+        spacing = node_spacing(self._contact, self.rod.rod.length, L)
         n_sub = max(1, int(math.ceil(abs(L - L0) / (SUBSTEP_NODE_FRACTION * spacing))),
                     int(math.ceil(abs(th - th0) / SUBSTEP_ROTATION)))
         budget = self.settings.tick_work * n_sub

@@ -337,8 +337,8 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
         initial_rotation=_number(ins, "initial_rotation", "insertion", default=0.0))
 
     con = _mapping(data.get("contact"), "contact")
-    _check_keys(con, ("nodes", "stiffness", "activation", "friction", "slip_length", "surface", "grid", "law"),
-                "contact")
+    _check_keys(con, ("nodes", "stiffness", "activation", "friction", "slip_length", "surface", "grid", "law",
+                      "spacing"), "contact")
     contact = ContactParams(
         nodes=_number(con, "nodes", "contact", default=50, low=2, high=2000, low_open=False, integer=True),
         stiffness=_number(con, "stiffness", "contact", default=1000.0, low=0.0),
@@ -347,7 +347,8 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
         slip_length=_number(con, "slip_length", "contact", default=1e-5, low=0.0),
         surface=_choice(con, "surface", "contact", SURFACES, default="centerline"),
         grid=_choice(con, "grid", "contact", GRIDS, default="fractional"),
-        law=_choice(con, "law", "contact", LAWS, default="silu"))
+        law=_choice(con, "law", "contact", LAWS, default="silu"),
+        spacing=_number(con, "spacing", "contact", low=0.0, high=1.0) if "spacing" in con else None)
 
     ld = _mapping(data.get("loads"), "loads")
     _check_keys(ld, ("gravity", "tip_force", "tip_moment", "follower_tip_wrench", "distributed_wrench"), "loads")

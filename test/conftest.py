@@ -40,6 +40,7 @@ def carotid_centerline():
         path = find_scene("carotid")
         data = yaml.safe_load(path.read_text())
         data["contact"].update(surface="centerline", grid="fractional", law="silu")
+        data["contact"].pop("spacing")
         return Simulation.from_dict(data, base_dir=path.parent)
     return build
 

@@ -83,3 +83,29 @@ def test_softplus_advances_the_curved_tube_without_a_fold():
         worst = max(worst, rod.nfev + rod.njev - before)
     assert st.inserted_length == pytest.approx(0.095)
     assert worst <= 40, worst
+
+
+def test_the_fixed_grid_spacing_is_a_length_and_checked():
+    """``contact.spacing`` places the fixed grid's nodes every so many metres whatever the device length (a 1.8 m
+    guidewire with 50 nodes had them 37 mm apart); it is refused where it does not apply."""
+    from catheter_sim_ros.contact import node_spacing
+
+    sim = Simulation.from_yaml("carotid")
+    params = sim.scene.contact
+    assert params.grid == "fixed" and params.spacing == 2e-3
+    st = sim.move_to(insertion=0.0301)
+    grid = sim.stepper.rod.prepare(st.inserted_length)[0]
+    offsets = grid.X[grid.contact] - grid.s
+    np.testing.assert_allclose(np.diff(offsets[:-1]), 2e-3, rtol=1e-12)            # every 2 mm, then the tip
+    assert offsets.size == 17 and offsets[-1] == pytest.approx(0.0301)
+    assert node_spacing(params, 1.8, 0.03) == 2e-3
+    assert node_spacing(ContactParams(grid="fixed", nodes=51), 1.5, 0.03) == pytest.approx(0.03)
+    assert node_spacing(ContactParams(nodes=51), 1.5, 0.03) == pytest.approx(6e-4)
+    with pytest.raises(ValueError, match="contact.spacing: applies to grid: fixed only"):
+        ContactParams(spacing=1e-3)
+    with pytest.raises(ValueError, match=r"contact.spacing: must be a finite number > 0 m"):
+        ContactParams(grid="fixed", spacing=0.0)
+    data = yaml.safe_load(find_scene("carotid").read_text())
+    data["contact"]["spacing"] = -1.0
+    with pytest.raises(ValueError, match=r"contact.spacing: must be in \(0.0, 1.0\]"):
+        Simulation.from_dict(data, base_dir=find_scene("carotid").parent)

@@ -25,6 +25,7 @@ def _demo(nodes: int, grid: str):
     data = yaml.safe_load(open(find_scene("carotid")))
     data["contact"]["nodes"] = nodes
     data["contact"]["grid"] = grid
+    data["contact"].pop("spacing", None)          # the node count sets the spacing on both grids here
     sim = Simulation.from_dict(data, base_dir=find_scene("carotid").parent)
     profile = load_profile(DEMO_PROFILE)
     L, F, steady = [], [], None

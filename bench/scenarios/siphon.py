@@ -12,9 +12,9 @@ from catheter_sim_ros.vessels import carotid_siphon
 SPEED = 0.01           # m/s
 DT = 0.01              # s, one 100 Hz tick
 TARGET = 0.08          # m inserted, or the end of the vessel
-#: Contact as in the anatomy scenes: the gap at the catheter's surface, nodes at fixed distances from the insertion
-#: point, the softplus activation (no attraction well).
-SURFACE, GRID, LAW = "catheter", "fixed", "softplus"
+#: Contact as in the anatomy scenes: the gap at the catheter's surface, nodes every 2 mm from the insertion point,
+#: the softplus activation (no attraction well).
+SURFACE, GRID, SPACING, LAW = "catheter", "fixed", 2e-3, "softplus"
 #: J tip of the default scene (carotid.yaml), on both devices.
 J_TIP = {"shape": "j", "radius": 0.008, "angle": 0.8, "plane_angle": float(np.pi)}
 DEVICES = {"thesis_catheter_j": "thesis_catheter", "diagnostic_5fr_j": "diagnostic_5fr"}
@@ -33,7 +33,7 @@ def _scene(preset: str, tortuosity: float) -> dict:
             "insertion": {"point": [0, 0, 0], "direction": [1, 0, 0], "up": [0, 0, 1], "initial_length": 0.005,
                           "max_speed": 0.05},
             "contact": {"nodes": 50, "stiffness": 1000.0, "activation": 0.65e7, "surface": SURFACE, "grid": GRID,
-                        "law": LAW}}
+                        "spacing": SPACING, "law": LAW}}
 
 
 def _steer(st, route, tree, s_route) -> float:
@@ -123,6 +123,7 @@ def run(quick: bool = False) -> dict:
                 assert r["device_lead_m"] <= SPEED * DT + 1e-12, "the device ran ahead of the catheter"
     return {"scenario": "siphon", "solver": "newton",
             "params": {"speed_m_s": SPEED, "target_m": TARGET, "tortuosity": list(tortuosities), "tip": J_TIP,
-                       "contact_surface": SURFACE, "contact_grid": GRID, "contact_law": LAW},
+                       "contact_surface": SURFACE, "contact_grid": GRID,
+                       "contact_spacing_m": SPACING, "contact_law": LAW},
             "sim_time_s": sum(v for k, v in metrics.items() if k.endswith("_inserted_m")) / SPEED,
             "steps": None, "samples": {}, "metrics": metrics, "passed": bool(ok)}

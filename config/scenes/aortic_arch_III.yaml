@@ -12,5 +12,5 @@ catheter:
 model: {strains: kirchhoff, modes: 10}
 vessel: {type: blobs, path: ../vessels/aortic_arch_III.blobs}
 insertion: {point: [0, 0, 0], direction: [0, 0, 1], up: [1, 0, 0], initial_length: 0.005, max_speed: 0.05}
-contact: {nodes: 60, stiffness: 1000.0, activation: 0.65e7, friction: 0.0, slip_length: 1.0e-5, surface: catheter, grid: fixed, law: softplus}
+contact: {nodes: 60, stiffness: 1000.0, activation: 0.65e7, friction: 0.0, slip_length: 1.0e-5, surface: catheter, grid: fixed, spacing: 2.0e-3, law: softplus}
 solver: {name: newton, max_iterations: 12, tolerance: 1.0e-8}

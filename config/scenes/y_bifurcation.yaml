@@ -10,5 +10,5 @@ catheter:
 model: {strains: kirchhoff, modes: 8}
 vessel: {type: blobs, path: ../vessels/y_bifurcation.blobs}
 insertion: {point: [0, 0, 0], direction: [1, 0, 0], up: [0, 1, 0], initial_length: 0.005, max_speed: 0.05}
-contact: {nodes: 50, stiffness: 1000.0, activation: 0.65e7, friction: 0.0, slip_length: 1.0e-5, surface: catheter, grid: fixed, law: softplus}
+contact: {nodes: 50, stiffness: 1000.0, activation: 0.65e7, friction: 0.0, slip_length: 1.0e-5, surface: catheter, grid: fixed, spacing: 2.0e-3, law: softplus}
 solver: {name: newton, max_iterations: 12, tolerance: 1.0e-8}
