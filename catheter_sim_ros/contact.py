@@ -56,9 +56,8 @@ from . import _kernels
 from .lie import cross, hat3
 from .surfaces import BlobSurface
 
-__all__ = ["ContactParams", "ContactResponse", "SURFACES", "GRIDS", "LAWS", "node_spacing", "silu", "softplus",
-           "activation",
-           "contact_forces", "contact_response", "friction_profile", "return_map"]
+__all__ = ["ContactParams", "ContactResponse", "SURFACES", "GRIDS", "LAWS", "node_spacing", "activation", "silu",
+           "softplus", "contact_forces", "contact_response", "friction_profile", "return_map"]
 
 #: A (1, 3, 3) placeholder for the kernel's frame argument when there is no friction in twist.
 _IDENTITY_FRAMES = np.eye(3)[None]
@@ -86,8 +85,8 @@ class ContactParams:
         surface: where the gap is measured, one of ``SURFACES``: ``centerline`` (the thesis' (5.14)) or
             ``catheter`` (the outer surface of the section at each node: the lumen the catheter really has).
         grid: where the contact nodes are, one of ``GRIDS``: ``fractional`` (the thesis' (5.36): fixed fractions
-            of the inserted length, one full penalty each) or ``fixed`` (every catheter length / (nodes - 1) from
-            the insertion point, trapezoid-weighted: no force sawtooth as the catheter advances).
+            of the inserted length, one full penalty each) or ``fixed`` (every ``spacing`` from the insertion
+            point, trapezoid-weighted: no force sawtooth as the catheter advances).
         law: the activation a(phi), one of ``LAWS``: ``silu`` (the thesis' (5.16)) or ``softplus`` (positive and
             increasing: no attraction well; module docstring).
         spacing: the ``fixed`` grid's node spacing (m), > 0, or None: catheter length / (nodes - 1). A device
@@ -106,18 +105,18 @@ class ContactParams:
     spacing: float | None = None
 
     def __post_init__(self) -> None:
+        if self.surface not in SURFACES:
+            raise ValueError(f"contact.surface: must be one of {', '.join(SURFACES)} (got {self.surface!r})")
+        if self.grid not in GRIDS:
+            raise ValueError(f"contact.grid: must be one of {', '.join(GRIDS)} (got {self.grid!r})")
+        if self.law not in LAWS:
+            raise ValueError(f"contact.law: must be one of {', '.join(LAWS)} (got {self.law!r})")
         if self.spacing is not None:
             if not (isinstance(self.spacing, (int, float)) and math.isfinite(self.spacing) and self.spacing > 0.0):
                 raise ValueError(f"contact.spacing: must be a finite number > 0 m (got {self.spacing!r})")
             if self.grid != "fixed":
                 raise ValueError("contact.spacing: applies to grid: fixed only (the fractional grid's spacing is the "
                                  "inserted length / (nodes - 1))")
-        if self.law not in LAWS:
-            raise ValueError(f"contact.law: must be one of {', '.join(LAWS)} (got {self.law!r})")
-        if self.surface not in SURFACES:
-            raise ValueError(f"contact.surface: must be one of {', '.join(SURFACES)} (got {self.surface!r})")
-        if self.grid not in GRIDS:
-            raise ValueError(f"contact.grid: must be one of {', '.join(GRIDS)} (got {self.grid!r})")
         if not (isinstance(self.nodes, int) and 2 <= self.nodes <= 2000):
             raise ValueError(f"contact.nodes: must be an integer in [2, 2000] (got {self.nodes!r})")
         for key, low in (("stiffness", 0.0), ("activation", 0.0), ("slip_length", 0.0)):
