@@ -160,8 +160,8 @@ def _friction_activation(phi: np.ndarray, a: np.ndarray, da: np.ndarray, z: floa
     """``a+`` and its slope: the part of the activation that carries friction, zero off the wall (phi <= 0)
     and continuous at it (SiLU: a itself, as a > 0 exactly where phi > 0; softplus: a - a(0))."""
     pressing = phi > 0.0
-    shift = math.log(2.0) / z if law == "softplus" else 0.0
-    return np.where(pressing, a - shift, 0.0), np.where(pressing, da, 0.0)
+    at_wall = activation(np.zeros(1), z, law)[0][0]
+    return np.where(pressing, a - at_wall, 0.0), np.where(pressing, da, 0.0)
 
 
 def friction_profile(slip: np.ndarray, slip_length: float):

@@ -99,11 +99,10 @@ def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_cont
     not depend on the number of contact nodes.
 
     The contact nodes are m_c = ``n_contact`` nodes at fixed fractions of the inserted length (5.36), or with
-    ``fixed`` nodes every ``spacing`` (m; None: ``l / (m_c - 1)``) from the insertion point and one at the tip: they
-    do not slide
-    along the vessel as the catheter advances (each keeps its place in the lumen while the catheter slides
-    through it), and a node is born at the tip, where the last segment has grown to a full spacing, so the
-    trapezoid weights (``Grid.contact_weight``) change continuously with the inserted length."""
+    ``fixed`` nodes every ``spacing`` (m; None: ``l / (m_c - 1)``) from the insertion point and one at the tip:
+    they do not slide along the vessel as the catheter advances (each keeps its place in the lumen while the
+    catheter slides through it), and a node is born at the tip, where the last segment has grown to a full
+    spacing, so the trapezoid weights (``Grid.contact_weight``) change continuously with the inserted length."""
     l = rod.length
     L = float(inserted_length)
     if not (0.0 < L <= l * (1 + 1e-12)):
