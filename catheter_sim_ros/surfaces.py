@@ -146,12 +146,17 @@ class BlobSurface:
         return self._cache_pairs
 
     # -- evaluation ---------------------------------------------------------------------------------
-    def evaluate(self, points: np.ndarray, hessian=True, compiled: bool | None = None) -> WallSample:
+    def evaluate(self, points: np.ndarray, hessian=True, compiled: bool | None = None,
+                 cache: bool = True, pairs: tuple | None = None) -> WallSample:
         """zeta, grad zeta and the Hessian at ``points`` (M, 3). ``hessian`` is a bool, a boolean
         mask (M,) of the points that need it, or a function ``(zeta, grad) -> mask`` (the others get
         zeros): the contact law needs it only where the activation is not negligible. ``compiled``: sum the
         culled pairs with the numba kernel of :mod:`._kernels` (None: where numba is installed; it computes
-        every Hessian and zeroes the rows not asked for) or with the NumPy code below, its tested reference."""
+        every Hessian and zeroes the rows not asked for) or with the NumPy code below, its tested reference.
+        ``cache``: keep the neighbour list for the next query of as many points (False: a one-off query, such as
+        the search between the contact nodes, which must not evict the nodes' list). ``pairs``: candidate
+        (point, blob) pairs to use instead (:meth:`pairs_near`), point-major with blobs ascending; a superset of
+        the blobs within the cut-off gives the same result."""
         points = np.asarray(points, dtype=float)
         M = points.shape[0]
         mask = None
@@ -177,7 +182,10 @@ class BlobSurface:
             elif mask is not None:
                 H = np.zeros((M, 3, 3))
             return WallSample(zeta, grad, H)
-        pi, bj = self._pairs(points)
+        if pairs is not None:
+            pi, bj = pairs
+        else:
+            pi, bj = self._pairs(points) if cache else ball_pairs(self._tree, points, self.cutoff)
         if compiled or (compiled is None and _kernels.AVAILABLE):
             zeta, grad, H = _kernels.blob_field(np.ascontiguousarray(points), pi, bj, self.centers, self.widths,
                                                 self._blob_taper2, self._blob_cutoff2, self.threshold)
@@ -247,6 +255,73 @@ class BlobSurface:
             H = np.zeros((M, 3, 3))
         return WallSample(zeta, grad, H)
 
+    def pairs_near(self, centers: np.ndarray, reach: float):
+        """(ball, blob) pairs for balls of radius ``reach`` (m) around ``centers`` (B, 3): every blob that can
+        act on a point of a ball, point-major with blobs ascending (for ``pairs`` of :meth:`evaluate` after
+        :func:`select_pairs`); all blobs for a dense set."""
+        centers = np.asarray(centers, dtype=float)
+        if self.dense:
+            B = centers.shape[0]
+            return np.repeat(np.arange(B), self.n_blobs), np.tile(np.arange(self.n_blobs), B)
+        return ball_pairs(self._tree, centers, self.cutoff + reach)
+
+    def third_derivative_along(self, points: np.ndarray, vectors: np.ndarray,
+                               pairs: tuple | None = None) -> np.ndarray:
+        """``sum_k d^3 zeta / dx_i dx_j dx_k v_k`` at ``points`` (M, 3) for ``vectors`` v (M, 3): (M, 3, 3),
+        symmetric. For the Hessian of the Taubin distance, which the contact point between nodes needs
+        (``contact.closest_point``); NumPy over the culled pairs (a few points per call), ``pairs`` as for
+        :meth:`evaluate`. A term g(t), t = r^2, of zeta with t-derivatives g2, g3 contributes
+        ``-(8 g3 (d.v) d d^T + 4 g2 ((d.v) I + v d^T + d v^T))``."""
+        points = np.asarray(points, dtype=float)
+        M = points.shape[0]
+        if pairs is not None:
+            pi, bj = pairs
+        elif self.dense:
+            pi = np.repeat(np.arange(M), self.n_blobs)
+            bj = np.tile(np.arange(self.n_blobs), M)
+        else:
+            pi, bj = ball_pairs(self._tree, points, self.cutoff)
+        d = points[pi] - self.centers[bj]
+        r2 = np.einsum("pi,pi->p", d, d)
+        if not self.dense:
+            keep = r2 < self._blob_cutoff2[bj]
+            pi, bj, d, r2 = pi[keep], bj[keep], d[keep], r2[keep]
+        rho = self.widths[bj]
+        inv = 1.0 / (r2 / (rho * rho) + 5.0)
+        g0 = rho * 25.0 * inv ** 2
+        g1 = -50.0 * inv ** 3 / rho
+        g2 = 150.0 * inv ** 4 / rho ** 3
+        g3 = -600.0 * inv ** 5 / rho ** 5
+        if not self.dense:
+            a, b = self._blob_taper2[bj], self._blob_cutoff2[bj]
+            tail = r2 > a
+            if np.any(tail):          # the C2 window of evaluate, to third order
+                span = b[tail] - a[tail]
+                u = np.clip((r2[tail] - a[tail]) / span, 0.0, 1.0)
+                w = 1.0 - u * u * u * (u * (6.0 * u - 15.0) + 10.0)
+                w1 = -30.0 * u * u * (u - 1.0) ** 2 / span
+                w2 = -60.0 * u * (u - 1.0) * (2.0 * u - 1.0) / span ** 2
+                w3 = -60.0 * (6.0 * u * u - 6.0 * u + 1.0) / span ** 3
+                f, f1, f2, f3 = g0[tail], g1[tail], g2[tail], g3[tail]
+                g3[tail] = f3 * w + 3.0 * f2 * w1 + 3.0 * f1 * w2 + f * w3
+                g2[tail] = f2 * w + 2.0 * f1 * w1 + f * w2
+        v = np.asarray(vectors, dtype=float)
+        dv = np.einsum("pi,pi->p", d, v[pi])
+        A = 8.0 * g3 * dv
+        cols = np.empty((10, pi.size))
+        cols[0], cols[1], cols[2] = A * d[:, 0] * d[:, 0], A * d[:, 1] * d[:, 1], A * d[:, 2] * d[:, 2]
+        cols[3], cols[4], cols[5] = A * d[:, 0] * d[:, 1], A * d[:, 0] * d[:, 2], A * d[:, 1] * d[:, 2]
+        cols[6] = 4.0 * g2 * dv
+        cols[7:10] = (4.0 * g2)[None, :] * d.T
+        sums = _segment_sums(pi, M, cols)
+        out = np.empty((M, 3, 3))
+        for row, (i, j) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))):
+            out[:, i, j] = out[:, j, i] = sums[row]
+        out += sums[6][:, None, None] * np.eye(3)
+        cd = sums[7:10].T                                   # sum of 4 g2 d per point
+        out += v[:, :, None] * cd[:, None, :] + cd[:, :, None] * v[:, None, :]
+        return -out
+
     def zeta(self, points: np.ndarray) -> np.ndarray:
         return self.evaluate(np.atleast_2d(points), hessian=False).zeta
 
@@ -265,6 +340,19 @@ class BlobSurface:
         """Axis-aligned box around the blob centres, padded by the largest blob reach + ``pad``."""
         reach = float(self.widths.max()) * 8.0 + pad
         return self.centers.min(axis=0) - reach, self.centers.max(axis=0) + reach
+
+
+def select_pairs(pairs: tuple, rows: np.ndarray):
+    """The pairs of ``pairs`` (point, blob) whose point is in ``rows`` (ascending), renumbered 0..len(rows)-1."""
+    pi, bj = pairs
+    if pi.size == 0:
+        return pi, bj
+    place = np.full(int(pi.max()) + 1, -1, dtype=np.intp)
+    rows = rows[rows < place.size]
+    place[rows] = np.arange(rows.size)
+    new = place[pi]
+    keep = new >= 0
+    return new[keep], bj[keep]
 
 
 def ball_pairs(tree: cKDTree, points: np.ndarray, radius: float):
