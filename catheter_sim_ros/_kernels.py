@@ -33,7 +33,7 @@ except ImportError:                    # pragma: no cover - exercised only where
         return wrap
 
 __all__ = ["AVAILABLE", "forward_poses", "forward_tangents", "generalized_force", "wrench_hessian_factors",
-           "blob_field", "contact_law", "warm_up"]
+           "blob_field", "contact_law", "peak_search", "warm_up"]
 
 _FACTORIALS = np.array([float(math.factorial(j)) for j in range(80)])
 
@@ -556,6 +556,156 @@ def contact_law(r, zeta, grad, hessian, offset, stiffness, activation, friction,
     return force, moment, gap, D, D_rot, M_r, M_rot, dgap
 
 
+@njit(cache=True, nogil=True)
+def _hermite_point(ends, s, L, sigma, p, ps, pss):
+    """The cubic Hermite curve of segment s and its first two sigma derivatives at ``sigma`` (into p, ps, pss)."""
+    s1 = sigma
+    s2 = s1 * s1
+    s3 = s2 * s1
+    c0 = (2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s1) * L, 3 * s2 - 2 * s3, (s3 - s2) * L)
+    c1 = (6 * s2 - 6 * s1, (3 * s2 - 4 * s1 + 1) * L, 6 * s1 - 6 * s2, (3 * s2 - 2 * s1) * L)
+    c2 = (12 * s1 - 6, (6 * s1 - 4) * L, 6 - 12 * s1, (6 * s1 - 2) * L)
+    for i in range(3):
+        p[i] = c0[0] * ends[s, 0, i] + c0[1] * ends[s, 1, i] + c0[2] * ends[s, 2, i] + c0[3] * ends[s, 3, i]
+        ps[i] = c1[0] * ends[s, 0, i] + c1[1] * ends[s, 1, i] + c1[2] * ends[s, 2, i] + c1[3] * ends[s, 3, i]
+        pss[i] = c2[0] * ends[s, 0, i] + c2[1] * ends[s, 1, i] + c2[2] * ends[s, 2, i] + c2[3] * ends[s, 3, i]
+
+
+@njit(cache=True, nogil=True)
+def _field3(p, lo, hi, bj, centers, widths, taper2, cutoff2, threshold, grad, H, T, third):
+    """zeta at p, its gradient, Hessian and (``third``) third derivatives over the blobs bj[lo:hi] (into grad,
+    H, T), with the cut-off window of :func:`blob_field`; returns zeta."""
+    zeta = threshold
+    grad[:] = 0.0
+    H[:, :] = 0.0
+    if third:
+        T[:, :, :] = 0.0
+    for t in range(lo, hi):
+        j = bj[t]
+        d0 = p[0] - centers[j, 0]
+        d1 = p[1] - centers[j, 1]
+        d2 = p[2] - centers[j, 2]
+        r2 = d0 * d0 + d1 * d1 + d2 * d2
+        if not (r2 < cutoff2[j]):
+            continue
+        rho = widths[j]
+        inv = 1.0 / (r2 / (rho * rho) + 5.0)
+        inv2 = inv * inv
+        f = rho * (25.0 * inv2)
+        g1 = (-50.0 * inv2 * inv) / rho
+        g2 = (150.0 * inv2 * inv2) / (rho * rho * rho)
+        g3 = (-600.0 * inv2 * inv2 * inv) / (rho * rho * rho * rho * rho)
+        a = taper2[j]
+        if r2 > a:
+            span = cutoff2[j] - a
+            u = min(max((r2 - a) / span, 0.0), 1.0)
+            w = 1.0 - u * u * u * (u * (6.0 * u - 15.0) + 10.0)
+            w1 = -30.0 * u * u * (u - 1.0) ** 2 / span
+            w2 = -60.0 * u * (u - 1.0) * (2.0 * u - 1.0) / (span * span)
+            w3 = -60.0 * (6.0 * u * u - 6.0 * u + 1.0) / (span * span * span)
+            g3 = g3 * w + 3.0 * g2 * w1 + 3.0 * g1 * w2 + f * w3
+            g2 = g2 * w + 2.0 * g1 * w1 + f * w2
+            g1 = g1 * w + f * w1
+            f = f * w
+        dd = (d0, d1, d2)
+        zeta -= f
+        for i in range(3):
+            grad[i] -= 2.0 * g1 * dd[i]
+            H[i, i] -= 2.0 * g1
+            for k in range(3):
+                H[i, k] -= 4.0 * g2 * dd[i] * dd[k]
+        if third:
+            for i in range(3):
+                for k in range(3):
+                    for m in range(3):
+                        T[i, k, m] -= 8.0 * g3 * dd[i] * dd[k] * dd[m]
+                    # 4 g2 (delta_ik d_m + delta_im d_k + delta_km d_i)
+                    T[i, i, k] -= 4.0 * g2 * dd[k]
+                    T[i, k, i] -= 4.0 * g2 * dd[k]
+                    T[k, i, i] -= 4.0 * g2 * dd[k]
+    return zeta
+
+
+@njit(cache=True, nogil=True)
+def peak_search(ends, length, dr, radius0, sigma0, ptr, bj, centers, widths, taper2, cutoff2, threshold, tol,
+                max_iterations, screen):
+    """Newton for the deepest point of each segment between contact nodes (:func:`contact.segment_peaks`, whose
+    NumPy loop is its reference): on the cubic Hermite curve of ``ends`` (S, 4, 3) from ``sigma0``, ``g = d gap /
+    d sigma = 0`` with the Taubin gap's Hessian (the field to third order over the blobs ``bj[ptr[s]:ptr[s+1]]``).
+    Returns per segment: status 1 converged, 0 dropped (left the segment, not concave, or screened off the wall
+    below ``screen``); sigma after the last step; the gap's gradient and Hessian and g_sigma one step back; the
+    curve's point and d/d sigma at sigma, and the field there (zeta, gradient, Hessian)."""
+    S = ends.shape[0]
+    status = np.zeros(S, dtype=np.int8)
+    sigma_out = np.zeros(S)
+    slope_out = np.zeros((S, 3))
+    hess_out = np.zeros((S, 3, 3))
+    gs_out = np.zeros(S)
+    point_out = np.zeros((S, 3))
+    tangent_out = np.zeros((S, 3))
+    zeta_out = np.zeros(S)
+    grad_out = np.zeros((S, 3))
+    H_out = np.zeros((S, 3, 3))
+    p = np.zeros(3)
+    ps = np.zeros(3)
+    pss = np.zeros(3)
+    grad = np.zeros(3)
+    H = np.zeros((3, 3))
+    T = np.zeros((3, 3, 3))
+    Ht = np.zeros((3, 3))
+    slope = np.zeros(3)
+    Hg = np.zeros(3)
+    for s in range(S):
+        L = length[s]
+        sigma = sigma0[s]
+        for _ in range(max_iterations):
+            _hermite_point(ends, s, L, sigma, p, ps, pss)
+            zeta = _field3(p, ptr[s], ptr[s + 1], bj, centers, widths, taper2, cutoff2, threshold, grad, H, T, True)
+            n2 = grad[0] * grad[0] + grad[1] * grad[1] + grad[2] * grad[2]
+            n = math.sqrt(n2)
+            for i in range(3):
+                Hg[i] = H[i, 0] * grad[0] + H[i, 1] * grad[1] + H[i, 2] * grad[2]
+            for i in range(3):
+                slope[i] = grad[i] / n - zeta * Hg[i] / (n2 * n)
+            for i in range(3):
+                for k in range(3):
+                    Tg = T[i, k, 0] * grad[0] + T[i, k, 1] * grad[1] + T[i, k, 2] * grad[2]
+                    HH = H[i, 0] * H[0, k] + H[i, 1] * H[1, k] + H[i, 2] * H[2, k]
+                    Ht[i, k] = (H[i, k] / n - (grad[i] * Hg[k] + Hg[i] * grad[k]) / (n2 * n)
+                                - zeta * (Tg + HH) / (n2 * n) + 3.0 * zeta * Hg[i] * Hg[k] / (n2 * n2 * n))
+            g = dr[s]
+            gs = 0.0
+            for i in range(3):
+                g += slope[i] * ps[i]
+                gs += slope[i] * pss[i]
+                for k in range(3):
+                    gs += ps[i] * Ht[i, k] * ps[k]
+            if not (gs < 0.0):
+                break
+            step = -g / gs
+            gap = zeta / n + radius0[s] + sigma * dr[s]
+            if gap + 0.5 * g * step < screen:
+                break
+            sigma = sigma + step
+            if abs(step) <= tol:
+                status[s] = 1
+                sigma_out[s] = sigma
+                slope_out[s, :] = slope
+                hess_out[s, :, :] = Ht
+                gs_out[s] = gs
+                _hermite_point(ends, s, L, sigma, p, ps, pss)
+                zeta_out[s] = _field3(p, ptr[s], ptr[s + 1], bj, centers, widths, taper2, cutoff2, threshold, grad,
+                                      H, T, False)
+                point_out[s, :] = p
+                tangent_out[s, :] = ps
+                grad_out[s, :] = grad
+                H_out[s, :, :] = H
+                break
+            if not (0.0 < sigma < 1.0):
+                break
+    return status, sigma_out, slope_out, hess_out, gs_out, point_out, tangent_out, zeta_out, grad_out, H_out
+
+
 @functools.cache
 def warm_up() -> float:
     """Compile (first use of an install, ~30 s) or load from numba's cache (~1 s) every kernel, with the
@@ -580,4 +730,8 @@ def warm_up() -> float:
     one, frames = np.ones((1, 3)), np.ones((1, 3, 3))
     contact_law(one, np.ones(1), one, frames, np.ones(1), 1.0, 1.0, 0.1, 1.0, 0, one, frames, np.ones(1), True, True,
                 True)
+    ends = np.zeros((1, 4, 3))
+    ends[0, 2, 0] = ends[0, 1, 0] = ends[0, 3, 0] = 1.0
+    peak_search(ends, np.ones(1), np.zeros(1), np.zeros(1), np.full(1, 0.5), np.array([0, 1], dtype=np.intp), index,
+                np.zeros((1, 3)), np.ones(1), np.ones(1), np.ones(1), 1.0, 1e-8, 2, -1.0)
     return time.perf_counter() - start

@@ -64,6 +64,14 @@ def choice(d: dict, name: str, key: str, allowed, default):
     return value
 
 
+def flag(d: dict, name: str, key: str, default: bool) -> bool:
+    """``d[name]`` as a bool (YAML true/false), ``default`` when absent."""
+    v = d.get(name, default)
+    if not isinstance(v, bool):
+        fail(f"{key}.{name}", f"must be true or false (got {v!r})")
+    return v
+
+
 def yaml_float(v):
     """PyYAML follows YAML 1.1, which reads ``5.0e6`` (no exponent sign) as a string; accept it."""
     if isinstance(v, str):

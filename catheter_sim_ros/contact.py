@@ -41,6 +41,15 @@ outer surface, ``gap = phi + r_outer(X)`` (lumen contact: a catheter of radius r
 centreline is r away from it). The offset is a constant of each contact node's material point, so the exact
 derivatives are those of the centreline law evaluated at the shifted gap.
 
+Contact between the nodes (``closest_point``, beyond the thesis). A rod wrapping a wall feature narrower than the
+node spacing touches it between two nodes; at the nodes the gap is then negative, and the contact is carried by
+whichever node comes nearest, with that node's normal: on the default demo the fork's edge turns the wall normal
+by 15 degrees over 0.26 mm, so the small axial part of the force followed the node placement (its mean changed
+sign between 50, 100 and 200 nodes). :func:`segment_peaks` finds the point of each segment that is deepest in the
+wall (Newton on the Taubin gap along the segment's cubic Hermite curve, with the gap's Hessian from the wall
+field's third derivatives), and the quadrature weight of the segment's two nodes moves there continuously
+(``quasi_static.ClosestPoints``); its derivatives, through the point's place, are exact.
+
 All functions are vectorised over the M contact nodes and return the force and its exact derivative
 with respect to the node position, ``D = dn/dr`` (M, 3, 3).
 """
@@ -54,10 +63,11 @@ from scipy.special import expit
 
 from . import _kernels
 from .lie import cross, hat3
-from .surfaces import BlobSurface
+from .surfaces import BlobSurface, WallSample, select_pairs
 
-__all__ = ["ContactParams", "ContactResponse", "SURFACES", "GRIDS", "LAWS", "node_spacing", "activation", "silu",
-           "softplus", "contact_forces", "contact_response", "friction_profile", "return_map"]
+__all__ = ["ContactParams", "ContactResponse", "SegmentPeaks", "segment_peaks", "hermite_basis", "taubin_hessian",
+           "SURFACES", "GRIDS", "LAWS", "node_spacing", "activation", "silu", "softplus", "contact_forces",
+           "contact_response", "friction_profile", "return_map"]
 
 #: A (1, 3, 3) placeholder for the kernel's frame argument when there is no friction in twist.
 _IDENTITY_FRAMES = np.eye(3)[None]
@@ -92,6 +102,9 @@ class ContactParams:
         spacing: the ``fixed`` grid's node spacing (m), > 0, or None: catheter length / (nodes - 1). A device
             1.5 m long with 50 nodes would otherwise have them 31 mm apart, and a guidewire passes through the
             wall between two of them; with a spacing the node count follows the inserted length.
+        closest_point: on the ``fixed`` grid, also press at the point of each segment between contact nodes that
+            is deepest in the wall (:func:`segment_peaks`), so a rod wrapping a corner between two nodes is held
+            where it touches, not at the nearer node; needs ``friction`` 0.
     """
 
     nodes: int = 50
@@ -103,6 +116,7 @@ class ContactParams:
     grid: str = "fractional"
     law: str = "silu"
     spacing: float | None = None
+    closest_point: bool = False
 
     def __post_init__(self) -> None:
         if self.surface not in SURFACES:
@@ -117,6 +131,13 @@ class ContactParams:
             if self.grid != "fixed":
                 raise ValueError("contact.spacing: applies to grid: fixed only (the fractional grid's spacing is the "
                                  "inserted length / (nodes - 1))")
+        if not isinstance(self.closest_point, bool):
+            raise ValueError(f"contact.closest_point: must be true or false (got {self.closest_point!r})")
+        if self.closest_point and self.grid != "fixed":
+            raise ValueError("contact.closest_point: needs grid: fixed (its nodes carry per-length weights)")
+        if self.closest_point and self.friction != 0.0:
+            raise ValueError("contact.closest_point: needs friction: 0 (friction at a contact point that moves along "
+                             f"the rod is not built; got friction {self.friction!r})")
         if not (isinstance(self.nodes, int) and 2 <= self.nodes <= 2000):
             raise ValueError(f"contact.nodes: must be an integer in [2, 2000] (got {self.nodes!r})")
         for key, low in (("stiffness", 0.0), ("activation", 0.0), ("slip_length", 0.0)):
@@ -245,7 +266,9 @@ def contact_forces(r: np.ndarray, wall: BlobSurface, params: ContactParams,
 def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
                      anchors: np.ndarray | None = None, derivatives: bool = True, offset=None,
                      rotations: np.ndarray | None = None, anchor_rotations: np.ndarray | None = None,
-                     lever: np.ndarray | None = None, compiled: bool | None = None) -> ContactResponse:
+                     lever: np.ndarray | None = None, compiled: bool | None = None,
+                     cache: bool = True, sample: WallSample | None = None,
+                     hessian_within: float | None = None) -> ContactResponse:
     """Wall force and moment on each node and their derivatives.
 
     Args:
@@ -262,6 +285,11 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
             point's slip and has a moment about the centreline.
         compiled: evaluate the law node by node with the numba kernel of :mod:`._kernels` (None: where numba is
             installed) or with the NumPy code below, its tested reference.
+        cache: as for :meth:`BlobSurface.evaluate`.
+        sample: the wall field at ``r`` with its Hessian, where the caller has it (no query then).
+        hessian_within: also use the wall's Hessian where the gap is above ``-hessian_within`` (m), so that
+            ``dgap`` is exact there too (:func:`segment_peaks` starts from the nodes' gap slopes); None: only
+            where the activation is not negligible.
     """
     ARt = _relative_frames(rotations, anchor_rotations)
     twist = lever is not None and ARt is not None and params.friction > 0.0 and anchors is not None
@@ -272,9 +300,14 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
     off = np.zeros(r.shape[0]) if offset is None else np.asarray(offset, dtype=float)
 
     def near(zeta, grad):
-        return z * zeta > (-40.0 - z * off) * np.sqrt(np.einsum("mi,mi->m", grad, grad))
+        norm = np.sqrt(np.einsum("mi,mi->m", grad, grad))
+        close = z * zeta > (-40.0 - z * off) * norm
+        if hessian_within is not None:
+            close |= zeta > (-hessian_within - off) * norm
+        return close
 
-    sample = wall.evaluate(r, hessian=near if derivatives else False, compiled=compiled)
+    if sample is None:
+        sample = wall.evaluate(r, hessian=near if derivatives else False, compiled=compiled, cache=cache)
     if compiled or (compiled is None and _kernels.AVAILABLE):
         use_friction = params.friction > 0.0 and anchors is not None
         empty = np.zeros((r.shape[0], 3, 3)) if not derivatives or sample.hessian is None else None
@@ -341,3 +374,247 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
             out.M_r = -lw @ Df + lever[:, None, None] * (hat3(friction) @ dw)
             out.M_rot = -lw @ out.D_rot
     return out
+
+
+#: Segments with an end closer than this to the wall (m) are searched for a deeper point between their nodes: a
+#: segment 2 mm long wrapped round a corner of 1 mm radius sags 0.5 mm towards it. Their nodes' gap slopes are
+#: exact (with the wall Hessian): the search starts from them.
+CANDIDATE_GAP = 5e-4
+#: Newton iterations on the deepest point, and the step (fraction of the segment) at which it has converged:
+#: Newton's next step would be ~its square, and the point's derivatives assume a stationary point.
+PEAK_ITERATIONS = 8
+PEAK_TOLERANCE = 1e-8
+#: A segment whose deepest point, by Newton's quadratic model, stays below -(this / z + margin) is not searched on:
+#: the activation there is below 1e-17 of its contact value (the wall Hessian's own cut, ``contact_response``);
+#: the margin (m) covers the model's error on a gap profile that is not quadratic.
+PEAK_SCREEN_ACTIVATIONS = 40.0
+PEAK_SCREEN_MARGIN = 2e-5
+#: The same screen on the cubic model from the nodes, before any search, with a margin (m) for its error: on the
+#: carotid's fork (a gap rising 150 um along a 2 mm segment) it was 7 um short of the deepest point.
+CUBIC_SCREEN_MARGIN = 1e-4
+#: A peak deeper than the deeper end of its segment by this many activation lengths 1/z takes its full share, a
+#: shallower one a smooth part of it (none where it is not deeper), so a rod lying along the wall stays with its
+#: nodes, and no weight jumps as a peak forms or reaches a node.
+PEAK_RAMP = 4.0
+
+
+@dataclass
+class SegmentPeaks:
+    """The deepest points between contact nodes (:func:`segment_peaks`), for the S segments that have one.
+
+    Attributes:
+        index: (S,) into the segments given.
+        sigma: (S,) each point's place, as a fraction of its segment.
+        point, slope: (S, 3) m, the point on the segment's cubic Hermite curve and the curve's d/d sigma there.
+        gap: (S,) m, > 0 in the wall.
+        response: the unit-weight contact response at the points (force, D = d force / d point, dgap).
+        dforce_dradius: (S, 3) N/m, the force's change with the catheter radius there.
+        dsigma: (S, 4, 3), d sigma / d (r_a, t_a, r_b, t_b).
+        depth: (S,) m, the point's gap above the deeper end's.
+        ramp, dramp: (S,), the share factor of ``PEAK_RAMP`` in [0, 1] and its slope in depth (1/m).
+        basis: (S, 3, 4), the Hermite coefficients of (r_a, t_a, r_b, t_b) and their first and second sigma
+            derivatives at sigma; the tangents' already multiplied by the segment length.
+    """
+
+    index: np.ndarray
+    sigma: np.ndarray
+    point: np.ndarray
+    slope: np.ndarray
+    gap: np.ndarray
+    response: ContactResponse
+    dforce_dradius: np.ndarray
+    dsigma: np.ndarray
+    depth: np.ndarray
+    ramp: np.ndarray
+    dramp: np.ndarray
+    basis: np.ndarray
+
+
+def hermite_basis(sigma: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """(S, 3, 4) coefficients of (r_a, t_a, r_b, t_b) in the cubic Hermite curve of a segment of ``length`` (S,) m
+    with end points r and unit tangents t, at fractions ``sigma`` (S,): the point, d/d sigma and d2/d sigma2."""
+    s = np.asarray(sigma, dtype=float)
+    s2 = s * s
+    s3 = s2 * s
+    out = np.empty((s.size, 3, 4))
+    out[:, 0, 0] = 2 * s3 - 3 * s2 + 1
+    out[:, 0, 1] = s3 - 2 * s2 + s
+    out[:, 0, 2] = 3 * s2 - 2 * s3
+    out[:, 0, 3] = s3 - s2
+    out[:, 1, 0] = 6 * s2 - 6 * s
+    out[:, 1, 1] = 3 * s2 - 4 * s + 1
+    out[:, 1, 2] = -out[:, 1, 0]
+    out[:, 1, 3] = 3 * s2 - 2 * s
+    out[:, 2, 0] = 12 * s - 6
+    out[:, 2, 1] = 6 * s - 4
+    out[:, 2, 2] = -out[:, 2, 0]
+    out[:, 2, 3] = 6 * s - 2
+    out[:, :, 1::2] *= np.asarray(length, dtype=float)[:, None, None]
+    return out
+
+
+def _smoothstep(x: np.ndarray):
+    """C1 ramp from 0 (x <= 0) to 1 (x >= 1) and its slope."""
+    t = np.clip(x, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t), 6.0 * t * (1.0 - t)
+
+
+def _no_peaks() -> SegmentPeaks:
+    e1, e3, e33 = np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3, 3))
+    response = ContactResponse(e3, e3, e1, D=e33, dgap=e3)
+    return SegmentPeaks(np.zeros(0, dtype=int), e1, e3, e3, e1, response, e3, np.zeros((0, 4, 3)), e1, e1, e1,
+                        np.zeros((0, 3, 4)))
+
+
+def taubin_hessian(zeta: np.ndarray, grad: np.ndarray, hess: np.ndarray, third_along_grad: np.ndarray) -> np.ndarray:
+    """Hessian (M, 3, 3) of the Taubin distance ``zeta / |grad zeta|`` (5.14) from the field's value (M,), gradient
+    g (M, 3), Hessian H (M, 3, 3) and third derivatives contracted with g, ``T.g`` (M, 3, 3)
+    (:meth:`~catheter_sim_ros.surfaces.BlobSurface.third_derivative_along`); with ``n = |g|``, ``Hg = H g``:
+    ``H/n - (g Hg^T + Hg g^T)/n^3 - zeta (T.g + H H)/n^3 + 3 zeta Hg Hg^T/n^5``."""
+    n = np.linalg.norm(grad, axis=1)[:, None, None]
+    Hg = np.einsum("mij,mj->mi", hess, grad)
+    outer = np.einsum("mi,mj->mij", grad, Hg)
+    z = zeta[:, None, None]
+    return (hess / n - (outer + np.swapaxes(outer, 1, 2)) / n ** 3 - z * (third_along_grad + hess @ hess) / n ** 3
+            + 3.0 * z * np.einsum("mi,mj->mij", Hg, Hg) / n ** 5)
+
+
+def _peak_newton(wall, ends, length, dr, radius0, sigma, pairs, screen, compiled):
+    """The NumPy reference of :func:`._kernels.peak_search` (``compiled=False``): Newton on the gap's slope along
+    each segment's Hermite curve, vectorised over the segments still searching. Returns the converged segments'
+    rows, sigma, gap gradient and Hessian, and g_sigma."""
+    active = np.arange(sigma.size)
+    found = []
+    for _ in range(PEAK_ITERATIONS):
+        if active.size == 0:
+            break
+        basis = hermite_basis(sigma, length[active])
+        curve = np.einsum("sdk,ski->sdi", basis, ends[active])
+        point = np.ascontiguousarray(curve[:, 0])
+        sub = select_pairs(pairs, active)
+        field = wall.evaluate(point, hessian=True, compiled=compiled, pairs=sub)
+        n = np.linalg.norm(field.gradient, axis=1)[:, None]
+        Hg = np.einsum("mij,mj->mi", field.hessian, field.gradient)
+        slope = field.gradient / n - field.zeta[:, None] * Hg / n ** 3            # grad of the Taubin gap (5.30)
+        hess = taubin_hessian(field.zeta, field.gradient, field.hessian,
+                              wall.third_derivative_along(point, field.gradient, sub))
+        ps, pss = curve[:, 1], curve[:, 2]
+        g = np.einsum("si,si->s", slope, ps) + dr[active]
+        gs = np.einsum("si,sij,sj->s", ps, hess, ps) + np.einsum("si,si->s", slope, pss)
+        step = np.where(gs < 0.0, -g / np.where(gs < 0.0, gs, -1.0), np.inf)
+        gap = field.zeta / n[:, 0] + radius0[active] + sigma * dr[active]
+        # the quadratic model's maximum, gap - g^2 / (2 g_sigma): a segment whose deepest point stays this far
+        # off the wall presses with a negligible force (as its nodes do, being further off), and is left to them
+        off_wall = gap + 0.5 * g * step < screen
+        sigma = sigma + step
+        # converged: the updated point is the root to ~ the step squared (smooth in the nodes, as the derivatives
+        # assume), while the slope and Hessian taken one step back are exact to ~ the step
+        done = (np.abs(step) <= PEAK_TOLERANCE) & ~off_wall
+        if np.any(done):
+            found.append((active[done], sigma[done], slope[done], hess[done], gs[done]))
+        go = ~done & ~off_wall & (sigma > 0.0) & (sigma < 1.0)   # a maximum leaving the segment is its node's
+        active, sigma = active[go], sigma[go]
+    if not found:
+        return np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0)
+    rows, sigma, g, H, gs = (np.concatenate(x) for x in zip(*found))
+    order = np.argsort(rows)
+    return rows[order], sigma[order], g[order], H[order], gs[order]
+
+
+def segment_peaks(ends: np.ndarray, length: np.ndarray, radius: np.ndarray, end_gap: np.ndarray,
+                  end_slope: np.ndarray, wall: BlobSurface, params: ContactParams,
+                  compiled: bool | None = None) -> SegmentPeaks:
+    """The point of each segment between neighbouring contact nodes where it is deepest in the wall.
+
+    Between its nodes a segment is the cubic Hermite curve through its end points with its end tangents,
+    ``p(sigma) = h00 r_a + h10 Delta t_a + h01 r_b + h11 Delta t_b``, within O(Delta^4) of the rod where its strain
+    is smooth. Its deepest point is the maximum of the gap (Taubin distance plus the radius) along it: a segment
+    has one where the gap rises from its left node and falls towards its right one. The cubic Hermite model of
+    the gap from the nodes' gaps and slopes gives the start, Newton on ``g = d gap/d sigma = 0`` (with the gap's
+    Hessian, :func:`taubin_hessian`) the point, to ``PEAK_TOLERANCE``. A maximum that Newton takes out of the
+    segment is at its node, and is left to it. The point's derivatives follow from g = 0 (implicit function),
+    exactly: ``d sigma = -(c_k H p_sigma + c'_k grad(gap)) . d y_k / g_sigma``.
+
+    Args:
+        ends: (S, 4, 3) r_a, t_a, r_b, t_b: the segment's end positions (m) and unit tangents.
+        length: (S,) material length Delta of each segment (m).
+        radius: (S, 2) m, the gap's offset at the two ends (the catheter's outer radius for contact at its
+            surface, else zeros); linear in sigma between them.
+        end_gap: (S, 2) m, the gap at the two ends.
+        end_slope: (S, 2, 3), the gap's gradient at the two ends.
+        wall: the vessel wall.
+        params: contact settings (the law, its stiffness and sharpness).
+        compiled: search with the numba kernel :func:`._kernels.peak_search` (None: where numba is installed) or
+            with the NumPy loop, its tested reference.
+    """
+    length = np.asarray(length, dtype=float)
+    grad = end_slope
+    ta, tb = ends[:, 1], ends[:, 3]
+    dr = radius[:, 1] - radius[:, 0]
+    sa = length * np.einsum("si,si->s", grad[:, 0], ta) + dr      # f'(0), f'(1): the model's end slopes
+    sb = length * np.einsum("si,si->s", grad[:, 1], tb) + dr
+    za, zb = end_gap[:, 0], end_gap[:, 1]
+    A = 6.0 * (za - zb) + 3.0 * (sa + sb)                         # f'(sigma) = A sigma^2 + B sigma + C
+    B = 6.0 * (zb - za) - 4.0 * sa - 2.0 * sb
+    disc = B * B - 4.0 * A * sa
+    peaked = ((sa > 0.0) & (sb < 0.0) & (np.max(end_gap, axis=1) > -CANDIDATE_GAP) & (length > 0.0)
+              & (disc > 0.0))
+    index = np.flatnonzero(peaked)
+    if index.size == 0:
+        return _no_peaks()
+    A, B, sa = A[index], B[index], sa[index]
+    sigma = 2.0 * sa / (np.sqrt(B * B - 4.0 * A * sa) - B)     # the root with f'' < 0, without cancellation
+    basis = hermite_basis(sigma, length[index])[:, 0]
+    model = basis[:, 0] * za[index] + basis[:, 1] / length[index] * sa + basis[:, 2] * zb[index] \
+        + basis[:, 3] / length[index] * sb[index]
+    near = model > -PEAK_SCREEN_ACTIVATIONS / params.activation - CUBIC_SCREEN_MARGIN
+    if not np.any(near):
+        return _no_peaks()
+    index, sigma = index[near], sigma[near]
+    # Newton on the gap's slope along the curve, g = grad(gap) . p_sigma + rho_b - rho_a = 0, from the model's root;
+    # one neighbour list for each segment's reach
+    e_all = ends[index]
+    mid = 0.5 * (e_all[:, 0] + e_all[:, 2])
+    pairs = wall.pairs_near(mid, float(np.max(length[index])))
+    screen = -PEAK_SCREEN_ACTIVATIONS / params.activation - PEAK_SCREEN_MARGIN
+    if compiled or (compiled is None and _kernels.AVAILABLE):
+        ptr = np.searchsorted(pairs[0], np.arange(index.size + 1))
+        # a dense wall sums every blob without the cut-off window (BlobSurface.evaluate)
+        taper2, cutoff2 = ((np.full(wall.n_blobs, np.inf),) * 2 if wall.dense
+                           else (wall._blob_taper2, wall._blob_cutoff2))
+        out = _kernels.peak_search(
+            np.ascontiguousarray(e_all), np.ascontiguousarray(length[index]), np.ascontiguousarray(dr[index]),
+            np.ascontiguousarray(radius[index, 0]), np.ascontiguousarray(sigma), ptr, pairs[1], wall.centers,
+            np.ascontiguousarray(wall.widths, dtype=float), taper2, cutoff2, float(wall.threshold), PEAK_TOLERANCE,
+            PEAK_ITERATIONS, screen)
+        rows = np.flatnonzero(out[0] == 1)
+        if rows.size == 0:
+            return _no_peaks()
+        sigma, g, H, gs, point, tangent, zeta, gradient, hessian = (x[rows] for x in out[1:])
+        sample = WallSample(zeta, gradient, hessian)
+        index = index[rows]
+        basis = hermite_basis(sigma, length[index])
+    else:
+        rows, sigma, g, H, gs = _peak_newton(wall, e_all, length[index], dr[index], radius[index, 0], sigma, pairs,
+                                             screen, compiled)
+        if rows.size == 0:
+            return _no_peaks()
+        index = index[rows]
+        basis = hermite_basis(sigma, length[index])
+        curve = np.einsum("sdk,ski->sdi", basis, ends[index])
+        point, tangent = np.ascontiguousarray(curve[:, 0]), curve[:, 1]
+        sample = wall.evaluate(point, hessian=True, compiled=compiled, pairs=select_pairs(pairs, rows))
+    rad = radius[index, 0] + sigma * dr[index]
+    res = contact_response(point, wall, params, derivatives=True, offset=rad, compiled=compiled, sample=sample)
+    a, da = activation(res.gap, params.activation, params.law)
+    normal = res.force / np.where(np.abs(a) > 1e-300, params.stiffness * a, np.inf)[:, None]
+    dforce_dradius = params.stiffness * da[:, None] * normal
+    # d sigma / d y from g(sigma, y) = 0: -(c_k H p_sigma + c'_k grad(gap)) / g_sigma for each end quantity y_k
+    Hps = np.einsum("sij,sj->si", H, tangent)
+    dsigma = -(basis[:, 0, :, None] * Hps[:, None, :] + basis[:, 1, :, None] * g[:, None, :])
+    dsigma /= gs[:, None, None]
+    depth = res.gap - np.max(end_gap[index], axis=1)
+    ramp, dramp = _smoothstep(depth * params.activation / PEAK_RAMP)
+    dramp = dramp * params.activation / PEAK_RAMP
+    return SegmentPeaks(index, sigma, point, tangent, res.gap, res, dforce_dradius, dsigma, depth, ramp,
+                        dramp, basis)

@@ -34,7 +34,7 @@ from scipy.linalg import cho_factor, cho_solve, lu_factor, lu_solve
 from . import _kernels
 from ._blas import limit_blas_threads
 from .bases import StrainBasis
-from .contact import ContactParams, activation, contact_response
+from .contact import CANDIDATE_GAP, ContactParams, SegmentPeaks, activation, contact_response, segment_peaks
 from .kinematics import (DEFAULT_MAX_SEGMENT_LENGTH, Kinematics, add_tangents, build_grid, forward,
                          generalized_force, gram, stiffness_matrix, transmitted_wrench_hessian)
 from .lie import cross, hat3
@@ -114,6 +114,39 @@ class Evaluation:
     _context: tuple = field(default=None, repr=False)
     gap_jacobian: np.ndarray | None = None   # (m_c, k) d gap / dq, for the contact step limiter
     _contact: object = field(default=None, repr=False)   # the ContactResponse with derivatives, if kept
+    peaks: "ClosestPoints | None" = None     # contact between the nodes (``contact.closest_point``)
+
+
+@dataclass
+class ClosestPoints:
+    """Contact at the deepest point of the segments between contact nodes (``contact.closest_point``).
+
+    The fixed grid's node weights are a trapezoid rule: segment e gives ``share[e] = (alpha, beta)`` of its weight to
+    its left and right node. Where the segment has a point deeper in the wall than both its ends, at fraction
+    sigma, a part ``B = blend ramp`` of that weight moves there as the trapezoid rule on (0, sigma, 1) would put
+    it: the peak takes ``B ((1 - sigma) alpha + sigma beta)``, the nodes keep ``alpha (1 - B (1 - sigma))`` and
+    ``beta (1 - B sigma)``. The weight is conserved, and it is continuous as the peak reaches a node
+    (sigma -> 0 or 1), as it gets deeper than the ends (the ramp) and as a node is born at the tip (the blend).
+    The peak's force acts on the Hermite curve between the nodes, so it reaches them as forces and moments
+    (its virtual work: ``f . delta p = sum_k c_k f . delta y_k``, ``delta t = delta theta x t``).
+
+    peaks: the :class:`~catheter_sim_ros.contact.SegmentPeaks`; left, right (S,): their segments' nodes (indices
+    into the contact nodes); share (S, 2), blend (S,); weight (m_c,): every contact node's weight after the move;
+    unit_force (m_c, 3): the nodes' force at unit weight; peak_weight (S,), force (S, 3): the peaks' weight and
+    force; tangents (S, 2, 3) at the two nodes.
+    """
+
+    peaks: SegmentPeaks
+    left: np.ndarray
+    right: np.ndarray
+    share: np.ndarray
+    blend: np.ndarray
+    weight: np.ndarray
+    unit_force: np.ndarray
+    peak_weight: np.ndarray
+    force: np.ndarray
+    tangents: np.ndarray
+    gap_jacobian: np.ndarray | None = None
 
 
 @dataclass
@@ -165,6 +198,7 @@ class QuasiStaticRod:
             if np.any(np.asarray(getattr(self.loads, key)) != 0):
                 raise ValueError(f"loads.{key}: only the clamped solvers (collocation, shooting) take it")
         self._grid_cache: dict = {}
+        self._radii = None
         self.nfev = 0
         self.njev = 0
 
@@ -217,14 +251,18 @@ class QuasiStaticRod:
         if self.wall is not None:
             # kept for Newton's trial points: the wall Hessian is computed at the few nodes near the
             # wall only, which costs less than the second wall query add_jacobian would make
-            contact = self._contact_response(kin, grid, anchors, jacobian or keep_contact_derivatives)
+            contact, peaks = self._wall_response(kin, grid, anchors, jacobian or keep_contact_derivatives)
+            if peaks is not None:
+                contact.force = peaks.unit_force * peaks.weight[:, None]
+                moment = moment.copy()
+                self._add_peak_loads(force, moment, grid, peaks)
             fc, gap = contact.force, contact.gap
             force[grid.contact] += fc
             if contact.moment.any():                     # friction in twist
                 moment = moment.copy()
                 moment[grid.contact] += contact.moment
         else:
-            contact = None
+            contact = peaks = None
             fc, gap = np.zeros((m_c, 3)), np.full(m_c, -np.inf)
         # spatial wrenches of the node forces and the transmitted wrench W_i = sum_{j > i} f_j
         f = np.concatenate((cross(r, force) + moment, force), axis=1)     # (n+1, 6)
@@ -240,13 +278,15 @@ class QuasiStaticRod:
         ev = Evaluation(q, kin, G, Qe, force, fc, gap, base)
         ev._context = (inserted_length, anchors, W)
         ev._contact = contact if contact is not None and contact.D is not None else None
+        ev.peaks = peaks
         if jacobian:
             self.add_jacobian(ev)
         return ev
 
-    def _contact_response(self, kin, grid, anchors, derivatives: bool):
+    def _contact_response(self, kin, grid, anchors, derivatives: bool, weighted: bool = True):
         """The wall's response at the contact nodes; ``anchors`` is None, the anchor positions (M, 3), or
-        (positions, frames (M, 3, 3)) for friction in twist (lever: the section's outer radius)."""
+        (positions, frames (M, 3, 3)) for friction in twist (lever: the section's outer radius). ``weighted``:
+        scaled by the fixed grid's node weights (False: at unit weight, for :meth:`_closest_points`)."""
         positions, frames = anchors if isinstance(anchors, tuple) else (anchors, None)
         c = grid.contact
         surface = self.contact.surface == "catheter"
@@ -256,16 +296,131 @@ class QuasiStaticRod:
         radii = self.rod.contact_radius_at(grid.X[c]) if surface or twist else None
         res = contact_response(kin.positions[c], self.wall, self.contact, positions, derivatives=derivatives,
                                offset=radii if surface else None, rotations=kin.rotations[c],
-                               anchor_rotations=frames, lever=radii if twist else None, compiled=self.compiled)
-        if grid.contact_weight is not None:          # each node carries its share of the rod length
-            w = grid.contact_weight
-            res.force = res.force * w[:, None]
-            res.moment = res.moment * w[:, None]
-            for name in ("D", "D_rot", "M_r", "M_rot"):
-                value = getattr(res, name)
-                if value is not None:
-                    setattr(res, name, value * w[:, None, None])
+                               anchor_rotations=frames, lever=radii if twist else None, compiled=self.compiled,
+                               hessian_within=CANDIDATE_GAP if self.contact.closest_point else None)
+        if weighted and grid.contact_weight is not None:     # each node carries its share of the rod length
+            _scale(res, grid.contact_weight)
         return res
+
+    def _wall_response(self, kin, grid, anchors, derivatives: bool):
+        """The contact nodes' response, weighted by the grid's node weights, and None; with
+        ``contact.closest_point`` and a segment that has a deeper point, the response at unit weight and the
+        :class:`ClosestPoints` that say how the weights move."""
+        closest = self.contact.closest_point
+        contact = self._contact_response(kin, grid, anchors, derivatives or closest, weighted=not closest)
+        peaks = self._closest_points(kin, grid, contact) if closest else None
+        if closest and peaks is None:
+            _scale(contact, grid.contact_weight)
+        return contact, peaks
+
+    def _closest_points(self, kin, grid, unit) -> ClosestPoints | None:
+        """The segments' deepest points and the weights they take (:class:`ClosestPoints`), from the nodes'
+        unit-weight response ``unit``; None where no segment has one."""
+        c = grid.contact
+        t = kin.rotations[c][:, :, 0]       # the section normal, the centreline's tangent of a Kirchhoff rod
+        length = np.diff(grid.X[c])
+        radii = self._contact_radii(grid)
+        dr = np.zeros(length.size) if radii is None else np.diff(radii)
+        along = np.einsum("mi,mi->m", unit.dgap, t)          # d gap / d arc length at each node
+        near = np.maximum(unit.gap[:-1], unit.gap[1:]) > -CANDIDATE_GAP
+        # a deeper point needs the gap to rise from the left node and fall towards the right one
+        rising = length * along[:-1] + dr > 0.0
+        falling = length * along[1:] + dr < 0.0
+        segments = np.flatnonzero(near & rising & falling & (grid.segment_blend > 0.0))
+        if segments.size == 0:
+            return None
+        a, b = segments, segments + 1
+        r = kin.positions[c]
+        ends = np.concatenate((r[a], t[a], r[b], t[b]), axis=1).reshape(-1, 4, 3)
+        radius = np.zeros((a.size, 2)) if radii is None else np.column_stack((radii[a], radii[b]))
+        ab = np.column_stack((a, b))
+        pk = segment_peaks(ends, length[segments], radius, unit.gap[ab], unit.dgap[ab], self.wall, self.contact,
+                           compiled=self.compiled)
+        if pk.index.size == 0:
+            return None
+        seg = segments[pk.index]
+        left, right = seg, seg + 1
+        share, blend = grid.segment_share[seg], grid.segment_blend[seg] * pk.ramp
+        sigma = pk.sigma
+        weight = grid.contact_weight.copy()
+        np.subtract.at(weight, left, share[:, 0] * blend * (1.0 - sigma))
+        np.subtract.at(weight, right, share[:, 1] * blend * sigma)
+        peak_weight = blend * ((1.0 - sigma) * share[:, 0] + sigma * share[:, 1])
+        tangents = np.stack((t[left], t[right]), axis=1)
+        return ClosestPoints(pk, left, right, share, blend, weight, unit.force.copy(), peak_weight,
+                             pk.response.force * peak_weight[:, None], tangents)
+
+    def _contact_radii(self, grid):
+        """The catheter's outer radius at the contact nodes for contact at its surface (None at the centreline),
+        kept for the last grid."""
+        if self.contact.surface != "catheter":
+            return None
+        if self._radii is None or self._radii[0] is not grid:
+            self._radii = (grid, self.rod.contact_radius_at(grid.X[grid.contact]))
+        return self._radii[1]
+
+    @staticmethod
+    def _add_peak_loads(force, moment, grid, peaks: ClosestPoints) -> None:
+        """Add the peaks' forces to their segments' nodes as forces and moments (in place)."""
+        c = grid.contact
+        coef = peaks.peaks.basis[:, 0]                 # (S, 4): r_a, Delta t_a, r_b, Delta t_b
+        f = peaks.force
+        np.add.at(force, c[peaks.left], coef[:, 0, None] * f)
+        np.add.at(force, c[peaks.right], coef[:, 2, None] * f)
+        np.add.at(moment, c[peaks.left], coef[:, 1, None] * cross(peaks.tangents[:, 0], f))
+        np.add.at(moment, c[peaks.right], coef[:, 3, None] * cross(peaks.tangents[:, 1], f))
+
+    def _peak_derivatives(self, grid, peaks: ClosestPoints, unit, P, Theta, k: int):
+        """d(node force)/dq and d(node moment)/dq of the contact nodes (m_c, 3, k) that the peaks add, including
+        the weights they move, and the peaks' d gap/dq (S, k)."""
+        pk = peaks.peaks
+        c = grid.contact
+        m_c = c.shape[0]
+        a, b = peaks.left, peaks.right
+        ta, tb = peaks.tangents[:, 0], peaks.tangents[:, 1]
+        Pa, Pb = P[c[a]], P[c[b]]
+        Ya = -hat3(ta) @ Theta[c[a]]                   # d t_a / dq: delta t = delta theta x t
+        Yb = -hat3(tb) @ Theta[c[b]]
+        Y = np.stack((Pa, Ya, Pb, Yb), axis=1)         # (S, 4, 3, k)
+        basis = pk.basis
+        dsigma = np.einsum("sji,sjik->sk", pk.dsigma, Y)                       # (S, k)
+        dp = np.einsum("sj,sjik->sik", basis[:, 0], Y) + pk.slope[:, :, None] * dsigma[:, None, :]
+        radius_slope = self._peak_radius_slope(grid, peaks)
+        dgap = np.einsum("si,sik->sk", pk.response.dgap, dp) + radius_slope[:, None] * dsigma
+        # the share's ramp follows the peak's depth below the deeper end
+        deeper = np.where(unit.gap[a] >= unit.gap[b], a, b)
+        dend = np.einsum("si,sik->sk", unit.dgap[deeper], P[c[deeper]])
+        share, blend, sigma = peaks.share, peaks.blend, pk.sigma
+        dblend = (grid.segment_blend[a] * pk.dramp)[:, None] * (dgap - dend)
+        dweight = np.zeros((m_c, dsigma.shape[1]))
+        np.add.at(dweight, a, -share[:, 0, None] * ((1.0 - sigma)[:, None] * dblend - blend[:, None] * dsigma))
+        np.add.at(dweight, b, -share[:, 1, None] * (sigma[:, None] * dblend + blend[:, None] * dsigma))
+        dpeak_weight = (((1.0 - sigma) * share[:, 0] + sigma * share[:, 1])[:, None] * dblend
+                        + (blend * (share[:, 1] - share[:, 0]))[:, None] * dsigma)
+        unit_peak = pk.response.force
+        dunit = pk.response.D @ dp + pk.dforce_dradius[:, :, None] * (radius_slope[:, None] * dsigma)[:, None, :]
+        df = peaks.peak_weight[:, None, None] * dunit + unit_peak[:, :, None] * dpeak_weight[:, None, :]
+        f = peaks.force
+        dn = np.zeros((m_c, 3, dsigma.shape[1]))
+        dm = np.zeros_like(dn)
+        np.add.at(dn, a, basis[:, 0, 0, None, None] * df + f[:, :, None] * (basis[:, 1, 0, None] * dsigma)[:, None, :])
+        np.add.at(dn, b, basis[:, 0, 2, None, None] * df + f[:, :, None] * (basis[:, 1, 2, None] * dsigma)[:, None, :])
+        hf = hat3(f)
+        for col, t, Yt in ((1, ta, Ya), (3, tb, Yb)):
+            node = a if col == 1 else b
+            tf = cross(t, f)
+            d = basis[:, 0, col, None, None] * (hat3(t) @ df - hf @ Yt) \
+                + tf[:, :, None] * (basis[:, 1, col, None] * dsigma)[:, None, :]
+            np.add.at(dm, node, d)
+        dn += peaks.unit_force[:, :, None] * dweight[:, None, :]
+        return dn, dm, dgap
+
+    def _peak_radius_slope(self, grid, peaks: ClosestPoints) -> np.ndarray:
+        """d(gap offset)/d sigma of each peak: the change of the catheter's radius along its segment."""
+        radii = self._contact_radii(grid)
+        if radii is None:
+            return np.zeros(peaks.left.size)
+        return radii[peaks.right] - radii[peaks.left]
 
     def add_jacobian(self, ev: Evaluation) -> Evaluation:
         """Fill ``ev.jacobian`` (dG/dq) for an evaluation made without it, reusing its kinematics
@@ -279,8 +434,9 @@ class QuasiStaticRod:
         n_nodes = r.shape[0]
         Jn = kin.J
         contact = ev._contact
+        peaks = ev.peaks
         if self.wall is not None and contact is None:
-            contact = self._contact_response(kin, grid, anchors, derivatives=True)
+            contact, peaks = self._wall_response(kin, grid, anchors, derivatives=True)
         self.njev += 1
         k = q.shape[0]
         P = kin.position_jacobian()                                            # (n+1, 3, k)
@@ -290,7 +446,16 @@ class QuasiStaticRod:
         dm = None
         if contact is not None:
             c = grid.contact
-            dn[c] = contact.D @ P[c]
+            if peaks is not None:
+                # ``contact`` is at unit weight here; the peaks move part of the node weights
+                dn[c] = (contact.D * peaks.weight[:, None, None]) @ P[c]
+                dn_peak, dm_peak, peaks.gap_jacobian = self._peak_derivatives(grid, peaks, contact, P, Jn[:, :3, :],
+                                                                              k)
+                dn[c] += dn_peak
+                dm = np.zeros((n_nodes, 3, k))
+                dm[c] = dm_peak
+            else:
+                dn[c] = contact.D @ P[c]
             ev.gap_jacobian = np.einsum("mi,mik->mk", contact.dgap, P[c])
             if contact.D_rot is not None:
                 Theta = Jn[c, :3, :]
@@ -542,6 +707,16 @@ class QuasiStaticRod:
         return EquilibriumResult(q, ev, converged, it, rel, message, exhausted, exhausted and out_of_work)
 
 
+def _scale(res, weight: np.ndarray) -> None:
+    """Scale a contact response by per-node weights (M,), in place."""
+    res.force = res.force * weight[:, None]
+    res.moment = res.moment * weight[:, None]
+    for name in ("D", "D_rot", "M_r", "M_rot"):
+        value = getattr(res, name)
+        if value is not None:
+            setattr(res, name, value * weight[:, None, None])
+
+
 def _contact_step_limit(ev: Evaluation, dq: np.ndarray, activation: float) -> float:
     """Largest step fraction (<= 1) for which the linearised gap of every contact node grows to at
     most ``max(4 gap, gap + 4/z, 4/z)``. Penalty contact is far stiffer than the rod, so a full
@@ -553,6 +728,9 @@ def _contact_step_limit(ev: Evaluation, dq: np.ndarray, activation: float) -> fl
         return 1.0
     gap = ev.gap
     rate = ev.gap_jacobian @ dq
+    if ev.peaks is not None and ev.peaks.gap_jacobian is not None and ev.peaks.left.size:
+        gap = np.concatenate((gap, ev.peaks.peaks.gap))
+        rate = np.concatenate((rate, ev.peaks.gap_jacobian @ dq))
     allowed = np.maximum.reduce([4.0 * gap, gap + 4.0 / activation, np.full_like(gap, 4.0 / activation)])
     grow = rate > 0
     if not np.any(grow):

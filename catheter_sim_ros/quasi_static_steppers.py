@@ -259,12 +259,19 @@ class _QuasiStaticStepper:
         pos = ev.kin.positions
         active = ev.gap > 0
         tip_force = ev.contact_force[-1] if ev.contact_force.size else np.zeros(3)
+        points, forces, gaps = pos[grid.contact][active], ev.contact_force[active], ev.gap[active]
+        if ev.peaks is not None and ev.peaks.left.size:      # contact between the nodes (closest_point)
+            pk = ev.peaks.peaks
+            on = pk.gap > 0
+            points = np.concatenate((points, pk.point[on]))
+            forces = np.concatenate((forces, ev.peaks.force[on]))
+            gaps = np.concatenate((gaps, pk.gap[on]))
         return StepOutcome(
             converged=result.converged, pose=DevicePose(result.L, result.theta), iterations=result.iterations,
             residual=result.residual, message=result.message, q=result.q.copy(), arc_length=grid.X - grid.s,
             positions=pos.copy(), rotations=ev.kin.rotations.copy(),
-            contact_points=pos[grid.contact][active].copy(), contact_forces=ev.contact_force[active].copy(),
-            contact_gaps=ev.gap[active].copy(), base_wrench=ev.base_wrench.copy(),
+            contact_points=points.copy(), contact_forces=forces.copy(), contact_gaps=gaps.copy(),
+            base_wrench=ev.base_wrench.copy(),
             tip_wrench=np.concatenate((tip_force, np.zeros(3))), relaxing=result.relaxing)
 
     def _advance(self, L0: float, th0: float, L: float, th: float, dt: float) -> _Equilibrium:

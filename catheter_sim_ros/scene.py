@@ -19,6 +19,7 @@ from . import surfaces
 from .config_checks import check_keys as _check_keys
 from .config_checks import choice as _choice
 from .config_checks import fail as _fail
+from .config_checks import flag as _flag
 from .config_checks import mapping as _mapping
 from .config_checks import number as _number
 from .config_checks import yaml_float as _yaml_float
@@ -338,7 +339,7 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
 
     con = _mapping(data.get("contact"), "contact")
     _check_keys(con, ("nodes", "stiffness", "activation", "friction", "slip_length", "surface", "grid", "law",
-                      "spacing"), "contact")
+                      "spacing", "closest_point"), "contact")
     contact = ContactParams(
         nodes=_number(con, "nodes", "contact", default=50, low=2, high=2000, low_open=False, integer=True),
         stiffness=_number(con, "stiffness", "contact", default=1000.0, low=0.0),
@@ -348,7 +349,8 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
         surface=_choice(con, "surface", "contact", SURFACES, default="centerline"),
         grid=_choice(con, "grid", "contact", GRIDS, default="fractional"),
         law=_choice(con, "law", "contact", LAWS, default="silu"),
-        spacing=_number(con, "spacing", "contact", low=0.0, high=1.0) if "spacing" in con else None)
+        spacing=_number(con, "spacing", "contact", low=0.0, high=1.0) if "spacing" in con else None,
+        closest_point=_flag(con, "closest_point", "contact", default=False))
 
     ld = _mapping(data.get("loads"), "loads")
     _check_keys(ld, ("gravity", "tip_force", "tip_moment", "follower_tip_wrench", "distributed_wrench"), "loads")
