@@ -9,18 +9,19 @@ from catheter_sim_ros import Simulation
 from catheter_sim_ros.profile import DEMO_PROFILE, load_profile
 
 
-def _advance(name: str, start_length: float, end_length: float | None, solver: dict | None = None):
+def _advance(name: str, start_length: float, end_length: float | None, overrides: dict | None = None):
     """Ticks of 10 ms: at 10 mm/s from ``start_length`` to ``end_length``, or (``end_length=None``)
-    the README demo's advance-and-twist profile from the scene's initial state; ``solver`` overrides the
-    scene's solver settings."""
-    if solver:
+    the README demo's advance-and-twist profile from the scene's initial state; ``overrides`` maps scene sections
+    (``solver``, ``contact``) to settings that replace the scene's."""
+    if overrides:
         import yaml
 
         from catheter_sim_ros.scene import find_scene
 
         path = find_scene(name)
         data = yaml.safe_load(path.read_text())
-        data.setdefault("solver", {}).update(solver)
+        for section, settings in overrides.items():
+            data.setdefault(section, {}).update(settings)
         sim = Simulation.from_dict(data, base_dir=path.parent)
     else:
         sim = Simulation.from_yaml(name)
@@ -52,26 +53,31 @@ def run(quick: bool = False) -> dict:
     """(a) rubber rod in the helical tube, (b) thesis catheter in a curved tube, both advanced at
     10 mm/s; (c) the default scene (J-tip catheter in the carotid bifurcation) driven by the README
     demo's 20 s advance-and-twist profile; (b) and (c) also with a tight work budget per tick
-    (``solver.tick_work: 24``). Per-tick wall time; ticks relaxing through a fold or carrying a solve on (the
-    device held while the rod settles over a few ticks) are counted apart from converged and failed ones."""
+    (``solver.tick_work: 24``), and (c) with contact at the deepest point between the nodes
+    (``contact.closest_point``, its cost). Per-tick wall time; ticks relaxing through a fold or carrying a solve on
+    (the device held while the rod settles over a few ticks) are counted apart from converged and failed ones.
+    The closest-point case is reported, not part of ``passed``: it is an option for accuracy, not the
+    real-time default."""
     cases = {"helix_rubber_rod": ("helix_tube", 0.25, 0.45 if quick else 0.69, None),
              "catheter_curved_tube": ("catheter_tube", 0.005, 0.05 if quick else 0.095, None),
              "carotid_advance_twist": ("carotid", 0.005, None, None),
-             "catheter_curved_tube_work24": ("catheter_tube", 0.005, 0.05 if quick else 0.095, {"tick_work": 24}),
-             "carotid_advance_twist_work24": ("carotid", 0.005, None, {"tick_work": 24})}
+             "catheter_curved_tube_work24": ("catheter_tube", 0.005, 0.05 if quick else 0.095,
+                                             {"solver": {"tick_work": 24}}),
+             "carotid_advance_twist_work24": ("carotid", 0.005, None, {"solver": {"tick_work": 24}}),
+             "carotid_advance_twist_closest_point": ("carotid", 0.005, None, {"contact": {"closest_point": True}})}
     metrics, samples, ok = {}, {}, True
-    print(f"{'case':28} {'ticks':>6} {'conv':>6} {'relax':>6} {'median':>8} {'p90':>8} {'p99':>8} {'max':>8} "
+    print(f"{'case':36} {'ticks':>6} {'conv':>6} {'relax':>6} {'median':>8} {'p90':>8} {'p99':>8} {'max':>8} "
           f"{'its':>5} {'RTF':>6}")
     for key, (scene, a, b, solver) in cases.items():
         sim, t, its, conv, relaxing, sim_time, wall, tips = _advance(scene, a, b, solver)
         ms = t * 1e3
         med, p90, p99 = np.median(ms), np.percentile(ms, 90), np.percentile(ms, 99)
         rtf = sim_time / wall
-        print(f"{key:28} {len(t):6d} {int(conv.sum()):6d} {int(relaxing.sum()):6d} {med:7.2f}ms {p90:7.2f}ms "
+        print(f"{key:36} {len(t):6d} {int(conv.sum()):6d} {int(relaxing.sum()):6d} {med:7.2f}ms {p90:7.2f}ms "
               f"{p99:7.2f}ms {ms.max():7.1f}ms "
               f"{its.mean():5.2f} {rtf:6.2f}")
         hist, edges = np.histogram(ms, bins=[0, 2, 4, 6, 8, 10, 15, 20, 30, 50, 1e9])
-        print(f"{'':28} distribution (ms): " + ", ".join(
+        print(f"{'':36} distribution (ms): " + ", ".join(
             f"[{edges[i]:g},{edges[i + 1]:g}): {hist[i]}" for i in range(len(hist)) if hist[i]))
         metrics.update({f"{key}_ticks": len(t), f"{key}_converged": int(conv.sum()),
                         f"{key}_relaxing": int(relaxing.sum()),
@@ -80,7 +86,8 @@ def run(quick: bool = False) -> dict:
                         f"{key}_real_time_factor": rtf, f"{key}_strain_coordinates": sim.stepper.size,
                         f"{key}_contact_nodes": sim.scene.contact.nodes})
         samples[key] = {"t": (np.arange(1, len(t) + 1) * 0.01).tolist(), "tip": tips, "step_ms": ms.tolist()}
-        ok = ok and bool((conv | relaxing).all()) and med <= 10.0 and p99 <= 20.0
+        if not key.endswith("_closest_point"):
+            ok = ok and bool((conv | relaxing).all()) and med <= 10.0 and p99 <= 20.0
     return {"scenario": "realtime_step", "solver": "newton", "params": {"speed_m_s": 0.01, "rate_hz": 100},
             "sim_time_s": sum(len(s["t"]) for s in samples.values()) * 0.01,
             "steps": sum(len(s["t"]) for s in samples.values()),

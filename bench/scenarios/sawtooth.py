@@ -19,13 +19,20 @@ GRID = 5e-5
 STEADY_FROM_S = 16.0
 
 
-def _demo(nodes: int, grid: str):
-    """The README demo profile on the default scene with ``nodes`` contact nodes placed by ``grid``: insertion
-    and axial base force per tick."""
+#: The contact variants compared: nodes at fixed fractions of the inserted length (the thesis), at fixed
+#: distances from the insertion point, and the latter with contact at the deepest point between the nodes.
+VARIANTS = {"fractional": dict(grid="fractional"), "fixed": dict(grid="fixed"),
+            "closest_point": dict(grid="fixed", closest_point=True)}
+
+
+def _demo(nodes: int, variant: str):
+    """The README demo profile on the default scene with ``nodes`` contact nodes of ``variant`` (``VARIANTS``):
+    insertion and axial base force per tick."""
     data = yaml.safe_load(open(find_scene("carotid")))
     data["contact"]["nodes"] = nodes
-    data["contact"]["grid"] = grid
-    data["contact"].pop("spacing", None)          # the node count sets the spacing on both grids here
+    data["contact"]["closest_point"] = False
+    data["contact"].update(VARIANTS[variant])
+    data["contact"].pop("spacing", None)          # the node count sets the spacing on every variant here
     sim = Simulation.from_dict(data, base_dir=find_scene("carotid").parent)
     profile = load_profile(DEMO_PROFILE)
     L, F, steady = [], [], None
@@ -54,15 +61,16 @@ def _split(L, F):
 
 def run(quick: bool = False) -> dict:
     """The axial base force of the README demo (20 s, 4 mm/s with twists) on the default scene, contact nodes at
-    fixed fractions of the inserted length (the thesis, the default) and at fixed distances from the insertion
-    point (``contact.grid: fixed``), at 50 nodes (the scene's) and 100: the peak-to-peak of the force's high-pass
-    part (periods <= 5 mm of insertion) and the change of the mean force when the nodes are doubled, over the
-    whole demo and from ``STEADY_FROM_S`` on, where the J tip rests on the wall (200 nodes too)."""
+    fixed fractions of the inserted length (the thesis), at fixed distances from the insertion point
+    (``contact.grid: fixed``, the scene's) and the latter with contact at the deepest point between the nodes
+    (``contact.closest_point``), at 50, 100 and 200 nodes: the peak-to-peak of the force's high-pass part
+    (periods <= 5 mm of insertion) and the change of the mean force when the nodes are doubled, over the whole
+    demo and from ``STEADY_FROM_S`` on, where the J tip rests on the wall."""
     counts = (50,) if quick else (50, 100, 200)
     metrics, split = {}, {}
-    print(f"{'grid':>11} {'nodes':>6} {'mean force (mN)':>16} {'sawtooth p-p (mN)':>18} {'sawtooth rms (mN)':>18} "
+    print(f"{'contact':>13} {'nodes':>6} {'mean force (mN)':>16} {'sawtooth p-p (mN)':>18} {'sawtooth rms (mN)':>18} "
           f"{'on wall p-p (mN)':>16} {'on wall mean':>12}")
-    for grid_kind in ("fractional", "fixed"):
+    for grid_kind in VARIANTS:
         for n in counts:
             L, F, steady_from = _demo(n, grid_kind)
             grid, f, low, high = _split(L, F)
@@ -70,7 +78,7 @@ def run(quick: bool = False) -> dict:
             pp, rms = float(high.max() - high.min()), float(np.sqrt(np.mean(high ** 2)))
             on_wall = grid >= steady_from
             pp_wall = float(np.ptp(high[on_wall]))
-            print(f"{grid_kind:>11} {n:6d} {1e3 * f.mean():16.3f} {1e3 * pp:18.4f} {1e3 * rms:18.4f} "
+            print(f"{grid_kind:>13} {n:6d} {1e3 * f.mean():16.3f} {1e3 * pp:18.4f} {1e3 * rms:18.4f} "
                   f"{1e3 * pp_wall:16.4f} {1e3 * f[on_wall].mean():12.4f}")
             key = f"{grid_kind}_nodes{n}"
             metrics.update({f"mean_axial_force_{key}_N": float(f.mean()), f"sawtooth_peak_to_peak_{key}_N": pp,
@@ -90,6 +98,10 @@ def run(quick: bool = False) -> dict:
     ratio = metrics["sawtooth_peak_to_peak_fractional_nodes50_N"] / metrics["sawtooth_peak_to_peak_fixed_nodes50_N"]
     metrics["sawtooth_reduction_fixed_vs_fractional_nodes50"] = ratio
     print(f"fixed vs fractional nodes at 50: sawtooth {ratio:.1f}x smaller over the whole demo (goal >= 10x)")
+    closest = (metrics["sawtooth_peak_to_peak_fractional_nodes50_N"]
+               / metrics["sawtooth_peak_to_peak_closest_point_nodes50_N"])
+    metrics["sawtooth_reduction_closest_point_vs_fractional_nodes50"] = closest
+    print(f"closest point vs fractional nodes at 50: sawtooth {closest:.1f}x smaller over the whole demo")
     for n in counts:
         on_wall = (metrics[f"sawtooth_peak_to_peak_on_wall_fractional_nodes{n}_N"]
                    / metrics[f"sawtooth_peak_to_peak_on_wall_fixed_nodes{n}_N"])
@@ -99,7 +111,8 @@ def run(quick: bool = False) -> dict:
     return {"scenario": "sawtooth", "solver": "newton", "params": {"profile": DEMO_PROFILE, "nodes": list(counts),
                                                                    "high_pass_period_m": HIGH_PASS_PERIOD,
                                                                    "steady_from_s": STEADY_FROM_S},
-            "sim_time_s": load_profile(DEMO_PROFILE).duration * len(counts) * 2, "steps": None,
+            "sim_time_s": load_profile(DEMO_PROFILE).duration * len(counts) * len(VARIANTS), "steps": None,
             "samples": {"insertion": g0[::10].tolist(), "force_fractional": f0[::10].tolist(),
-                        "force_fixed": np.interp(g0, *split["fixed", counts[0]])[::10].tolist()},
+                        "force_fixed": np.interp(g0, *split["fixed", counts[0]])[::10].tolist(),
+                        "force_closest_point": np.interp(g0, *split["closest_point", counts[0]])[::10].tolist()},
             "metrics": metrics, "passed": bool(ratio >= 10.0)}
