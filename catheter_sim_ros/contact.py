@@ -564,9 +564,10 @@ def segment_peaks(ends: np.ndarray, length: np.ndarray, radius: np.ndarray, end_
         return _no_peaks()
     A, B, sa = A[index], B[index], sa[index]
     sigma = 2.0 * sa / (np.sqrt(B * B - 4.0 * A * sa) - B)     # the root with f'' < 0, without cancellation
-    basis = hermite_basis(sigma, length[index])[:, 0]
-    model = basis[:, 0] * za[index] + basis[:, 1] / length[index] * sa + basis[:, 2] * zb[index] \
-        + basis[:, 3] / length[index] * sb[index]
+    s2 = sigma * sigma
+    s3 = s2 * sigma
+    model = (2 * s3 - 3 * s2 + 1) * za[index] + (s3 - 2 * s2 + sigma) * sa + (3 * s2 - 2 * s3) * zb[index] \
+        + (s3 - s2) * sb[index]
     near = model > -PEAK_SCREEN_ACTIVATIONS / params.activation - CUBIC_SCREEN_MARGIN
     if not np.any(near):
         return _no_peaks()

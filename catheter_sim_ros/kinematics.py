@@ -68,9 +68,6 @@ class Grid:
             trapezoid rule; 1 inside, 1/2 at the ends) for contact nodes at fixed distances from the insertion
             point, or None for the thesis' nodes at fixed fractions of the inserted length (one full penalty
             each).
-        segment_share: on the fixed grid, (m_c - 1, 2): the part of each contact node's weight that comes from the
-            segment to its right (column 0) and to its left (column 1), both >= 0, so that the node weights are
-            their sums; None on the fractional grid.
         segment_blend: on the fixed grid, (m_c - 1,) in [0, 1]: how much of a segment's share may move to the
             point of the segment closest to the wall (``contact.closest_point``): 1 on full segments, 0 on the
             tip's, growing with the youngest node's age on the segment before it, so no weight jumps when a
@@ -88,7 +85,6 @@ class Grid:
     xi_o: np.ndarray
     length: float
     contact_weight: np.ndarray | None = None
-    segment_share: np.ndarray | None = None
     segment_blend: np.ndarray | None = None
 
     @property
@@ -128,21 +124,15 @@ def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_cont
         # trapezoid weights, except at the distal end: the tip keeps half a spacing and the youngest node
         # takes the rest, growing from 0 at its birth (at the tip) to a full spacing, so no weight jumps and
         # a tip pressing on the wall is not modulated by the node births
-        # per segment, the weight its two ends take from it (trapezoid halves; around the youngest node the
-        # split keeps both parts >= 0: the youngest takes what it has from the segment before it first)
-        share = np.full((d.size - 1, 2), 0.5)
+        weight = np.ones(d.size)
         blend = np.ones(d.size - 1)
         blend[-1] = 0.0
         if d.size == 2:
-            share[:] = 0.5 * L / spacing
+            weight[:] = 0.5 * L / spacing
         else:
-            age = min((L - d[-2]) / spacing, 1.0)
-            share[-2, 1] = min(0.5, age)
-            share[-1, 0] = max(age - 0.5, 0.0)
-            blend[-2] = age
-        weight = np.zeros(d.size)
-        weight[:-1] += share[:, 0]
-        weight[1:] += share[:, 1]
+            weight[0] = weight[-1] = 0.5
+            weight[-2] = (L - d[-2]) / spacing
+            blend[-2] = min(weight[-2], 1.0)
         uniform = s + d
     else:
         uniform = s + np.linspace(0.0, 1.0, n_contact) * L
@@ -162,7 +152,7 @@ def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_cont
     mid = 0.5 * (X[:-1] + X[1:])
     Phi_g *= compliance_weights(rod, mid)[:, None, :, None]
     xi_o = rod.reference_strain(mid)
-    return Grid(s, X, h, contact, Phi_g, xi_o, l, weight, share if fixed else None, blend if fixed else None)
+    return Grid(s, X, h, contact, Phi_g, xi_o, l, weight, blend if fixed else None)
 
 
 def split_to_length(X: np.ndarray, max_segment_length: float) -> np.ndarray:

@@ -121,26 +121,30 @@ class Evaluation:
 class ClosestPoints:
     """Contact at the deepest point of the segments between contact nodes (``contact.closest_point``).
 
-    The fixed grid's node weights are a trapezoid rule: segment e gives ``share[e] = (alpha, beta)`` of its weight to
-    its left and right node. Where the segment has a point deeper in the wall than both its ends, at fraction
-    sigma, a part ``B = blend ramp`` of that weight moves there as the trapezoid rule on (0, sigma, 1) would put
-    it: the peak takes ``B ((1 - sigma) alpha + sigma beta)``, the nodes keep ``alpha (1 - B (1 - sigma))`` and
-    ``beta (1 - B sigma)``. The weight is conserved, and it is continuous as the peak reaches a node
-    (sigma -> 0 or 1), as it gets deeper than the ends (the ramp) and as a node is born at the tip (the blend).
-    The peak's force acts on the Hermite curve between the nodes, so it reaches them as forces and moments
-    (its virtual work: ``f . delta p = sum_k c_k f . delta y_k``, ``delta t = delta theta x t``).
+    The fixed grid's node weights w are a trapezoid rule. Where a segment has a point deeper in the wall than both
+    its ends, at fraction sigma, that peak pulls the weight of its two nodes towards it: ``B (1 - sigma)`` of its
+    left node's and ``B sigma`` of its right node's, ``B = blend ramp`` (the node at the peak gives all of it). A
+    node pulled from both sides gives in proportion, at most all its weight: with ``P`` the sum of its pulls it
+    keeps ``w (1 - P / max(1, P))``. The weight is conserved and continuous as a peak reaches a node and passes
+    into the next segment (sigma -> 1 there is sigma -> 0 here, with the node's whole weight), as it gets deeper
+    than the ends (the ramp) and as a node is born at the tip (the blend). A peak inside a node's trapezoid cell
+    so takes that cell's weight: at 100 contact nodes on the demo, half-shares left a node 90 um from the
+    contact with more weight than the contact itself. The peak's force acts on the Hermite curve between the
+    nodes, so it reaches them as forces and moments (its virtual work: ``f . delta p = sum_k c_k f . delta y_k``,
+    ``delta t = delta theta x t``).
 
     peaks: the :class:`~catheter_sim_ros.contact.SegmentPeaks`; left, right (S,): their segments' nodes (indices
-    into the contact nodes); share (S, 2), blend (S,); weight (m_c,): every contact node's weight after the move;
-    unit_force (m_c, 3): the nodes' force at unit weight; peak_weight (S,), force (S, 3): the peaks' weight and
-    force; tangents (S, 2, 3) at the two nodes.
+    into the contact nodes); blend (S,): B; pull (m_c,): P per node, scale (m_c,): ``1 / max(1, P)``; weight
+    (m_c,): every contact node's weight after the move; unit_force (m_c, 3): the nodes' force at unit weight;
+    peak_weight (S,), force (S, 3): the peaks' weight and force; tangents (S, 2, 3) at the two nodes.
     """
 
     peaks: SegmentPeaks
     left: np.ndarray
     right: np.ndarray
-    share: np.ndarray
     blend: np.ndarray
+    pull: np.ndarray
+    scale: np.ndarray
     weight: np.ndarray
     unit_force: np.ndarray
     peak_weight: np.ndarray
@@ -340,14 +344,17 @@ class QuasiStaticRod:
             return None
         seg = segments[pk.index]
         left, right = seg, seg + 1
-        share, blend = grid.segment_share[seg], grid.segment_blend[seg] * pk.ramp
+        blend = grid.segment_blend[seg] * pk.ramp
         sigma = pk.sigma
-        weight = grid.contact_weight.copy()
-        np.subtract.at(weight, left, share[:, 0] * blend * (1.0 - sigma))
-        np.subtract.at(weight, right, share[:, 1] * blend * sigma)
-        peak_weight = blend * ((1.0 - sigma) * share[:, 0] + sigma * share[:, 1])
+        w = grid.contact_weight
+        pull = np.zeros(w.size)
+        np.add.at(pull, left, blend * (1.0 - sigma))
+        np.add.at(pull, right, blend * sigma)
+        scale = 1.0 / np.maximum(pull, 1.0)
+        weight = w * (1.0 - pull * scale)
+        peak_weight = blend * ((1.0 - sigma) * w[left] * scale[left] + sigma * w[right] * scale[right])
         tangents = np.stack((t[left], t[right]), axis=1)
-        return ClosestPoints(pk, left, right, share, blend, weight, unit.force.copy(), peak_weight,
+        return ClosestPoints(pk, left, right, blend, pull, scale, weight, unit.force.copy(), peak_weight,
                              pk.response.force * peak_weight[:, None], tangents)
 
     def _contact_radii(self, grid):
@@ -390,13 +397,21 @@ class QuasiStaticRod:
         # the share's ramp follows the peak's depth below the deeper end
         deeper = np.where(unit.gap[a] >= unit.gap[b], a, b)
         dend = np.einsum("si,sik->sk", unit.dgap[deeper], P[c[deeper]])
-        share, blend, sigma = peaks.share, peaks.blend, pk.sigma
+        blend, sigma = peaks.blend, pk.sigma
         dblend = (grid.segment_blend[a] * pk.dramp)[:, None] * (dgap - dend)
-        dweight = np.zeros((m_c, dsigma.shape[1]))
-        np.add.at(dweight, a, -share[:, 0, None] * ((1.0 - sigma)[:, None] * dblend - blend[:, None] * dsigma))
-        np.add.at(dweight, b, -share[:, 1, None] * (sigma[:, None] * dblend + blend[:, None] * dsigma))
-        dpeak_weight = (((1.0 - sigma) * share[:, 0] + sigma * share[:, 1])[:, None] * dblend
-                        + (blend * (share[:, 1] - share[:, 0]))[:, None] * dsigma)
+        # the pulls B (1 - sigma) on the left node and B sigma on the right one, and the node weights they move
+        dpull_a = (1.0 - sigma)[:, None] * dblend - blend[:, None] * dsigma
+        dpull_b = sigma[:, None] * dblend + blend[:, None] * dsigma
+        dpull = np.zeros((m_c, dsigma.shape[1]))
+        np.add.at(dpull, a, dpull_a)
+        np.add.at(dpull, b, dpull_b)
+        w = grid.contact_weight
+        over = peaks.pull > 1.0
+        dscale = np.where(over[:, None], -dpull / np.maximum(peaks.pull, 1.0)[:, None] ** 2, 0.0)
+        dweight = np.where(over[:, None], 0.0, -w[:, None] * dpull)
+        sc = peaks.scale
+        dpeak_weight = (w[a, None] * (sc[a, None] * dpull_a + (blend * (1.0 - sigma))[:, None] * dscale[a])
+                        + w[b, None] * (sc[b, None] * dpull_b + (blend * sigma)[:, None] * dscale[b]))
         unit_peak = pk.response.force
         dunit = pk.response.D @ dp + pk.dforce_dradius[:, :, None] * (radius_slope[:, None] * dsigma)[:, None, :]
         df = peaks.peak_weight[:, None, None] * dunit + unit_peak[:, :, None] * dpeak_weight[:, None, :]

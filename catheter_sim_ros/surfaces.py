@@ -258,9 +258,9 @@ class BlobSurface:
     def pairs_near(self, centers: np.ndarray, reach: float):
         """(ball, blob) pairs for balls of radius ``reach`` (m) around ``centers`` (B, 3): every blob that can
         act on a point of a ball, point-major with blobs ascending (for ``pairs`` of :meth:`evaluate` after
-        :func:`select_pairs`); all blobs for a dense set."""
+        :func:`select_pairs`); all blobs for a set of fewer than ``ALL_PAIRS_BELOW``."""
         centers = np.asarray(centers, dtype=float)
-        if self.dense:
+        if self.dense or self.n_blobs < ALL_PAIRS_BELOW:
             B = centers.shape[0]
             return np.repeat(np.arange(B), self.n_blobs), np.tile(np.arange(self.n_blobs), B)
         return ball_pairs(self._tree, centers, self.cutoff + reach)
@@ -340,6 +340,11 @@ class BlobSurface:
         """Axis-aligned box around the blob centres, padded by the largest blob reach + ``pad``."""
         reach = float(self.widths.max()) * 8.0 + pad
         return self.centers.min(axis=0) - reach, self.centers.max(axis=0) + reach
+
+
+#: :meth:`BlobSurface.pairs_near` lists every blob for each ball below this many blobs: the kernels skip the
+#: blobs beyond their cut-off at once, and the tree search for a few balls costs more (~0.15 ms) than that.
+ALL_PAIRS_BELOW = 512
 
 
 def select_pairs(pairs: tuple, rows: np.ndarray):

@@ -85,11 +85,12 @@ def test_the_point_is_where_the_segment_is_deepest_and_the_weights_are_conserved
 
 
 def _fd(solver, q, L, g0):
-    # a step of 1e-6: the deepest point's place carries the wall field's round-off (~1e-14 of a segment, amplified
-    # by the flat top of the gap profile), which a smaller step would turn into noise above 1e-6
+    # a step of 3e-7: the deepest point's place carries the wall field's round-off (~1e-14 of a segment, amplified
+    # by the flat top of the gap profile), which 1e-7 turns into noise of 8e-7, while at 1e-6 the truncation error
+    # of the peaks' stiff contact is 1.4e-6 (at 3e-7: 2e-7)
     J = np.empty((q.size, q.size))
     for k in range(q.size):
-        h = 1e-6 * max(1.0, abs(q[k]))
+        h = 3e-7 * max(1.0, abs(q[k]))
         e = np.zeros(q.size)
         e[k] = h
         J[:, k] = (solver.evaluate(q + e, L, g0, None, jacobian=False).residual
@@ -117,21 +118,19 @@ def test_the_peaks_jacobian_matches_central_differences(corner_state):
         assert err <= 1e-6, (trial, err)
 
 
-def test_segment_shares_add_up_to_the_node_weights_and_blend_in_as_a_node_is_born():
+def test_node_weights_follow_the_trapezoid_rule_and_the_blend_grows_with_the_youngest_node():
     sim = _carotid()
     rod = sim.stepper.rod
     spacing = sim.scene.contact.spacing
     for L in np.linspace(0.0101, 0.0139, 40):           # across the births at 12 mm
         grid = rod.prepare(L)[0]
-        share, blend, weight = grid.segment_share, grid.segment_blend, grid.contact_weight
-        assert np.all(share >= 0) and np.all((blend >= 0) & (blend <= 1))
-        total = np.zeros(weight.size)
-        total[:-1] += share[:, 0]
-        total[1:] += share[:, 1]
-        np.testing.assert_allclose(total, weight, rtol=0, atol=1e-12)
+        blend, weight = grid.segment_blend, grid.contact_weight
+        assert np.all(weight >= 0) and np.all((blend >= 0) & (blend <= 1))
         assert weight.sum() == pytest.approx(L / spacing, rel=1e-9)     # the trapezoid rule's total
         age = (L - (grid.X[grid.contact[-2]] - grid.s)) / spacing
+        assert weight[-1] == 0.5 and weight[-2] == pytest.approx(age, abs=1e-9)
         assert blend[-1] == 0.0 and blend[-2] == pytest.approx(min(age, 1.0), abs=1e-9)
+        assert np.all(blend[:-2] == 1.0)
 
 
 def test_the_compiled_search_matches_the_numpy_reference(corner_state):
