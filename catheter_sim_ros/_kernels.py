@@ -328,6 +328,31 @@ def wrench_hessian_factors(W, C, g, Omega, S, B, Phi_g, h, hankel, terms, magnus
 
 
 @njit(cache=True, nogil=True)
+def _blob_term(r2, rho, taper2, cutoff2):
+    """One blob's term g(t) = rho Psi(t / rho^2) w(t) of zeta at t = r^2 < cut-off, and its first three
+    t-derivatives, with the C2 smootherstep window w that takes it from 1 at the taper start to 0 at the
+    cut-off."""
+    inv = 1.0 / (r2 / (rho * rho) + 5.0)
+    inv2 = inv * inv
+    f = rho * (25.0 * inv2)
+    g1 = (-50.0 * inv2 * inv) / rho
+    g2 = (150.0 * inv2 * inv2) / (rho * rho * rho)
+    g3 = (-600.0 * inv2 * inv2 * inv) / (rho * rho * rho * rho * rho)
+    if r2 > taper2:
+        span = cutoff2 - taper2
+        s = min(max((r2 - taper2) / span, 0.0), 1.0)
+        w = 1.0 - s * s * s * (s * (6.0 * s - 15.0) + 10.0)
+        dw = -30.0 * s * s * (s - 1.0) ** 2 / span
+        d2w = -60.0 * s * (s - 1.0) * (2.0 * s - 1.0) / (span * span)
+        d3w = -60.0 * (6.0 * s * s - 6.0 * s + 1.0) / (span * span * span)
+        g3 = g3 * w + 3.0 * g2 * dw + 3.0 * g1 * d2w + f * d3w
+        g2 = g2 * w + 2.0 * g1 * dw + f * d2w
+        g1 = g1 * w + f * dw
+        f = f * w
+    return f, g1, g2, g3
+
+
+@njit(cache=True, nogil=True)
 def blob_field(points, pi, bj, centers, widths, taper2, cutoff2, threshold):
     """zeta (M,), grad zeta (M, 3) and the Hessian (M, 3, 3) of the culled blob field over the candidate
     pairs (pi, bj), sorted by point (:meth:`surfaces.BlobSurface.evaluate`): pairs beyond their blob's
@@ -345,22 +370,7 @@ def blob_field(points, pi, bj, centers, widths, taper2, cutoff2, threshold):
         r2 = d0 * d0 + d1 * d1 + d2 * d2
         if not (r2 < cutoff2[j]):
             continue
-        rho = widths[j]
-        inv = 1.0 / (r2 / (rho * rho) + 5.0)
-        inv2 = inv * inv
-        f = rho * (25.0 * inv2)
-        g1 = (-50.0 * inv2 * inv) / rho
-        g2 = (150.0 * inv2 * inv2) / (rho * rho * rho)
-        a = taper2[j]
-        if r2 > a:
-            span = cutoff2[j] - a
-            s = min(max((r2 - a) / span, 0.0), 1.0)
-            w = 1.0 - s * s * s * (s * (6.0 * s - 15.0) + 10.0)
-            dw = -30.0 * s * s * (s - 1.0) ** 2 / span
-            d2w = -60.0 * s * (s - 1.0) * (2.0 * s - 1.0) / (span * span)
-            g2 = g2 * w + 2.0 * g1 * dw + f * d2w
-            g1 = g1 * w + f * dw
-            f = f * w
+        f, g1, g2, _ = _blob_term(r2, widths[j], taper2[j], cutoff2[j])
         c1 = 2.0 * g1
         c2 = 4.0 * g2
         zeta[i] -= f
@@ -588,25 +598,7 @@ def _field3(p, lo, hi, bj, centers, widths, taper2, cutoff2, threshold, grad, H,
         r2 = d0 * d0 + d1 * d1 + d2 * d2
         if not (r2 < cutoff2[j]):
             continue
-        rho = widths[j]
-        inv = 1.0 / (r2 / (rho * rho) + 5.0)
-        inv2 = inv * inv
-        f = rho * (25.0 * inv2)
-        g1 = (-50.0 * inv2 * inv) / rho
-        g2 = (150.0 * inv2 * inv2) / (rho * rho * rho)
-        g3 = (-600.0 * inv2 * inv2 * inv) / (rho * rho * rho * rho * rho)
-        a = taper2[j]
-        if r2 > a:
-            span = cutoff2[j] - a
-            u = min(max((r2 - a) / span, 0.0), 1.0)
-            w = 1.0 - u * u * u * (u * (6.0 * u - 15.0) + 10.0)
-            w1 = -30.0 * u * u * (u - 1.0) ** 2 / span
-            w2 = -60.0 * u * (u - 1.0) * (2.0 * u - 1.0) / (span * span)
-            w3 = -60.0 * (6.0 * u * u - 6.0 * u + 1.0) / (span * span * span)
-            g3 = g3 * w + 3.0 * g2 * w1 + 3.0 * g1 * w2 + f * w3
-            g2 = g2 * w + 2.0 * g1 * w1 + f * w2
-            g1 = g1 * w + f * w1
-            f = f * w
+        f, g1, g2, g3 = _blob_term(r2, widths[j], taper2[j], cutoff2[j])
         dd = (d0, d1, d2)
         zeta -= f
         for i in range(3):

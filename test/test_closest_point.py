@@ -9,6 +9,7 @@ import yaml
 from catheter_sim_ros import Simulation
 from catheter_sim_ros.contact import ContactParams, hermite_basis
 from catheter_sim_ros.scene import find_scene
+from test_jacobian import _fd_jacobian
 
 
 def _carotid(closest_point=True, **contact):
@@ -88,14 +89,7 @@ def _fd(solver, q, L, g0):
     # a step of 3e-7: the deepest point's place carries the wall field's round-off (~1e-14 of a segment, amplified
     # by the flat top of the gap profile), which 1e-7 turns into noise of 8e-7, while at 1e-6 the truncation error
     # of the peaks' stiff contact is 1.4e-6 (at 3e-7: 2e-7)
-    J = np.empty((q.size, q.size))
-    for k in range(q.size):
-        h = 3e-7 * max(1.0, abs(q[k]))
-        e = np.zeros(q.size)
-        e[k] = h
-        J[:, k] = (solver.evaluate(q + e, L, g0, None, jacobian=False).residual
-                   - solver.evaluate(q - e, L, g0, None, jacobian=False).residual) / (2 * h)
-    return J
+    return _fd_jacobian(solver, q, L, g0, None, step=3e-7)
 
 
 def test_the_peaks_jacobian_matches_central_differences(corner_state):
@@ -148,3 +142,22 @@ def test_the_compiled_search_matches_the_numpy_reference(corner_state):
                                    err_msg=name)
     np.testing.assert_allclose(out[True].jacobian, out[False].jacobian, rtol=1e-9,
                                atol=1e-9 * np.abs(out[False].jacobian).max())
+
+
+def test_a_run_with_contact_between_nodes_repeats_bit_for_bit():
+    """``catheter_log verify`` replays a run and expects the same states: the search keeps no state between
+    evaluations."""
+    runs = []
+    for _ in range(2):
+        sim = _carotid()
+        sim.move_to(insertion=0.068, rotation=math.pi)
+        qs = []
+        for _ in range(30):
+            sim.command(insertion_rate=0.01, rotation_rate=0.5)
+            st = sim.step(0.01)
+            assert st.converged
+            qs.append(st.q.copy())
+        ev = sim.stepper.rod.evaluate(st.q, st.inserted_length, sim.pose(st.base_rotation), None)
+        assert ev.peaks is not None and np.any(ev.peaks.peaks.gap > 0), "the run should press between nodes"
+        runs.append(np.array(qs))
+    assert np.array_equal(runs[0], runs[1])

@@ -10,10 +10,10 @@ from catheter_sim_ros.lie import hat3
 from catheter_sim_ros.scene import find_scene
 
 
-def _fd_jacobian(solver, q, L, g0, anchors):
+def _fd_jacobian(solver, q, L, g0, anchors, step=1e-7):
     J = np.empty((q.size, q.size))
     for b in range(q.size):
-        h = 1e-7 * max(1.0, abs(q[b]))
+        h = step * max(1.0, abs(q[b]))
         e = np.zeros(q.size)
         e[b] = h
         J[:, b] = (solver.evaluate(q + e, L, g0, anchors, jacobian=False).residual
