@@ -297,7 +297,7 @@ class QuasiStaticRod:
         twist = frames is not None and self.contact.friction > 0.0
         # the outer radius of each node's section: added to the gap at the catheter's surface, and the lever
         # of friction in twist
-        radii = self.rod.contact_radius_at(grid.X[c]) if surface or twist else None
+        radii = self._contact_radii(grid) if surface or twist else None
         res = contact_response(kin.positions[c], self.wall, self.contact, positions, derivatives=derivatives,
                                offset=radii if surface else None, rotations=kin.rotations[c],
                                anchor_rotations=frames, lever=radii if twist else None, compiled=self.compiled,
@@ -323,7 +323,7 @@ class QuasiStaticRod:
         c = grid.contact
         t = kin.rotations[c][:, :, 0]       # the section normal, the centreline's tangent of a Kirchhoff rod
         length = np.diff(grid.X[c])
-        radii = self._contact_radii(grid)
+        radii = self._contact_radii(grid) if self.contact.surface == "catheter" else None
         dr = np.zeros(length.size) if radii is None else np.diff(radii)
         along = np.einsum("mi,mi->m", unit.dgap, t)          # d gap / d arc length at each node
         near = np.maximum(unit.gap[:-1], unit.gap[1:]) > -CANDIDATE_GAP
@@ -358,10 +358,8 @@ class QuasiStaticRod:
                              pk.response.force * peak_weight[:, None], tangents)
 
     def _contact_radii(self, grid):
-        """The catheter's outer radius at the contact nodes for contact at its surface (None at the centreline),
-        kept for the last grid."""
-        if self.contact.surface != "catheter":
-            return None
+        """The catheter's outer radius at the contact nodes (the gap's offset at its surface, the lever of friction
+        in twist), kept for the last grid."""
         if self._radii is None or self._radii[0] is not grid:
             self._radii = (grid, self.rod.contact_radius_at(grid.X[grid.contact]))
         return self._radii[1]
@@ -377,7 +375,7 @@ class QuasiStaticRod:
         np.add.at(moment, c[peaks.left], coef[:, 1, None] * cross(peaks.tangents[:, 0], f))
         np.add.at(moment, c[peaks.right], coef[:, 3, None] * cross(peaks.tangents[:, 1], f))
 
-    def _peak_derivatives(self, grid, peaks: ClosestPoints, unit, P, Theta, k: int):
+    def _peak_derivatives(self, grid, peaks: ClosestPoints, unit, P, Theta):
         """d(node force)/dq and d(node moment)/dq of the contact nodes (m_c, 3, k) that the peaks add, including
         the weights they move, and the peaks' d gap/dq (S, k)."""
         pk = peaks.peaks
@@ -394,7 +392,7 @@ class QuasiStaticRod:
         dp = np.einsum("sj,sjik->sik", basis[:, 0], Y) + pk.slope[:, :, None] * dsigma[:, None, :]
         radius_slope = self._peak_radius_slope(grid, peaks)
         dgap = np.einsum("si,sik->sk", pk.response.dgap, dp) + radius_slope[:, None] * dsigma
-        # the share's ramp follows the peak's depth below the deeper end
+        # the ramp follows the peak's depth below the deeper end
         deeper = np.where(unit.gap[a] >= unit.gap[b], a, b)
         dend = np.einsum("si,sik->sk", unit.dgap[deeper], P[c[deeper]])
         blend, sigma = peaks.blend, pk.sigma
@@ -432,9 +430,9 @@ class QuasiStaticRod:
 
     def _peak_radius_slope(self, grid, peaks: ClosestPoints) -> np.ndarray:
         """d(gap offset)/d sigma of each peak: the change of the catheter's radius along its segment."""
-        radii = self._contact_radii(grid)
-        if radii is None:
+        if self.contact.surface != "catheter":
             return np.zeros(peaks.left.size)
+        radii = self._contact_radii(grid)
         return radii[peaks.right] - radii[peaks.left]
 
     def add_jacobian(self, ev: Evaluation) -> Evaluation:
@@ -464,8 +462,7 @@ class QuasiStaticRod:
             if peaks is not None:
                 # ``contact`` is at unit weight here; the peaks move part of the node weights
                 dn[c] = (contact.D * peaks.weight[:, None, None]) @ P[c]
-                dn_peak, dm_peak, peaks.gap_jacobian = self._peak_derivatives(grid, peaks, contact, P, Jn[:, :3, :],
-                                                                              k)
+                dn_peak, dm_peak, peaks.gap_jacobian = self._peak_derivatives(grid, peaks, contact, P, Jn[:, :3, :])
                 dn[c] += dn_peak
                 dm = np.zeros((n_nodes, 3, k))
                 dm[c] = dm_peak
