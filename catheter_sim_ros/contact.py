@@ -267,8 +267,7 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
                      anchors: np.ndarray | None = None, derivatives: bool = True, offset=None,
                      rotations: np.ndarray | None = None, anchor_rotations: np.ndarray | None = None,
                      lever: np.ndarray | None = None, compiled: bool | None = None,
-                     cache: bool = True, sample: WallSample | None = None,
-                     hessian_within: float | None = None) -> ContactResponse:
+                     sample: WallSample | None = None, hessian_within: float | None = None) -> ContactResponse:
     """Wall force and moment on each node and their derivatives.
 
     Args:
@@ -285,7 +284,6 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
             point's slip and has a moment about the centreline.
         compiled: evaluate the law node by node with the numba kernel of :mod:`._kernels` (None: where numba is
             installed) or with the NumPy code below, its tested reference.
-        cache: as for :meth:`BlobSurface.evaluate`.
         sample: the wall field at ``r`` with its Hessian, where the caller has it (no query then).
         hessian_within: also use the wall's Hessian where the gap is above ``-hessian_within`` (m), so that
             ``dgap`` is exact there too (:func:`segment_peaks` starts from the nodes' gap slopes); None: only
@@ -307,7 +305,7 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
         return close
 
     if sample is None:
-        sample = wall.evaluate(r, hessian=near if derivatives else False, compiled=compiled, cache=cache)
+        sample = wall.evaluate(r, hessian=near if derivatives else False, compiled=compiled)
     if compiled or (compiled is None and _kernels.AVAILABLE):
         use_friction = params.friction > 0.0 and anchors is not None
         empty = np.zeros((r.shape[0], 3, 3)) if not derivatives or sample.hessian is None else None
@@ -562,8 +560,8 @@ def segment_peaks(ends: np.ndarray, length: np.ndarray, radius: np.ndarray, end_
     index = np.flatnonzero(peaked)
     if index.size == 0:
         return _no_peaks()
-    A, B, sa = A[index], B[index], sa[index]
-    sigma = 2.0 * sa / (np.sqrt(B * B - 4.0 * A * sa) - B)     # the root with f'' < 0, without cancellation
+    B, sa = B[index], sa[index]
+    sigma = 2.0 * sa / (np.sqrt(disc[index]) - B)     # the root with f'' < 0, without cancellation
     s2 = sigma * sigma
     s3 = s2 * sigma
     model = (2 * s3 - 3 * s2 + 1) * za[index] + (s3 - 2 * s2 + sigma) * sa + (3 * s2 - 2 * s3) * zb[index] \

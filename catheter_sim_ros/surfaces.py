@@ -147,16 +147,15 @@ class BlobSurface:
 
     # -- evaluation ---------------------------------------------------------------------------------
     def evaluate(self, points: np.ndarray, hessian=True, compiled: bool | None = None,
-                 cache: bool = True, pairs: tuple | None = None) -> WallSample:
+                 pairs: tuple | None = None) -> WallSample:
         """zeta, grad zeta and the Hessian at ``points`` (M, 3). ``hessian`` is a bool, a boolean
         mask (M,) of the points that need it, or a function ``(zeta, grad) -> mask`` (the others get
         zeros): the contact law needs it only where the activation is not negligible. ``compiled``: sum the
         culled pairs with the numba kernel of :mod:`._kernels` (None: where numba is installed; it computes
         every Hessian and zeroes the rows not asked for) or with the NumPy code below, its tested reference.
-        ``cache``: keep the neighbour list for the next query of as many points (False: a one-off query, such as
-        the search between the contact nodes, which must not evict the nodes' list). ``pairs``: candidate
-        (point, blob) pairs to use instead (:meth:`pairs_near`), point-major with blobs ascending; a superset of
-        the blobs within the cut-off gives the same result."""
+        ``pairs``: candidate (point, blob) pairs to use instead of the cached neighbour list (:meth:`pairs_near`:
+        the search between the contact nodes, which must not evict the nodes' list), point-major with blobs
+        ascending; a superset of the blobs within the cut-off gives the same result."""
         points = np.asarray(points, dtype=float)
         M = points.shape[0]
         mask = None
@@ -185,7 +184,7 @@ class BlobSurface:
         if pairs is not None:
             pi, bj = pairs
         else:
-            pi, bj = self._pairs(points) if cache else ball_pairs(self._tree, points, self.cutoff)
+            pi, bj = self._pairs(points)
         if compiled or (compiled is None and _kernels.AVAILABLE):
             zeta, grad, H = _kernels.blob_field(np.ascontiguousarray(points), pi, bj, self.centers, self.widths,
                                                 self._blob_taper2, self._blob_cutoff2, self.threshold)
