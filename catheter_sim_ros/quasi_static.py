@@ -52,6 +52,17 @@ CONVEXIFY_ABOVE = 1e-2
 #: cut of the pseudo-time step). On the carotid demo a failed full-tick step went on for 12 iterations of 8
 #: trials each (95 ms) and failed all the same; the caller's bisection converges from the half step.
 LINE_SEARCH_FAILURES = 2
+#: Central-difference steps of the device stiffness' smooth parts (insertion m, rotation rad): they move the
+#: nodes by at most ~1e-6 m at fixed q and fixed node forces, where the rod bends over millimetres, so the
+#: truncation is ~(1e-6 / 1e-3)^2 and the rounding ~1e-16 / 1e-6 of the residual's terms. The contact law,
+#: which bends over 1/activation (0.15 um on the anatomy scenes), is never differenced.
+STIFFNESS_LENGTH_STEP = 1e-6
+STIFFNESS_ROTATION_STEP = 1e-5
+#: A step that straddles a node's birth at the tip (the grid changes there) is cut by this factor, at most
+#: STIFFNESS_STEP_CUTS times (down to 1e-6 / 4^6 = 0.24 nm, still far above rounding): the tick poses of a
+#: steady advance fall on or next to the births, which come every contact spacing.
+STIFFNESS_STEP_CUT = 0.25
+STIFFNESS_STEP_CUTS = 6
 
 
 @dataclass(frozen=True)
@@ -211,8 +222,9 @@ class QuasiStaticRod:
         return self.basis.size
 
     # -- discretisation per insertion depth -----------------------------------------------------
-    def prepare(self, inserted_length: float):
-        """Grid, K_eps and its Cholesky factor for one inserted length (cached, small LRU)."""
+    def prepare(self, inserted_length: float, keep: bool = True):
+        """Grid, K_eps and its Cholesky factor for one inserted length (cached, small LRU; ``keep=False`` does
+        not add it to the cache: the device stiffness' one-off lengths would push out the solver's)."""
         key = round(float(inserted_length), 15)
         hit = self._grid_cache.get(key)
         if hit is not None:
@@ -232,6 +244,8 @@ class QuasiStaticRod:
         moment = np.zeros_like(applied)
         moment[-1] = np.asarray(self.loads.tip_moment, dtype=float)
         entry = (grid, K, chol, applied, moment)
+        if not keep:
+            return entry
         if len(self._grid_cache) > 8:
             self._grid_cache.pop(next(iter(self._grid_cache)))
         self._grid_cache[key] = entry
@@ -483,6 +497,118 @@ class QuasiStaticRod:
         ev.jacobian = K - A - T
         return ev
 
+    def device_stiffness(self, ev: Evaluation, rotation: float, pose) -> np.ndarray:
+        """Tangent stiffness (6, 2) of the base wrench with respect to the device coordinates u = (inserted
+        length L in m, base rotation theta in rad) at the equilibrium ``ev`` (made with the base pose
+        ``pose(rotation)``), by the implicit function theorem on G(q, u) = 0:
+
+            dq/du = -(dG/dq)^-1 dG/du,        dF/du = d/du sum_j (n_j, (r_j - r_0) x n_j + m_j),
+
+        with the analytic dG/dq (5.22)-(5.35) and the contact law's exact derivatives (D = dn/dr, ...). At
+        equilibrium the pushing and the wall's response cancel to ~1e-4 of either, so the contact forces'
+        change is never differenced: only the smooth, rod-scale parts are, by central differences at fixed q and
+        fixed world node forces (how L moves the nodes through the grid, K_eps and the strain basis' stretched
+        coordinate, and the nodes' shares of the rod length; theta turns the rod about the insertion axis).
+        Friction anchors are held where they are (the stick stiffness a small device motion meets).
+
+        Column 0 is N/m and N m/m, column 1 N/rad and N m/rad; rows force then torque, as ``base_wrench``.
+        Where a node is born at the tip within a step, the step is cut (``STIFFNESS_STEP_CUT``) until it is
+        not, and at the birth itself the difference is one-sided. ``ValueError`` for ``contact.closest_point`` (its moving points are not linearised here)."""
+        if self.contact.closest_point and self.wall is not None:
+            raise ValueError("device stiffness: not available with contact.closest_point")
+        L, anchors, _ = ev._context
+        g0 = pose(rotation)
+        self.add_jacobian(ev)                       # also fills ev.kin's tangents
+        lu = lu_factor(ev.jacobian, check_finite=False)
+        grid = self.prepare(L)[0]
+        kin, c = ev.kin, grid.contact
+        r, R = kin.positions, kin.rotations
+        P, Theta = kin.position_jacobian(), kin.J[:, :3, :]
+        n_nodes = r.shape[0]
+        weight = np.ones(c.shape[0]) if grid.contact_weight is None else grid.contact_weight
+        unit = None
+        if self.wall is not None:                   # the wall's response at unit weight: n_j = w_j unit_j
+            unit = self._contact_response(kin, grid, anchors, derivatives=True, weighted=False)
+        fc = np.zeros((c.shape[0], 3)) if unit is None else unit.force * weight[:, None]
+        mc = np.zeros((c.shape[0], 3)) if unit is None else unit.moment * weight[:, None]
+        out = np.empty((6, 2))
+        for k, step in enumerate((STIFFNESS_LENGTH_STEP, STIFFNESS_ROTATION_STEP)):
+            for h in step * STIFFNESS_STEP_CUT ** np.arange(STIFFNESS_STEP_CUTS + 1):
+                du = np.array([h, 0.0] if k == 0 else [0.0, h])
+                plus = self._frozen_residual(ev.q, L + du[0], pose(rotation + du[1]), grid, fc, mc)
+                minus = self._frozen_residual(ev.q, L - du[0], pose(rotation - du[1]), grid, fc, mc)
+                if plus is not None and minus is not None:
+                    break
+            if plus is None or minus is None:
+                # L is a node's birth: one-sided, on the side whose grid is this one (the derivative has a kink)
+                if plus is None and minus is None:
+                    raise ValueError(f"device stiffness: the grid changes its nodes within {h:.3g} m of "
+                                     f"L = {L:.9g} m on both sides")
+                centre = self._frozen_residual(ev.q, L, g0, grid, fc, mc)
+                plus, minus = (plus, centre) if minus is None else (centre, minus)
+                h *= 0.5
+            S_u, r_u, applied_u, w_u = ((a - b) / (2.0 * h) for a, b in zip(plus[:4], minus[:4]))
+            skew = ((plus[4] - minus[4]) / (2.0 * h)) @ np.swapaxes(R, 1, 2)
+            th_u = 0.5 * np.stack((skew[:, 2, 1] - skew[:, 1, 2], skew[:, 0, 2] - skew[:, 2, 0],
+                                   skew[:, 1, 0] - skew[:, 0, 1]), axis=1)
+
+            def contact_change(dr, dth):
+                """Change of the contact nodes' force and moment for node motions (dr, dth) (n+1, 3)."""
+                if unit is None:
+                    return np.zeros((c.shape[0], 3)), np.zeros((c.shape[0], 3))
+                dn = _apply(unit.D, dr[c]) + _apply(unit.D_rot, dth[c])
+                dm = _apply(unit.M_r, dr[c]) + _apply(unit.M_rot, dth[c])
+                return (weight[:, None] * dn + w_u[:, None] * unit.force,
+                        weight[:, None] * dm + w_u[:, None] * unit.moment)
+
+            # dG/du at fixed q: the frozen-force part plus the generalised force of the contact forces' change
+            dn_c, dm_c = contact_change(r_u, th_u)
+            G_u = S_u + self._generalized_load(kin, grid, _at(c, dn_c, (n_nodes, 3)), _at(c, dm_c, (n_nodes, 3)))
+            v = -lu_solve(lu, G_u, check_finite=False)
+            dr = P @ v + r_u
+            dth = Theta @ v + th_u
+            dn_c, dm_c = contact_change(dr, dth)
+            dn = applied_u.copy()
+            dn[c] += dn_c
+            dm = np.zeros((n_nodes, 3))
+            dm[c] = dm_c
+            out[:3, k] = dn.sum(axis=0)
+            out[3:, k] = (cross(dr, ev.node_force) + cross(r - g0[:3, 3], dn) + dm).sum(axis=0)
+        return out
+
+    def _frozen_residual(self, q, inserted_length, g0, grid, contact_force, contact_moment):
+        """G at (q, L, g0) with the contact nodes' forces and moments held at the given world values (the
+        applied loads are those of L), and the node positions, applied forces, contact weights and rotations
+        there, at the nodes of ``grid`` (L's grid may have a breakpoint node more or less, where a section or
+        the pre-shaped tip starts at a contact node); None where L's grid has other contact nodes or L is beyond
+        the catheter's length."""
+        if not 0.0 < inserted_length <= self.rod.length:
+            return None                      # the catheter's full length is in: the difference is one-sided
+        other, K, _, applied, moment = self.prepare(inserted_length, keep=False)
+        if other.contact.shape != grid.contact.shape:
+            return None
+        # the nodes of ``grid`` in L's grid, by distance from the insertion point (each moves by at most the step)
+        d, d_other = grid.X - grid.s, other.X - other.s
+        idx = np.clip(np.searchsorted(d_other, d), 1, d_other.size - 1)
+        idx -= d - d_other[idx - 1] < d_other[idx] - d
+        tolerance = 4.0 * abs(inserted_length - grid.inserted_length) + 1e-12
+        if np.any(np.abs(d_other[idx] - d) > tolerance) or not np.array_equal(idx[grid.contact], other.contact):
+            return None
+        kin = forward(q, other, g0, derivatives=False, compiled=self.compiled)
+        force = applied.copy()
+        force[other.contact] += contact_force
+        moment = moment.copy()
+        moment[other.contact] += contact_moment
+        G = K @ q + self._generalized_load(kin, other, force, moment)
+        weight = np.ones(grid.contact.shape[0]) if other.contact_weight is None else other.contact_weight
+        return G, kin.positions[idx], applied[idx], weight, kin.rotations[idx]
+
+    def _generalized_load(self, kin, grid, force, moment):
+        """The ``Q_e`` (5.20) of world forces and moments (n+1, 3) on the nodes of ``kin`` (a linear map)."""
+        f = np.concatenate((cross(kin.positions, force) + moment, force), axis=1)
+        W = np.cumsum(f[::-1], axis=0)[::-1][1:]
+        return -generalized_force(kin, grid, W, compiled=self.compiled)
+
     def residual_norms(self, ev: Evaluation, inserted_length: float) -> tuple[float, float]:
         """``|G|_{K^-1}`` and the relative residual ``|G|_{K^-1} / (|Kq|_{K^-1} + |Q_e|_{K^-1} + floor)``
         (energy norms, so strains of every kind are weighed by their stiffness; the floor is the
@@ -717,6 +843,18 @@ class QuasiStaticRod:
                        if out_of_work else
                        f"no convergence in {settings.max_iterations} iterations (residual {rel:.3g})")
         return EquilibriumResult(q, ev, converged, it, rel, message, exhausted, exhausted and out_of_work)
+
+
+def _apply(D, x):
+    """Batched D @ x for (M, 3, 3) derivatives (None: zero) and (M, 3) motions."""
+    return np.zeros_like(x) if D is None else np.einsum("mij,mj->mi", D, x)
+
+
+def _at(nodes, values, shape):
+    """An array of ``shape`` with ``values`` at rows ``nodes`` and zero elsewhere."""
+    out = np.zeros(shape)
+    out[nodes] = values
+    return out
 
 
 def _scale(res, weight: np.ndarray) -> None:

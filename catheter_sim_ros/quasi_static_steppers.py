@@ -158,6 +158,7 @@ class _QuasiStaticStepper:
         #                                positions and frames, the insertion point's s and the base frame
         self._relaxation = None        # a fold relaxation spread over ticks (NewtonStepper)
         self._carried = None           # (solve, ticks): a Newton solve the tick's work budget cut short
+        self._stiffness = None         # (equilibrium, (6, 2) base stiffness) of the last one asked for
 
     @property
     def size(self) -> int:
@@ -194,6 +195,26 @@ class _QuasiStaticStepper:
         outcome.converged = False
         outcome.message, outcome.iterations, outcome.residual = message, iterations, residual
         return outcome
+
+    def base_stiffness(self) -> np.ndarray | None:
+        """d ``base_wrench`` / d (inserted length, base rotation) (6, 2) at the last good equilibrium (the state
+        a converged or held tick reports), by :meth:`QuasiStaticRod.device_stiffness`; None while no
+        equilibrium is known. Computed once per equilibrium (about as much work as four Newton iterations),
+        outside the tick's work budget, so asking for it does not change the states."""
+        good = self._good
+        if good is None or not good.converged:
+            return None
+        if self._stiffness is not None and self._stiffness[0] is good:
+            return self._stiffness[1]
+        counts = self.rod.nfev, self.rod.njev
+        try:
+            stiffness = self.rod.device_stiffness(good.ev, good.theta, self.pose)
+        finally:
+            self.rod.nfev, self.rod.njev = counts
+        if not np.all(np.isfinite(stiffness)):
+            return None
+        self._stiffness = (good, stiffness)
+        return stiffness
 
     # -- equilibria ------------------------------------------------------------------------------------------
     def _solve(self, L: float, theta: float, q0: np.ndarray, anchors, max_work: int | None = None

@@ -72,6 +72,10 @@ class State:
     solver: str = "newton"
     q: np.ndarray = field(default=None, repr=False)
     relaxing: bool = False           # on the damped flow toward the equilibrium at this pose (not converged)
+    #: (6, 2) d base_wrench / d (inserted_length, base_rotation): N/m, N m/m | N/rad, N m/rad (rows force then
+    #: torque); None until asked for (``Simulation.base_stiffness`` or ``Simulation(stiffness=True)``) or where
+    #: the state is no equilibrium (relaxing) or the solver gives none (the dynamic solvers)
+    base_stiffness: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def tip_position(self) -> np.ndarray:
@@ -86,21 +90,25 @@ class Simulation:
     """Catheter simulation of one scene: the device, its commands and the state; the solver is
     ``self.stepper`` (:func:`~catheter_sim_ros.steppers.make_stepper`)."""
 
-    def __init__(self, scene: Scene):
+    def __init__(self, scene: Scene, stiffness: bool = False):
         self.scene = scene
         self.stepper = make_stepper(scene)
+        #: fill every state's ``base_stiffness`` (costs about four Newton iterations per tick on the
+        #: quasi-static solvers; :meth:`base_stiffness` gives it on demand instead)
+        self.stiffness = bool(stiffness)
         self.reset()
 
     # -- construction ----------------------------------------------------------------------------
     @classmethod
-    def from_yaml(cls, name_or_path: str) -> "Simulation":
-        return cls(load_scene(name_or_path))
+    def from_yaml(cls, name_or_path: str, stiffness: bool = False) -> "Simulation":
+        return cls(load_scene(name_or_path), stiffness=stiffness)
 
     @classmethod
-    def from_dict(cls, data: dict, name: str = "scene", base_dir=None) -> "Simulation":
+    def from_dict(cls, data: dict, name: str = "scene", base_dir=None, stiffness: bool = False) -> "Simulation":
         """A simulation of a scene mapping; relative file paths in it (blob sets, meshes, centrelines) are
         resolved against ``base_dir`` (default: the working folder)."""
-        return cls(scene_from_dict(copy.deepcopy(data), name, base_dir=None if base_dir is None else Path(base_dir)))
+        return cls(scene_from_dict(copy.deepcopy(data), name, base_dir=None if base_dir is None else Path(base_dir)),
+                   stiffness=stiffness)
 
     @property
     def length(self) -> float:
@@ -164,6 +172,21 @@ class Simulation:
         vL = (L_new - L) / dt
         return L_new, th + vth * dt, vL, vth
 
+    def base_stiffness(self) -> np.ndarray | None:
+        """The current state's tangent stiffness of ``base_wrench`` with respect to (inserted_length,
+        base_rotation), (6, 2) (also stored in ``state.base_stiffness``): what a haptic loop needs to render
+        ``F(u) ~ F_k + K_k (u - u_k)`` between ticks. By the implicit function theorem on the equilibrium, with
+        the friction anchors held (stick); None where the state is no equilibrium (``relaxing``) or the solver
+        gives none. Never raises."""
+        st = self.state
+        if st.base_stiffness is None and not st.relaxing:
+            compute = getattr(self.stepper, "base_stiffness", None)
+            try:
+                st.base_stiffness = None if compute is None else compute()
+            except Exception:  # noqa: BLE001 - an unavailable stiffness is None, never a crash
+                st.base_stiffness = None
+        return st.base_stiffness
+
     # -- stepping -----------------------------------------------------------------------------------
     def reset(self) -> State:
         """Back to the initial state of the scene (straight or pre-shaped rod at rest)."""
@@ -175,6 +198,8 @@ class Simulation:
         self._targets = [ins.initial_length, ins.initial_rotation]
         outcome = self.stepper.reset(DevicePose(ins.initial_length, ins.initial_rotation))
         self.state = self._make_state(outcome, 0.0, 0.0, 0.0)
+        if self.stiffness:
+            self.base_stiffness()
         return self.state
 
     def pose(self, rotation: float) -> np.ndarray:
@@ -204,6 +229,8 @@ class Simulation:
             self._device = [outcome.pose.inserted_length, outcome.pose.rotation]
             vL = vth = 0.0
         self.state = self._make_state(outcome, vL, vth, time.perf_counter() - start)
+        if self.stiffness:
+            self.base_stiffness()
         return self.state
 
     def _failed(self, exc: Exception) -> StepOutcome:

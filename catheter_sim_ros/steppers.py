@@ -12,6 +12,10 @@ Neither call raises for a solve that fails: the outcome says ``converged=False``
 last good state, whose device pose (``outcome.pose``) is where the catheter actually is, so the façade can hold
 the device there instead of running ahead of a frozen catheter.
 
+A stepper may also offer ``base_stiffness() -> (6, 2) array or None``: the tangent stiffness of the last
+reported equilibrium's base wrench with respect to (inserted length, rotation), for haptic rendering
+(:meth:`~catheter_sim_ros.Simulation.base_stiffness`); the quasi-static steppers do.
+
 A new solver is a class with ``name``, ``reset`` and ``advance`` registered under a name (see
 :func:`register_stepper`), with the function of its own module that parses and validates its ``solver:``
 settings (:func:`parse_solver_settings` hands it the mapping).
