@@ -55,6 +55,8 @@ setup(
             "sim_node = catheter_sim_ros.sim_node:main",
             "teleop_keyboard = catheter_sim_ros.teleop_keyboard:main",
             "teleop_script = catheter_sim_ros.teleop_script:main",
+            "haptic_bridge = catheter_sim_ros.haptic_bridge:main",
+            "haptic_sim_device = catheter_sim_ros.haptic_sim_device:main",
             "catheter_log = msg_tools.catheter_log:main",
         ],
     },

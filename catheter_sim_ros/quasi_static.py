@@ -513,7 +513,8 @@ class QuasiStaticRod:
 
         Column 0 is N/m and N m/m, column 1 N/rad and N m/rad; rows force then torque, as ``base_wrench``.
         Where a node is born at the tip within a step, the step is cut (``STIFFNESS_STEP_CUT``) until it is
-        not, and at the birth itself the difference is one-sided. ``ValueError`` for ``contact.closest_point`` (its moving points are not linearised here)."""
+        not, and at the birth itself the difference is one-sided. ``ValueError`` for ``contact.closest_point``
+        (its moving points are not linearised here)."""
         if self.contact.closest_point and self.wall is not None:
             raise ValueError("device stiffness: not available with contact.closest_point")
         L, anchors, _ = ev._context

@@ -10,13 +10,11 @@ node publishes or receives goes into an MCAP run log (:class:`msg_tools.bag.BagW
 from __future__ import annotations
 
 import collections
-import difflib
 import functools
 import json
 import math
 import re
 import sys
-import textwrap
 import threading
 import time
 from pathlib import Path
@@ -26,8 +24,7 @@ import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseStamped, Twist, WrenchStamped
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType,
-                                SetParametersResult)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.exceptions import ParameterException
@@ -45,6 +42,7 @@ from msg_tools.bag import LATCHED, RELIABLE, BagWriter
 
 from . import __version__, _kernels
 from .scene import DEFAULT_SCENE, find_scene
+from .ros_parameters import coerce, descriptor, table_help, unknown_parameters
 from .session import CommandError, Limits, Session, build_simulation
 from .surfaces import isosurface
 
@@ -54,6 +52,11 @@ NODE_NAME = "catheter_sim"
 #: Topic that only exists in run logs: resets, pauses and run-time parameter changes (JSON strings),
 #: so that ``catheter_log verify`` can re-create the run.
 EVENTS_TOPIC = "~/events"
+
+#: The tangent stiffness of ~/base_wrench (publisher key: topic), one WrenchStamped per device coordinate:
+#: d wrench / d inserted length (N/m, N m/m) and d wrench / d base rotation (N/rad, N m/rad), stamped as the state.
+STIFFNESS_TOPICS = {"base_stiffness_insertion": "~/base_stiffness/insertion",
+                    "base_stiffness_rotation": "~/base_stiffness/rotation"}
 
 # name: (default, description, range (low, high) or None, read_only)
 PARAMETERS = {
@@ -74,6 +77,9 @@ PARAMETERS = {
     "log_path": ("", "Run-log bag directory to create (must not exist); empty: no log.", None, True),
     "start_paused": (False, "Start paused (call ~/pause with false to run), e.g. to attach RViz first.", None,
                      True),
+    "publish_stiffness": (True, "Publish ~/base_stiffness/insertion and ~/base_stiffness/rotation (the tangent "
+                          "stiffness of ~/base_wrench, for haptic rendering) on ticks where someone subscribes to "
+                          "them; it costs about four Newton iterations (~2.5 ms) per tick.", None, False),
     "realtime": (True, "true: tick on the wall clock at `rate`; false: tick as fast as the solver goes and "
                  "publish /clock.", None, True),
 }
@@ -111,74 +117,14 @@ def _serialised(method):
     return wrapper
 
 
-def _descriptor(name: str, default, description: str, limits, read_only: bool) -> ParameterDescriptor:
-    d = ParameterDescriptor(name=name, description=description, read_only=read_only)
-    if isinstance(default, bool):
-        d.type = ParameterType.PARAMETER_BOOL
-    elif isinstance(default, int):
-        d.type = ParameterType.PARAMETER_INTEGER
-        if limits:
-            d.integer_range = [IntegerRange(from_value=int(limits[0]), to_value=int(limits[1]), step=1)]
-    elif isinstance(default, float):
-        # `-p rate:=50` is an INTEGER to rcl's YAML parser; a strictly DOUBLE parameter would refuse it.
-        # Dynamic typing lets it in, and _coerce converts it to float and applies the range (rclpy checks
-        # floating_point_range on DOUBLE values only), so the range stays in the descriptor for
-        # `ros2 param describe` and is enforced by us for every type.
-        d.dynamic_typing = True
-        if limits:
-            d.floating_point_range = [FloatingPointRange(from_value=float(limits[0]),
-                                                         to_value=float(limits[1]), step=0.0)]
-    else:
-        d.type = ParameterType.PARAMETER_STRING
-    return d
-
-
 def _coerce(name: str, value):
-    """``value`` of parameter ``name`` as the type of its default, range-checked; ``ValueError`` names the
-    parameter, the expected type and the allowed range."""
-    default, _, limits, _ = PARAMETERS[name]
-    rng = f" in [{limits[0]:g}, {limits[1]:g}]" if limits else ""
-    if isinstance(default, bool):
-        ok = isinstance(value, bool)
-        kind = "true or false"
-    elif isinstance(default, int):
-        ok = isinstance(value, int) and not isinstance(value, bool)
-        kind = "an integer"
-    elif isinstance(default, float):
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-        kind = "a number"
-        value = float(value) if ok else value
-    else:
-        ok = isinstance(value, str)
-        kind = "a string"
-    if not ok or (limits and not limits[0] <= value <= limits[1]):
-        raise ValueError(f"{name}: must be {kind}{rng} (got {value!r})")
-    return value
-
-
-def unknown_parameters(given, known=PARAMETERS) -> list[str]:
-    """Warnings for parameter names in ``given`` that the node does not have, each naming the nearest
-    valid parameter (``scen`` -> ``scene``)."""
-    out = []
-    for name in sorted(given):
-        if name in known or name == "use_sim_time" or name.startswith("qos_overrides."):
-            continue
-        near = difflib.get_close_matches(name, list(known), n=1, cutoff=0.5)
-        hint = f"did you mean '{near[0]}'?" if near else f"valid parameters: {', '.join(known)}"
-        out.append(f"unknown parameter '{name}' ignored; {hint}")
-    return out
+    """``value`` of sim_node's parameter ``name``, type- and range-checked (:func:`ros_parameters.coerce`)."""
+    return coerce(PARAMETERS, name, value)
 
 
 def parameters_help() -> str:
     """The parameter table ``sim_node --help`` prints."""
-    lines = ["parameters (sim_node --ros-args -p NAME:=VALUE ... or --params-file FILE):"]
-    for name, (default, description, limits, read_only) in PARAMETERS.items():
-        rng = f" [{limits[0]:g}, {limits[1]:g}]" if limits else ""
-        when = "read-only" if read_only else "settable at run time"
-        shown = "''" if default == "" else (str(default).lower() if isinstance(default, bool) else default)
-        lines.append(f"  {name:<20} default {shown}{rng}; {when}")
-        lines.extend(f"      {chunk}" for chunk in textwrap.wrap(description, 96))
-    return "\n".join(lines)
+    return table_help(PARAMETERS, "sim_node")
 
 
 class CatheterSimNode(Node):
@@ -194,13 +140,13 @@ class CatheterSimNode(Node):
         self._running = False
         self._thread = None
         for name, (default, description, limits, read_only) in PARAMETERS.items():
-            self.declare_parameter(name, default, _descriptor(name, default, description, limits, read_only))
+            self.declare_parameter(name, default, descriptor(name, default, description, limits, read_only))
         p = {name: _coerce(name, self.get_parameter(name).value) for name in PARAMETERS}
         self._params = p
         # rclpy ignores -p overrides and params-file entries for names that were never declared; a misspelt
         # name would silently keep the default. rclpy keeps the overrides it parsed in _parameter_overrides
         # (all releases since Foxy); without it there is nothing to compare with.
-        for warning in unknown_parameters(getattr(self, "_parameter_overrides", {}) or {}):
+        for warning in unknown_parameters(getattr(self, "_parameter_overrides", {}) or {}, PARAMETERS):
             self.get_logger().warning(warning)
         if not _FRAME_RE.match(p["world_frame"]):
             raise ValueError(f"world_frame: must be a tf2 frame name (letters, digits, '_' and '/', not "
@@ -245,6 +191,8 @@ class CatheterSimNode(Node):
                                 ("tip_wrench", WrenchStamped, reliable), ("contacts", PointCloud2, reliable),
                                 ("markers", MarkerArray, reliable), ("vessel_markers", MarkerArray, latched)):
             self._pubs[key] = self.create_publisher(mtype, "~/" + key, qos)
+        for key in STIFFNESS_TOPICS:
+            self._pubs[key] = self.create_publisher(WrenchStamped, STIFFNESS_TOPICS[key], reliable)
         self._pubs["diagnostics"] = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
         if not self._realtime:
             clock_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -435,6 +383,13 @@ class CatheterSimNode(Node):
         self._publish("joint_states", convert.joint_state(state, ns, self._axis), ns)
         self._publish("base_wrench", convert.wrench_stamped(state.base_wrench, frame, ns), ns)
         self._publish("tip_wrench", convert.wrench_stamped(state.tip_wrench, frame, ns), ns)
+        if self._params["publish_stiffness"] and any(self._pubs[k].get_subscription_count()
+                                                     for k in STIFFNESS_TOPICS):
+            # zero where there is none (a relaxing state, a dynamic solver): the local model is then the held force
+            K = self.session.sim.base_stiffness()
+            K = np.zeros((6, 2)) if K is None else K
+            for column, key in enumerate(STIFFNESS_TOPICS):
+                self._publish(key, convert.wrench_stamped(K[:, column], frame, ns), ns)
         self._publish("contacts", convert.contacts_cloud(state, frame, ns), ns)
         if self.session.tick % int(self._params["marker_decimation"]) == 0:
             self._publish("markers", convert.rod_markers(state, frame, ns, self._diameter,
@@ -476,7 +431,7 @@ class CatheterSimNode(Node):
                 return SetParametersResult(successful=False, reason=str(exc))
             if prm.name in _RUNTIME_LIMITS:
                 limits[prm.name] = value
-            elif prm.name in ("output_points", "marker_decimation", "marker_force_scale"):
+            elif prm.name in ("output_points", "marker_decimation", "marker_force_scale", "publish_stiffness"):
                 other[prm.name] = value
         if limits:
             try:

@@ -114,7 +114,7 @@ def test_colcon_build_installs_a_sim_node_that_starts_on_the_default_scene(works
     prefix = ws / "install" / "catheter_sim_ros"
     exe = prefix / "lib" / "catheter_sim_ros" / "sim_node"
     assert exe.is_file() and os.access(exe, os.X_OK)
-    for name in ("teleop_script", "teleop_keyboard", "catheter_log"):
+    for name in ("teleop_script", "teleop_keyboard", "catheter_log", "haptic_bridge", "haptic_sim_device"):
         assert (prefix / "lib" / "catheter_sim_ros" / name).is_file(), name
     share = prefix / "share" / "catheter_sim_ros"
     for rel in SHARE_FILES:

@@ -163,7 +163,7 @@ def test_launch_file_parses_and_refers_to_installed_files_and_executables():
     assert any(isinstance(n, ast.FunctionDef) and n.name == "generate_launch_description" for n in tree.body)
     strings = {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, str)}
     scripts = {e.split("=")[0].strip() for e in _setup_call()["entry_points"]["console_scripts"]}
-    for exe in ("sim_node", "teleop_script", "teleop_keyboard"):
+    for exe in ("sim_node", "teleop_script", "teleop_keyboard", "haptic_bridge", "haptic_sim_device"):
         assert exe in strings and exe in scripts, exe
     for rel in ("sim_node.yaml", "catheter_sim.rviz"):
         assert rel in strings and (ROOT / "config" / rel).is_file(), rel
