@@ -99,6 +99,8 @@ PARAMETERS = {
 USAGE = "usage: haptic_bridge [-h] [--ros-args -p NAME:=VALUE ... --params-file FILE]"
 #: States kept while their messages (joint state, wrench, stiffness pair) come in.
 _PENDING = 8
+#: States whose device force changed by less than this (N) are not scored in the force-error statistics.
+ERROR_FLOOR = 1e-6
 #: Loop periods kept for the statistics (a minute at 1 kHz).
 _PERIODS = 60000
 
@@ -357,10 +359,15 @@ class HapticBridge(Node):
             work = np.array(self._work) * 1e3
             out.update(work_median_ms=float(np.median(work)), work_p99_ms=float(np.percentile(work, 99)))
         err = np.array(self._errors) if self._errors else np.zeros((0, 2))
+        # scored where the force changed (the held force's error is the change): off the wall both are exact
+        err = err[err[:, 1] > ERROR_FLOOR]
+        out["scored_states"] = int(err.shape[0])
         for i, key in enumerate(("model", "held")):
             if err.shape[0]:
                 out[f"{key}_error_median_N"] = float(np.median(err[:, i]))
                 out[f"{key}_error_p99_N"] = float(np.percentile(err[:, i], 99))
+        if err.shape[0]:
+            out["model_error_relative_median"] = float(np.median(err[:, 0] / err[:, 1]))
         out.update(states=self._states, stale_spells=self._stale_spells, rejected=self.map.rejected)
         return out
 

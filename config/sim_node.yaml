@@ -17,3 +17,4 @@
     log_path: ""                  # run-log directory to create; empty: no log
     start_paused: false
     realtime: true                # false: as fast as possible, publishing /clock
+    publish_stiffness: true       # ~/base_stiffness/* while someone subscribes (haptic_bridge)
