@@ -20,6 +20,7 @@ from __future__ import annotations
 import collections
 import json
 import math
+import os
 import signal
 import sys
 import threading
@@ -95,6 +96,10 @@ PARAMETERS = {
     "use_stiffness": (True, "Render the local model F_k + K_k (u - u_k); false: hold F_k between ticks.", None,
                       True),
     "stats_path": ("", "Write the loop statistics (JSON) here at shutdown; empty: do not.", None, True),
+    "loop_priority": (0, "Real-time (SCHED_FIFO) priority of the force loop's thread, 1-99, where the system "
+                      "allows it (root or CAP_SYS_NICE; otherwise a warning and normal scheduling); 0: normal "
+                      "scheduling. Keeps other processes from pre-empting the loop on a loaded machine.", (0, 99),
+                      True),
 }
 USAGE = "usage: haptic_bridge [-h] [--ros-args -p NAME:=VALUE ... --params-file FILE]"
 #: States kept while their messages (joint state, wrench, stiffness pair) come in.
@@ -278,6 +283,13 @@ class HapticBridge(Node):
 
     # -- the force loop -----------------------------------------------------------------------------------
     def _render_loop(self) -> None:
+        priority = self._params["loop_priority"]
+        if priority:
+            try:                                         # on Linux, pid 0 is the calling thread
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            except (AttributeError, OSError) as exc:
+                self.get_logger().warning(f"loop_priority {priority}: not allowed here ({exc}); the force loop "
+                                          f"runs with normal scheduling")
         period = 1.0 / self._params["rate"]
         deadline = time.monotonic()
         last = None

@@ -52,15 +52,14 @@ CONVEXIFY_ABOVE = 1e-2
 #: cut of the pseudo-time step). On the carotid demo a failed full-tick step went on for 12 iterations of 8
 #: trials each (95 ms) and failed all the same; the caller's bisection converges from the half step.
 LINE_SEARCH_FAILURES = 2
-#: Central-difference steps of the device stiffness' smooth parts (insertion m, rotation rad): they move the
-#: nodes by at most ~1e-6 m at fixed q and fixed node forces, where the rod bends over millimetres, so the
-#: truncation is ~(1e-6 / 1e-3)^2 and the rounding ~1e-16 / 1e-6 of the residual's terms. The contact law,
-#: which bends over 1/activation (0.15 um on the anatomy scenes), is never differenced.
+#: Central-difference step (m) of the device stiffness' smooth insertion parts: it moves the nodes by ~1e-6 m
+#: at fixed q and fixed node forces, where the rod bends over millimetres, so the truncation is ~(1e-6 /
+#: 1e-3)^2 and the rounding ~1e-16 / 1e-6 of the residual's terms. The contact law, which bends over
+#: 1/activation (0.15 um on the anatomy scenes), is never differenced; the rotation needs no difference at all.
 STIFFNESS_LENGTH_STEP = 1e-6
-STIFFNESS_ROTATION_STEP = 1e-5
-#: A step that straddles a node's birth at the tip (the grid changes there) is cut by this factor, at most
-#: STIFFNESS_STEP_CUTS times (down to 1e-6 / 4^6 = 0.24 nm, still far above rounding): the tick poses of a
-#: steady advance fall on or next to the births, which come every contact spacing.
+#: Where neither a central nor a one-sided difference fits between node births (the grid changes there), the
+#: step is cut by this factor, at most STIFFNESS_STEP_CUTS times (down to 1e-6 / 4^6 = 0.24 nm, still far above
+#: rounding): the tick poses of a steady advance fall on or next to the births, which come every contact spacing.
 STIFFNESS_STEP_CUT = 0.25
 STIFFNESS_STEP_CUTS = 6
 
@@ -224,7 +223,8 @@ class QuasiStaticRod:
     # -- discretisation per insertion depth -----------------------------------------------------
     def prepare(self, inserted_length: float, keep: bool = True):
         """Grid, K_eps and its Cholesky factor for one inserted length (cached, small LRU; ``keep=False`` does
-        not add it to the cache: the device stiffness' one-off lengths would push out the solver's)."""
+        not add it to the cache, the device stiffness' one-off lengths would push out the solver's, and has no
+        factor)."""
         key = round(float(inserted_length), 15)
         hit = self._grid_cache.get(key)
         if hit is not None:
@@ -233,7 +233,7 @@ class QuasiStaticRod:
                           fixed=self.contact.grid == "fixed", max_segment_length=self.max_segment_length,
                           spacing=self.contact.spacing)
         K = stiffness_matrix(self.rod, self.basis, inserted_length)
-        chol = cho_factor(K)
+        chol = cho_factor(K) if keep else None         # a one-off length needs no solve with K
         # applied nodal forces: weight by trapezoidal lumping, tip force on the last node
         w = np.zeros(grid.X.shape[0])
         lin = self.rod.linear_density(0.5 * (grid.X[:-1] + grid.X[1:])) * grid.h
@@ -506,14 +506,15 @@ class QuasiStaticRod:
 
         with the analytic dG/dq (5.22)-(5.35) and the contact law's exact derivatives (D = dn/dr, ...). At
         equilibrium the pushing and the wall's response cancel to ~1e-4 of either, so the contact forces'
-        change is never differenced: only the smooth, rod-scale parts are, by central differences at fixed q and
-        fixed world node forces (how L moves the nodes through the grid, K_eps and the strain basis' stretched
-        coordinate, and the nodes' shares of the rod length; theta turns the rod about the insertion axis).
+        change is never differenced: only the smooth, rod-scale parts of the insertion are, by central differences
+        at fixed q and fixed world node forces (how L moves the nodes through the grid, K_eps and the strain basis'
+        stretched coordinate, and the nodes' shares of the rod length); the rotation turns the rod rigidly about
+        the insertion axis, in closed form.
         Friction anchors are held where they are (the stick stiffness a small device motion meets).
 
         Column 0 is N/m and N m/m, column 1 N/rad and N m/rad; rows force then torque, as ``base_wrench``.
-        Where a node is born at the tip within a step, the step is cut (``STIFFNESS_STEP_CUT``) until it is
-        not, and at the birth itself the difference is one-sided. ``ValueError`` for ``contact.closest_point``
+        Where a node is born at the tip within a step, the difference is one-sided, away from the birth (see
+        :meth:`_length_derivatives`). ``ValueError`` for ``contact.closest_point``
         (its moving points are not linearised here)."""
         if self.contact.closest_point and self.wall is not None:
             raise ValueError("device stiffness: not available with contact.closest_point")
@@ -533,25 +534,21 @@ class QuasiStaticRod:
         fc = np.zeros((c.shape[0], 3)) if unit is None else unit.force * weight[:, None]
         mc = np.zeros((c.shape[0], 3)) if unit is None else unit.moment * weight[:, None]
         out = np.empty((6, 2))
-        for k, step in enumerate((STIFFNESS_LENGTH_STEP, STIFFNESS_ROTATION_STEP)):
-            for h in step * STIFFNESS_STEP_CUT ** np.arange(STIFFNESS_STEP_CUTS + 1):
-                du = np.array([h, 0.0] if k == 0 else [0.0, h])
-                plus = self._frozen_residual(ev.q, L + du[0], pose(rotation + du[1]), grid, fc, mc)
-                minus = self._frozen_residual(ev.q, L - du[0], pose(rotation - du[1]), grid, fc, mc)
-                if plus is not None and minus is not None:
-                    break
-            if plus is None or minus is None:
-                # L is a node's birth: one-sided, on the side whose grid is this one (the derivative has a kink)
-                if plus is None and minus is None:
-                    raise ValueError(f"device stiffness: the grid changes its nodes within {h:.3g} m of "
-                                     f"L = {L:.9g} m on both sides")
-                centre = self._frozen_residual(ev.q, L, g0, grid, fc, mc)
-                plus, minus = (plus, centre) if minus is None else (centre, minus)
-                h *= 0.5
-            S_u, r_u, applied_u, w_u = ((a - b) / (2.0 * h) for a, b in zip(plus[:4], minus[:4]))
-            skew = ((plus[4] - minus[4]) / (2.0 * h)) @ np.swapaxes(R, 1, 2)
-            th_u = 0.5 * np.stack((skew[:, 2, 1] - skew[:, 1, 2], skew[:, 0, 2] - skew[:, 2, 0],
-                                   skew[:, 1, 0] - skew[:, 0, 1]), axis=1)
+        for k in range(2):
+            if k == 0:
+                S_u, r_u, applied_u, w_u, th_u = self._length_derivatives(ev.q, L, g0, grid, fc, mc, R)
+            else:
+                # the base turns the rod rigidly about the insertion axis a through r_0: the nodes move by
+                # a x (r - r_0) and turn by a, and the world-fixed forces look turned by -a to the rod (frame
+                # invariance of Q_e), so dQ_e/dtheta is the Q_e of -a x (n, m)
+                a = g0[:3, 0]
+                r_u = cross(np.broadcast_to(a, r.shape), r - g0[:3, 3])
+                th_u = np.broadcast_to(a, r.shape)
+                applied_u, w_u = np.zeros_like(r), np.zeros(c.shape[0])
+                moment = self.prepare(L)[4].copy()
+                moment[c] += mc
+                S_u = self._generalized_load(kin, grid, -cross(np.broadcast_to(a, r.shape), ev.node_force),
+                                             -cross(np.broadcast_to(a, r.shape), moment))
 
             def contact_change(dr, dth):
                 """Change of the contact nodes' force and moment for node motions (dr, dth) (n+1, 3)."""
@@ -576,6 +573,32 @@ class QuasiStaticRod:
             out[:3, k] = dn.sum(axis=0)
             out[3:, k] = (cross(dr, ev.node_force) + cross(r - g0[:3, 3], dn) + dm).sum(axis=0)
         return out
+
+    def _length_derivatives(self, q, L, g0, grid, fc, mc, R):
+        """d/dL at fixed q and fixed world contact forces ``fc`` / moments ``mc``: of the residual, the node
+        positions, the applied forces, the contact weights and (as a rotation vector) the node frames ``R``; by
+        central differences (``STIFFNESS_LENGTH_STEP``), or by second-order one-sided ones on the side where no
+        node is born within two steps (the derivative has a kink at a birth), the step cut where neither works."""
+        for h in STIFFNESS_LENGTH_STEP * STIFFNESS_STEP_CUT ** np.arange(STIFFNESS_STEP_CUTS + 1):
+            plus = self._frozen_residual(q, L + h, g0, grid, fc, mc)
+            minus = self._frozen_residual(q, L - h, g0, grid, fc, mc)
+            if plus is not None and minus is not None:
+                parts = [(a - b) / (2.0 * h) for a, b in zip(plus, minus)]
+                break
+            sign, near = (1.0, plus) if plus is not None else (-1.0, minus)
+            far = None if near is None else self._frozen_residual(q, L + 2.0 * sign * h, g0, grid, fc, mc)
+            if far is not None:
+                centre = self._frozen_residual(q, L, g0, grid, fc, mc)
+                parts = [sign * (4.0 * b - 3.0 * a - c) / (2.0 * h) for a, b, c in zip(centre, near, far)]
+                break
+        else:
+            raise ValueError(f"device stiffness: the grid changes its nodes within {h:.3g} m of L = {L:.9g} m on "
+                             f"both sides")
+        S_u, r_u, applied_u, w_u, dR = parts
+        skew = dR @ np.swapaxes(R, 1, 2)
+        th_u = 0.5 * np.stack((skew[:, 2, 1] - skew[:, 1, 2], skew[:, 0, 2] - skew[:, 2, 0],
+                               skew[:, 1, 0] - skew[:, 0, 1]), axis=1)
+        return S_u, r_u, applied_u, w_u, th_u
 
     def _frozen_residual(self, q, inserted_length, g0, grid, contact_force, contact_moment):
         """G at (q, L, g0) with the contact nodes' forces and moments held at the given world values (the

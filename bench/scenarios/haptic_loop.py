@@ -30,6 +30,12 @@ LOOP_PROFILE = {"description": "to 55 mm, then advance 4 mm/s twisting each way"
                              {"duration": 19.0, "insertion_rate": 0.002}]}
 
 
+#: sim_node's ``marker_decimation`` in the loop runs.
+MARKER_DECIMATION = 10
+#: The force loop's SCHED_FIFO priority in the second loop run (haptic_bridge's ``loop_priority``).
+RT_PRIORITY = 50
+
+
 def _prediction(quick: bool) -> dict:
     """The README demo (advance and twist into the default scene's wall), scored tick by tick: the local model
     F_k + K_k (u_{k+1} - u_k) against the next tick's base force, and the held force F_k."""
@@ -66,9 +72,10 @@ def _prediction(quick: bool) -> dict:
     return out
 
 
-def _loop(seconds: float) -> dict:
-    """sim_node, haptic_bridge and haptic_sim_device in three processes over loopback DDS for ``seconds`` s; the
-    bridge's own statistics (JSON at shutdown) and the simulation's lag drops."""
+def _loop(seconds: float, priority: int = 0) -> dict:
+    """sim_node, haptic_bridge and haptic_sim_device in three processes over loopback DDS for ``seconds`` s, the
+    bridge's force loop at real-time ``priority`` (0: normal scheduling); the bridge's own statistics (JSON at
+    shutdown) and the simulation's lag drops."""
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     env.setdefault("ROS_DOMAIN_ID", str(random.randint(110, 209)))
     tmp = Path(tempfile.mkdtemp(prefix="haptic_loop_"))
@@ -78,10 +85,14 @@ def _loop(seconds: float) -> dict:
     py = sys.executable
     logs = {k: open(tmp / f"{k}.log", "w") for k in ("sim", "bridge", "device")}
     procs = {
+        # markers at 10 Hz, as RViz needs them beside a haptic console: at 100 Hz they cost the 2-core machine
+        # the ticks' slack (lag drops, and stale spells at the bridge)
         "sim": subprocess.Popen([py, "-m", "catheter_sim_ros.sim_node", "--ros-args", "-p",
-                                 "vessel_mesh_samples:=20000"], stdout=logs["sim"], stderr=subprocess.STDOUT, env=env),
+                                 "vessel_mesh_samples:=20000", "-p", f"marker_decimation:={MARKER_DECIMATION}"],
+                                stdout=logs["sim"], stderr=subprocess.STDOUT, env=env),
         "bridge": subprocess.Popen([py, "-m", "catheter_sim_ros.haptic_bridge", "--ros-args", "-p",
-                                    "force_scale:=100.0", "-p", f"stats_path:={stats}"],
+                                    "force_scale:=100.0", "-p", f"stats_path:={stats}", "-p",
+                                    f"loop_priority:={priority}"],
                                    stdout=logs["bridge"], stderr=subprocess.STDOUT, env=env),
         "device": subprocess.Popen([py, "-m", "catheter_sim_ros.haptic_sim_device", "--ros-args", "-p",
                                     f"profile:={profile}", "-p", "start_delay:=3.0"],
@@ -99,7 +110,9 @@ def _loop(seconds: float) -> dict:
     result = json.loads(stats.read_text()) if stats.is_file() else {}
     result["sim_lag_drops"] = (tmp / "sim.log").read_text().count("dropping the lag")
     result["cpus"] = os.cpu_count()
-    print(f"bridge loop over {seconds:g} s ({os.cpu_count()} CPUs, three processes): "
+    result["priority_refused"] = "not allowed here" in (tmp / "bridge.log").read_text()
+    print(f"bridge loop over {seconds:g} s ({os.cpu_count()} CPUs, three processes, loop_priority {priority}"
+          f"{' refused' if result['priority_refused'] else ''}): "
           f"{result.get('rate_hz', float('nan')):.1f} Hz, jitter median {result.get('jitter_median_ms', 0):.3f} ms, "
           f"p99 {result.get('jitter_p99_ms', float('nan')):.3f} ms, max {result.get('jitter_max_ms', 0):.2f} ms, "
           f"late (> 1.5 periods) {result.get('late_fraction', 0):.2%}; update work median "
@@ -117,13 +130,16 @@ def _loop(seconds: float) -> dict:
 
 def run(quick: bool = False) -> dict:
     """The local model's one-tick prediction on the README demo (ROS-free), then the bridge's loop with the
-    simulated hand replaying an advance-and-twist against the wall (three ROS processes)."""
+    simulated hand replaying an advance-and-twist against the wall (three ROS processes), with the force loop
+    at normal scheduling and at real-time priority ``RT_PRIORITY`` (where the system allows it)."""
     prediction = _prediction(quick)
-    loop = _loop(12.0 if quick else 30.0)
     metrics = {f"prediction_{k}": v for k, v in prediction.items()}
-    metrics.update({f"loop_{k}": v for k, v in loop.items()})
+    rate_ok = True
+    for name, priority in (("loop", 0), ("loop_rt", RT_PRIORITY)):
+        loop = _loop(12.0 if quick else 30.0, priority)
+        metrics.update({f"{name}_{k}": v for k, v in loop.items()})
+        rate_ok &= loop.get("rate_hz", 0.0) >= 1000.0 * 0.99
+        metrics[f"{name}_jitter_goal_met"] = bool(loop.get("jitter_p99_ms", float("inf")) <= 0.5)
     prediction_ok = prediction["model_error_median"] <= 0.05
-    rate_ok = loop.get("rate_hz", 0.0) >= 1000.0 * 0.99
-    metrics["loop_jitter_goal_met"] = bool(loop.get("jitter_p99_ms", float("inf")) <= 0.5)
     return {"scenario": "haptic_loop", "solver": "newton", "params": {"dt": DT, "loop_profile": LOOP_PROFILE},
             "metrics": metrics, "passed": bool(prediction_ok and rate_ok)}
