@@ -79,7 +79,7 @@ PARAMETERS = {
                      True),
     "publish_stiffness": (True, "Publish ~/base_stiffness/insertion and ~/base_stiffness/rotation (the tangent "
                           "stiffness of ~/base_wrench, for haptic rendering) on ticks where someone subscribes to "
-                          "them; it costs about four Newton iterations (~2.5 ms) per tick.", None, False),
+                          "them; it costs about four Newton iterations (2.6 ms on a 2-core VM) per tick.", None, False),
     "realtime": (True, "true: tick on the wall clock at `rate`; false: tick as fast as the solver goes and "
                  "publish /clock.", None, True),
 }
