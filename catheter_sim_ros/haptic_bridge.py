@@ -149,6 +149,7 @@ class HapticBridge(Node):
         self._window = collections.deque()
         self._errors = collections.deque(maxlen=_PERIODS)   # (model error, held error) at each new state, device N
         self._stale_spells = 0
+        self._stale_latency = []         # s from each stale deadline to its zero force
         self._states = 0
 
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -310,6 +311,8 @@ class HapticBridge(Node):
                 out = self.renderer.output(self.map.target, now)
                 if live and self.renderer.zeroed:
                     self._stale_spells += 1
+                    # how long after the state went stale the zero force went out
+                    self._stale_latency.append(now - self.renderer.model.received - self.settings.stale_after)
             self._publish_force(out)
             self._work.append(time.monotonic() - now)
             if last is not None:
@@ -381,6 +384,8 @@ class HapticBridge(Node):
         if err.shape[0]:
             out["model_error_relative_median"] = float(np.median(err[:, 0] / err[:, 1]))
         out.update(states=self._states, stale_spells=self._stale_spells, rejected=self.map.rejected)
+        if self._stale_latency:
+            out["stale_zero_latency_max_ms"] = float(max(self._stale_latency) * 1e3)
         return out
 
 

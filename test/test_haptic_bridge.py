@@ -14,6 +14,7 @@ from geometry_msgs.msg import PoseStamped, WrenchStamped
 from sensor_msgs.msg import JointState
 
 from msg_tools import convert
+from msg_tools.catheter_log import RunLog, verify_log
 from ros_harness import NODE, RELIABLE, Observer, start_node, stop_node
 
 FORCE_SCALE = 10.0
@@ -157,6 +158,8 @@ def test_bridge_renders_the_local_model_maps_the_device_and_releases_the_device(
         assert forces[-1][1:] == (0.0, 0.0)
     stats = json.loads(bridge["stats"].read_text())
     assert stats["rejected"] == 2 and stats["states"] > 20 and stats["rate_hz"] > 900
+    # the stale simulation's zero force went out within 3 ms of the deadline (the bridge's own clock)
+    assert stats["stale_spells"] >= 1 and stats["stale_zero_latency_max_ms"] <= 3.0
     assert "device reading rejected" in bridge["log"].read_text()
 
 
@@ -177,12 +180,21 @@ def test_sim_node_publishes_the_stiffness_stamped_like_the_state(tmp_path):
         return lambda msg: got[key].append(convert.stamp_ns(msg.header.stamp))
     for key in got:
         obs.create("subscription", WrenchStamped, f"{NODE}/{key}", keep(key), RELIABLE)
-    proc = start_node(tmp_path, "vessel_mesh_samples:=20000")
+    log_path = tmp_path / "run"
+    proc = start_node(tmp_path, "vessel_mesh_samples:=20000", log_path=log_path)
     try:
         obs.wait_for(lambda: len(got["base_stiffness/rotation"]) > 20, 60.0, "the stiffness")
+        obs.twist(0.01)                               # the stiffness' work does not change the states
+        time.sleep(1.0)
         stamps = set(got["base_wrench"])
         assert set(got["base_stiffness/insertion"][:-2]) <= stamps and set(got["base_stiffness/rotation"][:-2]) \
             <= stamps
     finally:
         stop_node(proc)
         obs.close()
+    # the run log holds the stiffness beside the states, and re-simulates exactly
+    log = RunLog(log_path)
+    topic = log.topics["base_stiffness_insertion"]
+    assert topic == f"{NODE}/base_stiffness/insertion" and sum(1 for _ in log.reader.messages([topic])) > 20
+    result = verify_log(log_path)
+    assert result["ok"] and result["max_position_error"] == 0.0, result["message"]

@@ -124,7 +124,9 @@ def _loop(seconds: float, priority: int = 0) -> dict:
           f"{result.get('held_error_p99_N', nan):.2e} over {result.get('scored_states', 0)} states whose force "
           f"changed; model/held median {result.get('model_error_relative_median', nan):.2%}; "
           f"{result.get('states', 0)} states, "
-          f"{result.get('stale_spells', 0)} stale spells, sim lag drops {result['sim_lag_drops']}")
+          f"{result.get('stale_spells', 0)} stale spells (zero force at most "
+          f"{result.get('stale_zero_latency_max_ms', nan):.2f} ms after the deadline), sim lag drops "
+          f"{result['sim_lag_drops']}")
     return result
 
 
