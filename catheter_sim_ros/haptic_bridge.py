@@ -21,32 +21,25 @@ import collections
 import json
 import math
 import os
-import signal
 import sys
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
 from msg_tools import convert
 
 from .haptics import BridgeSettings, DeviceMap, ForceRenderer, LocalModel, joint_reading, pose_reading
+from .ros_loop import ignore, run_node, take
 from .ros_parameters import coerce, descriptor, table_help, unknown_parameters
-
-#: Seconds a thread holds the GIL before another waiting thread may take it (see main()).
-GIL_SWITCH_INTERVAL = 1e-4
 
 __all__ = ["HapticBridge", "PARAMETERS", "main", "loop_statistics"]
 
@@ -159,21 +152,20 @@ class HapticBridge(Node):
         self.force_pub = self.create_publisher(WrenchStamped, p["force_topic"], latest)
         self.command_pub = self.create_publisher(JointState, f"{base}/cmd_position", qos)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos)
-        # Inputs are polled by the force loop, on a node no executor waits on: an executor wake per message (the
-        # device at 1 kHz, the states at 4 x 100 Hz) holds the GIL for a few tenths of a millisecond in rclpy,
-        # which cost the loop 1-3 ms of p99 jitter on a 2-core machine. Taking a message is the executor's own call.
+        # inputs are polled by the force loop, on a node no executor waits on (see ros_loop.take): the device at
+        # 1 kHz and the states at 4 x 100 Hz would otherwise wake the executor ~1,400 times a second
         self._io = Node(NODE_NAME + "_inputs", context=self.context, start_parameter_services=False)
         device_type = PoseStamped if self.settings.source == "pose" else JointState
-        self._device_sub = self._io.create_subscription(device_type, p["device_topic"], _unused, latest)
-        self._inputs = [(self._io.create_subscription(JointState, f"{base}/joint_states", _unused, qos),
+        self._device_sub = self._io.create_subscription(device_type, p["device_topic"], ignore, latest)
+        self._inputs = [(self._io.create_subscription(JointState, f"{base}/joint_states", ignore, qos),
                          self._on_joints),
-                        (self._io.create_subscription(WrenchStamped, f"{base}/base_wrench", _unused, qos),
+                        (self._io.create_subscription(WrenchStamped, f"{base}/base_wrench", ignore, qos),
                          self._on_wrench),
-                        (self._io.create_subscription(Bool, p["clutch_topic"], _unused, qos), self._on_clutch)]
+                        (self._io.create_subscription(Bool, p["clutch_topic"], ignore, qos), self._on_clutch)]
         if p["use_stiffness"]:
             for key in ("insertion", "rotation"):
                 self._inputs.append((self._io.create_subscription(WrenchStamped, f"{base}/base_stiffness/{key}",
-                                                                  _unused, qos),
+                                                                  ignore, qos),
                                      lambda msg, key=key: self._on_part(key, msg)))
         self._command_period = 1.0 / p["command_rate"]
         self._command_sent_at = -math.inf
@@ -273,10 +265,10 @@ class HapticBridge(Node):
     def _poll(self, now: float) -> None:
         """Take what has come in: every state message, the newest device sample."""
         for sub, handler in self._inputs:
-            while (msg := _take(sub)) is not None:
+            while (msg := take(sub)) is not None:
                 handler(msg)
         newest = None
-        while (msg := _take(self._device_sub)) is not None:
+        while (msg := take(self._device_sub)) is not None:
             newest = msg
         if newest is not None:
             self._on_device(newest)
@@ -389,17 +381,6 @@ class HapticBridge(Node):
         return out
 
 
-def _unused(msg) -> None:
-    """The callback of a polled subscription (never called: no executor waits on it)."""
-
-
-def _take(sub):
-    """The next message of a polled subscription, or None (the executor's own take)."""
-    with sub.handle:
-        taken = sub.handle.take_message(sub.msg_type, sub.raw)
-    return None if taken is None else taken[0]
-
-
 def _wrench6(msg: WrenchStamped) -> np.ndarray:
     f, t = msg.wrench.force, msg.wrench.torque
     return np.array([f.x, f.y, f.z, t.x, t.y, t.z], dtype=float)
@@ -407,47 +388,8 @@ def _wrench6(msg: WrenchStamped) -> np.ndarray:
 
 def main(args=None) -> int:
     argv = sys.argv[1:] if args is None else list(args)
-    own = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv
-    if "-h" in own or "--help" in own:
-        print(USAGE + "\n\n" + __doc__.split("\n\n")[0] + "\n\n" + table_help(PARAMETERS, "haptic_bridge"))
-        return 0
-    # rclpy's own SIGINT handler would shut the context down before the zero force could be sent: take SIGINT
-    # and SIGTERM as KeyboardInterrupt instead, so the device is released on Ctrl-C and on kill too
-    rclpy.init(args=[sys.argv[0] if sys.argv else "haptic_bridge"] + argv,
-               signal_handler_options=SignalHandlerOptions.NO)
-    in_main_thread = threading.current_thread() is threading.main_thread()
-    # the executor thread's callbacks hold the GIL for up to the switch interval (5 ms by default) before the
-    # 1 kHz loop thread gets it back once its sleep ends; 0.1 ms bounds that wait
-    sys.setswitchinterval(GIL_SWITCH_INTERVAL)
-    # (SIGINT too: a shell starts background jobs with it ignored, and Python keeps that)
-    old_handlers = [(sig, signal.signal(sig, _raise_keyboard_interrupt)) for sig in (signal.SIGINT, signal.SIGTERM)] \
-        if in_main_thread else []
-    try:
-        node = HapticBridge()
-    except (ValueError, ParameterException) as exc:
-        print(f"haptic_bridge: error: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        while rclpy.ok():
-            # a bounded wait: the signal handler's KeyboardInterrupt is raised only between waits
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.stop()                     # zero force while the context is still up
-        for sig, handler in old_handlers:
-            signal.signal(sig, handler)
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
-
-
-def _raise_keyboard_interrupt(signum, frame):
-    raise KeyboardInterrupt
+    return run_node(NODE_NAME, HapticBridge, argv, USAGE + "\n\n" + __doc__.split("\n\n")[0] + "\n\n"
+                    + table_help(PARAMETERS, NODE_NAME))
 
 
 if __name__ == "__main__":

@@ -15,27 +15,19 @@ the hand's lag and the forces it feels.
 from __future__ import annotations
 
 import math
-import signal
 import sys
 import threading
 import time
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped, WrenchStamped
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 
-from .haptic_bridge import _take
 from .haptics import SimulatedHand, profile_trajectory
 from .profile import load_profile
+from .ros_loop import ignore, run_node, take
 from .ros_parameters import coerce, descriptor, table_help, unknown_parameters
-
-#: Seconds a thread holds the GIL before another waiting thread may take it (see main()).
-GIL_SWITCH_INTERVAL = 1e-4
 
 __all__ = ["SimulatedDevice", "PARAMETERS", "main"]
 
@@ -89,7 +81,7 @@ class SimulatedDevice(Node):
         # polled by the loop, on a node no executor waits on (as haptic_bridge does: an executor wake per 1 kHz
         # message costs the other 1 kHz loops on a small machine their jitter)
         self._io = Node(NODE_NAME + "_inputs", context=self.context, start_parameter_services=False)
-        self._force_sub = self._io.create_subscription(WrenchStamped, p["force_topic"], lambda msg: None, latest)
+        self._force_sub = self._io.create_subscription(WrenchStamped, p["force_topic"], ignore, latest)
         self._running = True
         self._thread = threading.Thread(target=self._loop, name="haptic_sim_device", daemon=True)
         self._thread.start()
@@ -111,7 +103,7 @@ class SimulatedDevice(Node):
             if delay > 0:
                 time.sleep(delay)
             newest = None
-            while (msg := _take(self._force_sub)) is not None:
+            while (msg := take(self._force_sub)) is not None:
                 newest = msg
             if newest is not None:
                 self._on_force(newest)
@@ -143,45 +135,7 @@ class SimulatedDevice(Node):
 
 def main(args=None) -> int:
     argv = sys.argv[1:] if args is None else list(args)
-    own = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv
-    if "-h" in own or "--help" in own:
-        print(__doc__ + "\n" + table_help(PARAMETERS, "haptic_sim_device"))
-        return 0
-    rclpy.init(args=[sys.argv[0] if sys.argv else "haptic_sim_device"] + argv,
-               signal_handler_options=SignalHandlerOptions.NO)
-    in_main_thread = threading.current_thread() is threading.main_thread()
-    # the executor thread's callbacks hold the GIL for up to the switch interval (5 ms by default) before the
-    # 1 kHz loop thread gets it back once its sleep ends; 0.1 ms bounds that wait
-    sys.setswitchinterval(GIL_SWITCH_INTERVAL)
-    # (SIGINT too: a shell starts background jobs with it ignored, and Python keeps that)
-    old_handlers = [(sig, signal.signal(sig, _raise_keyboard_interrupt)) for sig in (signal.SIGINT, signal.SIGTERM)] \
-        if in_main_thread else []
-    try:
-        node = SimulatedDevice()
-    except (ValueError, ParameterException) as exc:
-        print(f"haptic_sim_device: error: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        while rclpy.ok():
-            # a bounded wait: the signal handler's KeyboardInterrupt is raised only between waits
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.stop()
-        for sig, handler in old_handlers:
-            signal.signal(sig, handler)
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
-
-
-def _raise_keyboard_interrupt(signum, frame):
-    raise KeyboardInterrupt
+    return run_node(NODE_NAME, SimulatedDevice, argv, __doc__ + "\n" + table_help(PARAMETERS, NODE_NAME))
 
 
 if __name__ == "__main__":
