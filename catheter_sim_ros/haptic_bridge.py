@@ -39,7 +39,7 @@ from msg_tools import convert
 
 from .haptics import BridgeSettings, DeviceMap, ForceRenderer, LocalModel, joint_reading, pose_reading
 from .ros_loop import ignore, run_node, take
-from .ros_parameters import coerce, descriptor, table_help, unknown_parameters
+from .ros_parameters import declare, table_help
 
 __all__ = ["HapticBridge", "PARAMETERS", "main", "loop_statistics"]
 
@@ -121,11 +121,7 @@ class HapticBridge(Node):
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        for name, (default, description, limits, read_only) in PARAMETERS.items():
-            self.declare_parameter(name, default, descriptor(name, default, description, limits, read_only))
-        p = {name: coerce(PARAMETERS, name, self.get_parameter(name).value) for name in PARAMETERS}
-        for warning in unknown_parameters(getattr(self, "_parameter_overrides", {}) or {}, PARAMETERS):
-            self.get_logger().warning(warning)
+        p = declare(self, PARAMETERS)
         p["source"] = p["device_source"]
         self.settings = BridgeSettings(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in p.items()
                                           if k in _SETTINGS})

@@ -27,7 +27,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from .haptics import SimulatedHand, profile_trajectory
 from .profile import load_profile
 from .ros_loop import ignore, run_node, take
-from .ros_parameters import coerce, descriptor, table_help, unknown_parameters
+from .ros_parameters import declare, table_help
 
 __all__ = ["SimulatedDevice", "PARAMETERS", "main"]
 
@@ -58,11 +58,7 @@ class SimulatedDevice(Node):
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        for name, (default, description, limits, read_only) in PARAMETERS.items():
-            self.declare_parameter(name, default, descriptor(name, default, description, limits, read_only))
-        p = {name: coerce(PARAMETERS, name, self.get_parameter(name).value) for name in PARAMETERS}
-        for warning in unknown_parameters(getattr(self, "_parameter_overrides", {}) or {}, PARAMETERS):
-            self.get_logger().warning(warning)
+        p = declare(self, PARAMETERS)
         self._params = p
         for name in ("insertion_axis", "rotation_axis"):
             v = np.asarray(p[name], dtype=float)

@@ -3,7 +3,8 @@
 A table maps ``name -> (default, description, range (low, high) or None, read_only)``; the default's Python type
 is the parameter's type. :func:`descriptor` makes the ``ParameterDescriptor`` (ranges for ``ros2 param
 describe``), :func:`coerce` checks a value against the table (errors name the parameter, the type and the
-range), :func:`unknown_parameters` warns of misspelt names, :func:`table_help` prints the table for ``--help``.
+range), :func:`unknown_parameters` warns of misspelt names, :func:`table_help` prints the table for ``--help``;
+:func:`declare` does all of it for a node.
 """
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import textwrap
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 
-__all__ = ["descriptor", "coerce", "unknown_parameters", "table_help"]
+__all__ = ["descriptor", "coerce", "unknown_parameters", "table_help", "declare"]
 
 
 def descriptor(name: str, default, description: str, limits, read_only: bool) -> ParameterDescriptor:
@@ -98,3 +99,17 @@ def table_help(table: dict, command: str) -> str:
         lines.append(f"  {name:<20} default {shown}{rng}; {when}")
         lines.extend(f"      {chunk}" for chunk in textwrap.wrap(description, 96))
     return "\n".join(lines)
+
+
+def declare(node, table: dict) -> dict:
+    """Declare every parameter of ``table`` on ``node`` and return the checked values by name (``ValueError``
+    names a bad one); warns of given names the table lacks. rclpy ignores -p overrides and params-file entries
+    for names that were never declared, so a misspelt name would silently keep the default; rclpy keeps the
+    overrides it parsed in ``_parameter_overrides`` (all releases since Foxy), without which there is nothing to
+    compare with."""
+    for name, (default, description, limits, read_only) in table.items():
+        node.declare_parameter(name, default, descriptor(name, default, description, limits, read_only))
+    values = {name: coerce(table, name, node.get_parameter(name).value) for name in table}
+    for warning in unknown_parameters(getattr(node, "_parameter_overrides", {}) or {}, table):
+        node.get_logger().warning(warning)
+    return values

@@ -42,7 +42,7 @@ from msg_tools.bag import LATCHED, RELIABLE, BagWriter
 
 from . import __version__, _kernels
 from .scene import DEFAULT_SCENE, find_scene
-from .ros_parameters import coerce, descriptor, table_help, unknown_parameters
+from .ros_parameters import coerce, declare, table_help
 from .session import CommandError, Limits, Session, build_simulation
 from .surfaces import isosurface
 
@@ -139,15 +139,8 @@ class CatheterSimNode(Node):
         self._waiting = 0
         self._running = False
         self._thread = None
-        for name, (default, description, limits, read_only) in PARAMETERS.items():
-            self.declare_parameter(name, default, descriptor(name, default, description, limits, read_only))
-        p = {name: _coerce(name, self.get_parameter(name).value) for name in PARAMETERS}
+        p = declare(self, PARAMETERS)
         self._params = p
-        # rclpy ignores -p overrides and params-file entries for names that were never declared; a misspelt
-        # name would silently keep the default. rclpy keeps the overrides it parsed in _parameter_overrides
-        # (all releases since Foxy); without it there is nothing to compare with.
-        for warning in unknown_parameters(getattr(self, "_parameter_overrides", {}) or {}, PARAMETERS):
-            self.get_logger().warning(warning)
         if not _FRAME_RE.match(p["world_frame"]):
             raise ValueError(f"world_frame: must be a tf2 frame name (letters, digits, '_' and '/', not "
                              f"starting with '/' or a digit; got {p['world_frame']!r})")
