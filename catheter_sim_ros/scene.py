@@ -107,6 +107,10 @@ class Scene:
     solver: object                  # the stepper's settings (steppers.parse_solver_settings), with .name
     source: dict
     max_segment_length: float = DEFAULT_MAX_SEGMENT_LENGTH   # the kinematic grid's largest segment (m)
+    #: the vessel's centrelines (:class:`~catheter_sim_ros.vessels.Branch`, for targets and paths:
+    #: :mod:`catheter_sim_ros.vessel_graph`): the anatomy builders' branches, those of the builder a shipped
+    #: blob set was made by (its ``# name:``), imported centrelines, the straight tube's axis; () otherwise
+    centerlines: tuple = ()
 
 
 def _parse_sections(raw, key: str) -> tuple[Section, ...]:
@@ -176,21 +180,24 @@ def _file_key(raw: dict, key: str, base_dir: Path | None, what: str) -> Path:
 
 
 def _parse_vessel(raw, key: str = "vessel", base_dir: Path | None = None):
+    """(wall or None, the vessel mapping, its centrelines as a tuple of Branch)."""
     raw = _mapping(raw, key)
     if not raw:
-        return None, {}
+        return None, {}, ()
     kind = raw.get("type")
     if kind in (None, "none"):
         _check_keys(raw, ("type",), key)
-        return None, {"type": "none"}
+        return None, {"type": "none"}, ()
     if kind == "blobs":
         _check_keys(raw, ("type", "path", "threshold"), key)
         path = _file_key(raw, key, base_dir, "a blob file (x y z width rows)")
         threshold = _number(raw, "threshold", key, low=0.0) if "threshold" in raw else None
         try:
-            return surfaces.load_blobs(path, threshold), dict(raw)
+            wall = surfaces.load_blobs(path, threshold)
         except ValueError as exc:
             _fail(key, str(exc))
+        from .vessels import named_branches
+        return wall, dict(raw), tuple(named_branches(wall.name))
     if kind in ("centerline", "mesh", *_ANATOMY):
         # imported on use: only these need the fitter, and importing vessels from the package's own
         # import made `python -m catheter_sim_ros.vessels` warn about a double import
@@ -220,7 +227,7 @@ def _parse_vessel(raw, key: str = "vessel", base_dir: Path | None = None):
                 lines = vessels.split_concatenated(points * scale, radii * scale)
                 branches = vessels.centerline_tree(lines, name=path.stem)
             wall, _ = vessels.vessel_tree(branches, fit=fit, name=path.name, **kw)
-            return wall, dict(raw)
+            return wall, dict(raw), tuple(branches)
         except ValueError as exc:
             _fail(key, str(exc))
     if kind == "mesh":
@@ -233,7 +240,7 @@ def _parse_vessel(raw, key: str = "vessel", base_dir: Path | None = None):
             wall, _ = meshes.fit_mesh(*meshes.load_mesh(path, scale), name=path.name)
         except ValueError as exc:
             _fail(key, str(exc))
-        return wall, dict(raw)
+        return wall, dict(raw), ()
     if kind in _ANATOMY:
         # branching anatomy: built from its centrelines and fitted at load (seconds; the shipped
         # scenes load the fitted blob files instead)
@@ -242,10 +249,11 @@ def _parse_vessel(raw, key: str = "vessel", base_dir: Path | None = None):
         if "tortuosity" in raw:
             kw["tortuosity"] = _number(raw, "tortuosity", key, low=0.5, high=1.25, low_open=False)
         try:
-            wall, _ = vessels.vessel_tree(vessels.ANATOMY_BUILDERS[kind](**kw), name=kind)
+            branches = vessels.ANATOMY_BUILDERS[kind](**kw)
+            wall, _ = vessels.vessel_tree(branches, name=kind)
         except ValueError as exc:
             _fail(key, str(exc))
-        return wall, dict(raw)
+        return wall, dict(raw), tuple(branches)
     if kind not in VESSEL_BUILDERS:
         _fail(f"{key}.type", f"must be one of "
               f"{', '.join(['none', 'blobs', 'centerline', 'mesh', *VESSEL_BUILDERS, *_ANATOMY])} "
@@ -269,7 +277,19 @@ def _parse_vessel(raw, key: str = "vessel", base_dir: Path | None = None):
         wall = builder(**kwargs)
     except ValueError as exc:
         _fail(key, str(exc))
-    return wall, dict(raw)
+    return wall, dict(raw), _builder_centerlines(kind, kwargs)
+
+
+def _builder_centerlines(kind: str, kwargs: dict) -> tuple:
+    """The straight tube's axis as a one-branch centreline (the other tube builders have none yet)."""
+    if kind != "straight_tube":
+        return ()
+    from .vessels import Branch
+    defaults = {p: v.default for p, v in inspect.signature(surfaces.straight_tube).parameters.items()}
+    start = np.asarray(kwargs.get("start", defaults["start"]), dtype=float)
+    d = np.asarray(kwargs.get("direction", defaults["direction"]), dtype=float)
+    end = start + float(kwargs.get("length", defaults["length"])) * d / np.linalg.norm(d)
+    return (Branch("tube", np.stack([start, end]), float(kwargs.get("radius", defaults["radius"]))),)
 
 
 def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
@@ -311,7 +331,7 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
     max_segment_length = _number(model, "max_segment_length", "model", default=DEFAULT_MAX_SEGMENT_LENGTH,
                                  low=0.0, high=10.0)
 
-    wall, vessel = _parse_vessel(data.get("vessel"), base_dir=Path(base_dir) if base_dir else None)
+    wall, vessel, centerlines = _parse_vessel(data.get("vessel"), base_dir=Path(base_dir) if base_dir else None)
 
     ins = _mapping(data.get("insertion"), "insertion")
     _check_keys(ins, ("point", "direction", "up", "initial_length", "min_length", "max_speed",
@@ -362,7 +382,8 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
 
     # each solver parses its own settings (steppers.register_stepper)
     solver = parse_solver_settings(_mapping(data.get("solver"), "solver"))
-    return Scene(name, rod, basis, wall, vessel, insertion, contact, loads, solver, data, max_segment_length)
+    return Scene(name, rod, basis, wall, vessel, insertion, contact, loads, solver, data, max_segment_length,
+                 centerlines)
 
 
 # -- files ------------------------------------------------------------------------------------------

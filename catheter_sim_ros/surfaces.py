@@ -789,7 +789,10 @@ def load_blobs(path, threshold: float | None = None, **kw) -> BlobSurface:
     path = str(path)
     data, comments = _read_rows(path, "blob file", "x y z width", "width")
     header_S = None
+    header_name = None
     for number, text in comments:
+        if text.startswith("name:"):
+            header_name = text.split(":", 1)[1].strip() or None
         if text.startswith("threshold:"):
             try:
                 header_S = float(text.split(":", 1)[1])
@@ -800,4 +803,5 @@ def load_blobs(path, threshold: float | None = None, **kw) -> BlobSurface:
     S = threshold if threshold is not None else header_S
     if S is None:
         raise ValueError(f"blob file {path!r}: no '# threshold:' line; give the threshold S explicitly")
-    return BlobSurface(data[:, :3], data[:, 3], S, name=kw.pop("name", os.path.basename(path)), **kw)
+    # the set's own name (what built it: save_blobs writes it) labels it and finds its centrelines
+    return BlobSurface(data[:, :3], data[:, 3], S, name=kw.pop("name", header_name or os.path.basename(path)), **kw)
