@@ -38,6 +38,8 @@ setup(
                       "rosbags>=0.10", "matplotlib>=3.6", "numba>=0.59", "setuptools"],
     extras_require={
         "standalone": ROS_WHEELS,
+        # the Gymnasium environment CatheterNav-v0 (catheter_sim_ros/nav_env.py) and its vector envs
+        "train": ["gymnasium>=1.0"],
         # mcap-ros2-support is the second, independent reader the log tests check against
         # ament_flake8 / ament_pep257 are the lint tests `ros2 pkg create` generates (flake8 and pydocstyle are
         # their checkers); colcon-common-extensions builds and tests the package the ROS way in CI
