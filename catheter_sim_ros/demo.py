@@ -25,6 +25,9 @@ from .scene import DEFAULT_SCENE
 
 __all__ = ["main"]
 
+#: The demo scores its run against the internal carotid: the default scene's J tip takes it at rotation 0.
+DEMO_TARGET = "ICA"
+
 
 def summarise(log_path: Path) -> dict:
     from msg_tools.catheter_log import RunLog, log_tables
@@ -93,10 +96,14 @@ def main(argv=None) -> int:
         print(out, file=sys.stderr)
         print(f"demo: sim_node exited {node.returncode}, teleop_script {script.returncode}", file=sys.stderr)
         return 1
-    from msg_tools.catheter_log import plot_log, verify_log
+    from msg_tools.catheter_log import plot_log, score_log, verify_log
     s = summarise(log_path)
     png = plot_log(log_path, log_path / "run.png")
     check = verify_log(log_path)
+    try:                   # the default scene's J tip heads for the internal carotid; other scenes: no target
+        score, target = score_log(log_path, target=DEMO_TARGET), DEMO_TARGET
+    except ValueError:
+        score, target = score_log(log_path), None
     print(f"simulated        {s['sim_time']:.2f} s, {s['ticks']} ticks, {s['commands']} commands received")
     print(f"inserted length  {s['inserted_length'] * 1e3:.1f} mm, base rotation {s['base_rotation']:.2f} rad")
     print(f"tip travel       {s['tip_travel'] * 1e3:.1f} mm")
@@ -104,6 +111,9 @@ def main(argv=None) -> int:
     print(f"real-time factor {s['real_time_factor']:.2f} (paced by the wall clock); solver step median "
           f"{s['step_time_ms']:.2f} ms of a {1e3 / s['rate']:.0f} ms tick")
     print(f"verify           {'OK' if check['ok'] else 'FAILED'}: {check['message']}")
+    print(f"score            target {target or 'none'}: {'reached' if score.success else 'not reached'}, tip "
+          f"path {score.tip_path_length * 1e3:.1f} mm, wall force max {score.max_wall_force * 1e3:.1f} mN, "
+          f"{score.wall_contacts} wall contacts (catheter_log score {log_path} --target {target or ''})")
     print(f"run log          {log_path}  (catheter_log info {log_path})")
     print(f"plot             {png}")
     return 0 if check["ok"] else 1

@@ -5,6 +5,7 @@
     catheter_log plot    RUN -o run.png               # tip path in the vessel, insertion/rotation, base force
     catheter_log replay  RUN [--rate 1] [--loop] [--clock] [--topics T ...]   # needs rclpy
     catheter_log verify  RUN [--tolerance 1e-9]       # re-simulate from the logged commands and compare
+    catheter_log score   RUN [--target ICA|x,y,z]     # skill metrics: success, time, path, forces, contacts
 
 RUN is a bag directory (or its .mcap). Everything except ``replay`` works without rclpy. Exit status:
 0 ok, 1 verification failed, 2 bad input.
@@ -26,7 +27,7 @@ import yaml
 from .bag import WRITER_METADATA, BagReader
 
 __all__ = ["main", "verify_log", "export_log", "plot_log", "log_info", "log_tables", "completeness", "RunLog",
-           "TABLE_COLUMNS", "COMMAND_KINDS"]
+           "TABLE_COLUMNS", "COMMAND_KINDS", "score_log"]
 
 
 class RunLog:
@@ -327,9 +328,12 @@ def plot_log(path, output) -> Path:
 
 
 # -- verify -----------------------------------------------------------------------------------------------
-def verify_log(path, tolerance: float = 1e-9) -> dict:
+def verify_log(path, tolerance: float = 1e-9, on_state=None) -> dict:
     """Re-simulate a run from its scene, parameters and logged commands/events, in the order the node
-    handled them, and compare every logged ``~/poses`` and ``~/tip_pose`` with the re-simulated state.
+    handled them, and compare every logged ``~/poses`` and ``~/tip_pose`` with the re-simulated state
+    (``on_state(run_time, state)``, when given, sees every re-simulated state with the run time it was
+    stamped with: what the node computed live; the run time keeps counting over resets, the state's own
+    ``time`` starts again).
 
     Returns dict(ok, ticks, max_position_error (m), max_orientation_error, worst_time (s), message)."""
     from catheter_sim_ros.session import CommandError, Limits, Session, build_simulation
@@ -385,6 +389,8 @@ def verify_log(path, tolerance: float = 1e-9) -> dict:
         elif m.topic == poses:
             state = session.step()
             ticks += 1
+            if on_state is not None:
+                on_state(session.time, state)
             expected_ns = origin + int(round(session.time * 1e9))
             if stamp_ns(msg.header.stamp) != expected_ns:
                 problems.append(f"tick {ticks}: logged stamp {stamp_ns(msg.header.stamp)} ns, re-simulated "
@@ -412,6 +418,88 @@ def verify_log(path, tolerance: float = 1e-9) -> dict:
                 max_orientation_error=worst["orientation"], worst_time=worst["time"], message=message,
                 first_divergence=worst["first"],
                 complete=log.reader.complete)
+
+
+# -- score --------------------------------------------------------------------------------------------------
+def _log_scene(log: RunLog):
+    from catheter_sim_ros.scene import scene_from_dict
+    return scene_from_dict(yaml.safe_load(log.meta["scene_yaml"]), base_dir=log.meta.get("scene_base_dir"))
+
+
+def log_target(log: RunLog, target, depth: float | None = None):
+    """(target point (3,) or None, centreline path length from the insertion point or None) of ``target``: a
+    branch name of the run's vessel, a point (3 numbers, or "x,y,z"), or None."""
+    from catheter_sim_ros.vessel_graph import DEFAULT_TARGET_DEPTH, VesselGraph
+    if target is None or target == "":
+        return None, None
+    if not log.meta:
+        raise ValueError("score: the log has no 'catheter_sim' metadata record, so no scene to find targets in")
+    scene = _log_scene(log)
+    graph = VesselGraph(scene.centerlines) if scene.centerlines else None
+    if isinstance(target, str):
+        try:
+            point = np.array([float(v) for v in target.split(",")])
+        except ValueError:
+            if graph is None:
+                raise ValueError(f"--target: the run's vessel has no centrelines, so no branch {target!r}; "
+                                 "give a point x,y,z (m)") from None
+            point = graph.target(target, DEFAULT_TARGET_DEPTH if depth is None else depth)
+    else:
+        point = np.asarray(target, dtype=float)
+    if point.shape != (3,) or not np.all(np.isfinite(point)):
+        raise ValueError(f"--target: a point must be three finite numbers x,y,z in m (got {target!r})")
+    path = graph.path(scene.insertion.point, point).length if graph is not None else None
+    return point, path if path else None
+
+
+def score_log(path, target=None, goal_radius: float | None = None, force_threshold: float | None = None):
+    """Skill metrics (:class:`catheter_sim_ros.skill_metrics.SkillMetrics`) of a recorded run, from its logged
+    ``~/tip_pose``, ``~/tip_wrench`` and ``~/contacts`` of each tick (joined by their stamps), for ``target``
+    (a branch name, a point, or None: no success or path ratio)."""
+    from catheter_sim_ros.skill_metrics import DEFAULT_FORCE_THRESHOLD, DEFAULT_GOAL_RADIUS, SkillMeter
+
+    from .convert import contacts_from_cloud, stamp_ns
+    log = RunLog(path)
+    point, length = log_target(log, target)
+    meter = SkillMeter(point, DEFAULT_GOAL_RADIUS if goal_radius is None else goal_radius,
+                       DEFAULT_FORCE_THRESHOLD if force_threshold is None else force_threshold, length)
+    tips, wrenches, contacts = {}, {}, {}
+    keys = {log.topics["tip_pose"]: "tip", log.topics["tip_wrench"]: "wrench", log.topics["contacts"]: "contacts"}
+    for m in log.reader.messages(list(keys)):
+        msg = m.decode()
+        ns = stamp_ns(msg.header.stamp)
+        kind = keys[m.topic]
+        if kind == "tip":
+            p = msg.pose.position
+            tips[ns] = (p.x, p.y, p.z)
+        elif kind == "wrench":
+            f = msg.wrench.force
+            wrenches[ns] = (f.x, f.y, f.z)
+        else:
+            contacts[ns] = contacts_from_cloud(msg)[:, 3:6]
+    if not tips:
+        raise ValueError(f"run log {str(path)!r}: no ~/tip_pose messages to score")
+    origin = log.origin_ns
+    empty = np.zeros((0, 3))
+    for ns in sorted(tips):
+        meter.update((ns - origin) * 1e-9, tips[ns], wrenches.get(ns, (0.0, 0.0, 0.0)), contacts.get(ns, empty))
+    return meter.result()
+
+
+def format_metrics(m) -> str:
+    """The metrics as aligned lines, in SI units with the unit named."""
+    nan = (lambda v: "n/a" if v != v else None)
+    lines = [f"success                    {'yes' if m.success else 'no'}",
+             f"time to target             {nan(m.time_to_target) or f'{m.time_to_target:.3f} s'}",
+             f"duration                   {m.duration:.3f} s",
+             f"tip path length            {m.tip_path_length * 1e3:.1f} mm",
+             f"path ratio                 {nan(m.path_ratio) or f'{m.path_ratio:.3f}'}",
+             f"tip force max / mean       {m.max_tip_force * 1e3:.2f} / {m.mean_tip_force * 1e3:.2f} mN",
+             f"wall force max / mean      {m.max_wall_force * 1e3:.2f} / {m.mean_wall_force * 1e3:.2f} mN",
+             f"time above {m.force_threshold * 1e3:.0f} mN          {m.time_above_force_threshold:.3f} s",
+             f"wall contacts              {m.wall_contacts}",
+             f"fluoroscopy time           {m.fluoroscopy_time:.3f} s"]
+    return "\n".join(lines)
 
 
 # -- replay -------------------------------------------------------------------------------------------------
@@ -504,6 +592,12 @@ def main(argv=None) -> int:
     p = sub.add_parser("verify", help="re-simulate from the logged commands and compare the states")
     p.add_argument("log")
     p.add_argument("--tolerance", type=float, default=1e-9, help="largest allowed pose difference (m)")
+    p = sub.add_parser("score", help="skill metrics of the run (success, time, tip path, forces, contacts)")
+    p.add_argument("log")
+    p.add_argument("--target", default="", help="a branch name of the run's vessel (ICA, ECA, ...) or x,y,z in m")
+    p.add_argument("--goal-radius", type=float, default=None, help="distance (m) that counts as reaching it")
+    p.add_argument("--force-threshold", type=float, default=None, help="wall force (N) counted as at risk")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     args = parser.parse_args(argv)
     try:
         if args.command == "info":
@@ -526,6 +620,9 @@ def main(argv=None) -> int:
             print(f"verify {status}: {res['ticks']} ticks re-simulated; {res['message']}"
                   + ("" if res["complete"] else " (log incomplete: read up to its last flush)"))
             return 0 if res["ok"] else 1
+        elif args.command == "score":
+            m = score_log(args.log, args.target or None, args.goal_radius, args.force_threshold)
+            print(json.dumps(m.as_dict()) if args.json else format_metrics(m))
     except ValueError as exc:
         print(f"catheter_log: error: {exc}", file=sys.stderr)
         return 2

@@ -378,6 +378,31 @@ def test_verify_reproduces_the_run_and_catches_altered_states(run, tmp_path):
     assert catheter_log_main(["verify", str(run["log_path"])]) == 0
 
 
+def test_score_from_the_log_matches_the_metrics_live(run, capsys):
+    """catheter_log score reads the logged tip, tip wrench and contacts; the same meter fed the states the node
+    computed (re-simulated exactly by verify) gives the same metrics."""
+    import dataclasses
+
+    from catheter_sim_ros.skill_metrics import SkillMeter
+    from msg_tools.catheter_log import RunLog, log_tables, score_log
+    tip = log_tables(RunLog(run["log_path"]))["tip"][1]
+    target = tip[len(tip) // 2, 1:]                       # a point the tip passed halfway through the run
+    logged = score_log(run["log_path"], target=",".join(repr(float(v)) for v in target))
+    live = SkillMeter(target)
+    assert verify_log(run["log_path"], on_state=lambda t, st: live.update_state(st, time=t))["ok"]
+    live = live.result()
+    assert logged.success and live.success
+    for f in dataclasses.fields(logged):
+        a, b = getattr(logged, f.name), getattr(live, f.name)
+        # contact forces travel as float32 in ~/contacts
+        assert a == pytest.approx(b, rel=1e-5, abs=1e-9, nan_ok=True), f.name
+    assert logged.tip_path_length > 0.005 and logged.duration > 1.0
+    assert catheter_log_main(["score", str(run["log_path"]), "--target", "0.01,0,0"]) == 0
+    assert "success                    yes" in capsys.readouterr().out
+    assert catheter_log_main(["score", str(run["log_path"]), "--target", "ICA"]) == 2      # no vessel graph
+    assert "no centrelines" in capsys.readouterr().err
+
+
 def test_export_and_plot(run, tmp_path):
     out = tmp_path / "csv"
     assert catheter_log_main(["export", str(run["log_path"]), "-o", str(out)]) == 0
