@@ -1,7 +1,7 @@
 """Registry of benchmark scenarios: name -> function(quick: bool) -> result dict."""
 from . import (ch3_bent_release, ch3_cantilever, ch3_circle, ch3_follower, ch3_helix, ch3_rubber_gravity, ch3_sections,
                circle_bending, contact_query, convergence, evaluation_cost, friction, friction_twist, haptic_loop,
-               helix_insertion, lumen, node_latency, realtime_step, sawtooth, siphon, sphere_push_pull)
+               helix_insertion, lumen, nav_env, node_latency, realtime_step, sawtooth, siphon, sphere_push_pull)
 
 SCENARIOS = {
     "circle_bending": circle_bending.run,
@@ -15,6 +15,7 @@ SCENARIOS = {
     "evaluation_cost": evaluation_cost.run,
     "node_latency": node_latency.run,
     "haptic_loop": haptic_loop.run,
+    "nav_env": nav_env.run,
     "lumen": lumen.run,
     "siphon": siphon.run,
     "sawtooth": sawtooth.run,
