@@ -27,7 +27,7 @@ import numpy as np
 from gymnasium import spaces
 
 from . import _register_gymnasium_env
-from .fluoroscopy import CArm
+from .fluoroscopy import Fluoroscope, FluoroscopySettings
 from .scene import load_scene
 from .simulation import Simulation
 from .skill_metrics import DEFAULT_FORCE_THRESHOLD, DEFAULT_GOAL_RADIUS, SkillMeter
@@ -84,22 +84,25 @@ class CatheterNavEnv(gymnasium.Env):
         no_return_depth: depth (m) into a branch off the path that truncates the episode.
         force_threshold: wall force (N) above which the force cost applies.
         reward_weights: a :class:`RewardWeights` or a mapping of its fields.
-        camera: C-arm angles and image size for the 2D tracking points, a mapping with ``primary_angle``,
-            ``secondary_angle`` (rad) and ``image_size`` (rows, columns).
-        render_mode: None (no rendering yet).
+        fluoroscopy: the virtual C-arm (:class:`~catheter_sim_ros.fluoroscopy.FluoroscopySettings` or a mapping of
+            its fields: ``image_size``, ``primary_angle``, ``secondary_angle``, ``noise``, ``blur``, ...) that
+            projects the 2D tracking points and renders the images.
+        observe_image: add the fluoroscopy image (rows, cols, 1) uint8 to the observation as ``image`` (the
+            fluoroscopy is then on for the whole episode, which the fluoroscopy-time metric counts).
+        render_mode: None or ``"rgb_array"`` (``render()`` returns the fluoroscopy image as (rows, cols, 3)).
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, scene="carotid", target=None, control_period: float = 0.1, tick: float = 0.01,
                  max_steps: int = 300, normalize_actions: bool = False, goal_radius: float = DEFAULT_GOAL_RADIUS,
                  target_depth: float = DEFAULT_TARGET_DEPTH, no_return_depth: float = DEFAULT_NO_RETURN_DEPTH,
-                 force_threshold: float = DEFAULT_FORCE_THRESHOLD, reward_weights=None, camera=None,
-                 render_mode=None):
-        if render_mode is not None:
-            raise ValueError(f"render_mode: must be None (got {render_mode!r}); the fluoroscopy renderer is "
-                             "not built yet")
-        self.render_mode = None
+                 force_threshold: float = DEFAULT_FORCE_THRESHOLD, reward_weights=None, fluoroscopy=None,
+                 observe_image: bool = False, render_mode=None):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode: must be None or 'rgb_array' (got {render_mode!r})")
+        self.render_mode = render_mode
+        self.observe_image = bool(observe_image)
         self.tick = _positive("tick", tick)
         period = _positive("control_period", control_period)
         self.ticks_per_step = max(1, int(round(period / self.tick)))
@@ -147,11 +150,18 @@ class CatheterNavEnv(gymnasium.Env):
         # the targets each scene offers, checked now so that a bad name fails here, not at a later reset
         self._target_spec = target
         self._targets = {n: self._scene_targets(n, target) for n in names}
-        self._camera_options = dict(camera or {})
-        unknown = set(self._camera_options) - {"primary_angle", "secondary_angle", "image_size"}
-        if unknown:
-            raise ValueError(f"camera: unknown keys {sorted(unknown)} (keys: primary_angle, secondary_angle, "
-                             "image_size)")
+        if fluoroscopy is None:
+            fluoroscopy = FluoroscopySettings()
+        elif isinstance(fluoroscopy, dict):
+            fields = set(FluoroscopySettings.__dataclass_fields__)
+            unknown = set(fluoroscopy) - fields
+            if unknown:
+                raise ValueError(f"fluoroscopy: unknown keys {sorted(unknown)} (keys: {', '.join(sorted(fields))})")
+            fluoroscopy = FluoroscopySettings(**fluoroscopy)
+        elif not isinstance(fluoroscopy, FluoroscopySettings):
+            raise ValueError(f"fluoroscopy: must be a FluoroscopySettings or a mapping (got {fluoroscopy!r})")
+        self.fluoroscopy = fluoroscopy
+        self._scopes: dict[str, Fluoroscope] = {}
         self._sims: dict[str, Simulation] = {}
 
         self.n_instruments = 1
@@ -165,7 +175,7 @@ class CatheterNavEnv(gymnasium.Env):
         corners = np.vstack([self._extent(sc, graph) for sc, graph in self._scenes.values()])
         lo = np.broadcast_to(corners.min(axis=0) - reach, (TRACKING_POINTS, 3)).astype(np.float32)
         hi = np.broadcast_to(corners.max(axis=0) + reach, (TRACKING_POINTS, 3)).astype(np.float32)
-        self._pixel_bound = float(max(self._camera_options.get("image_size", (256, 256))))
+        self._pixel_bound = float(max(fluoroscopy.image_size))
         act_lo, act_hi = self.action_space.low, self.action_space.high
         self._device_high = np.array([[reach, math.pi]] * self.n_instruments, dtype=np.float32)
         self.observation_space = spaces.Dict({
@@ -177,6 +187,7 @@ class CatheterNavEnv(gymnasium.Env):
             "base_wrench": spaces.Box(-WRENCH_BOUND, WRENCH_BOUND, (6,), np.float32),
             "target": spaces.Box(lo[0], hi[0], dtype=np.float32),
             "last_action": spaces.Box(act_lo, act_hi, dtype=np.float32),
+            **({"image": spaces.Box(0, 255, (*fluoroscopy.image_size, 1), np.uint8)} if self.observe_image else {}),
         })
         self._obs_low, self._obs_high = lo, hi
         self._scene_name = None
@@ -243,11 +254,21 @@ class CatheterNavEnv(gymnasium.Env):
         state = self.sim.reset()
         self.path = graph.path(sc.insertion.point, point) if graph is not None else None
         self._on_path = set(self.path.branches) if self.path is not None else set()
-        frame_points = graph.points if graph is not None else np.vstack([state.positions, point])
-        self.camera = CArm.looking_at(frame_points, **self._camera_options)
+        if name not in self._scopes:
+            frame = None
+            if graph is None and sc.wall is None:          # nothing but the catheter: frame its reach and the target
+                ins = sc.insertion
+                frame = np.vstack([ins.point, point, ins.point + sc.rod.length * ins.direction])
+            self._scopes[name] = Fluoroscope(sc.wall, sc.centerlines, self.fluoroscopy, frame_points=frame)
+        self.scope = self._scopes[name]
+        self.camera = self.scope.camera
+        self._image = None
+        # the images' noise has a generator of its own (seeded from the episode's), so that rendering or not
+        # leaves the episode's other draws unchanged
+        self._image_rng = np.random.default_rng(int(self.np_random.integers(2 ** 63)))
         self.meter = SkillMeter(point, self.goal_radius, self.force_threshold,
                                 self.path.length if self.path is not None else None)
-        self.meter.update_state(state)
+        self.meter.update_state(state, fluoroscopy=self.observe_image)
         self._steps = 0
         self._last_action = np.zeros((self.n_instruments, 2))
         self._distance = self._to_go(state)
@@ -269,7 +290,7 @@ class CatheterNavEnv(gymnasium.Env):
         state = self.sim.state
         for _ in range(self.ticks_per_step):
             state = self.sim.step(self.tick)
-            self.meter.update_state(state)
+            self.meter.update_state(state, fluoroscopy=self.observe_image)
             if state.contact_forces.size:
                 force_excess = max(force_excess, float(np.linalg.norm(state.contact_forces, axis=1).max())
                                    - self.force_threshold)
@@ -330,7 +351,23 @@ class CatheterNavEnv(gymnasium.Env):
             "base_wrench": np.clip(f32(state.base_wrench), -WRENCH_BOUND, WRENCH_BOUND),
             "target": np.clip(f32(self.target_point), self._obs_low[0], self._obs_high[0]),
             "last_action": f32(self._last_action),
+            **({"image": self._fluoroscopy_image(state)[..., None]} if self.observe_image else {}),
         }
+
+    def _fluoroscopy_image(self, state) -> np.ndarray:
+        """The C-arm's image (rows, cols) uint8 of this state (noise drawn from the env's seeded generator)."""
+        rod = self.sim.scene.rod
+        radii = rod.contact_radius_at(state.arc_length + rod.length - state.inserted_length)
+        self._image = self.scope.render(state.positions, radii, rng=self._image_rng)
+        return self._image
+
+    def render(self):
+        """The fluoroscopy image of the current state as (rows, cols, 3) uint8 (``render_mode="rgb_array"``)."""
+        if self.render_mode != "rgb_array":
+            return None
+        image = self._image if self.observe_image and self._image is not None else \
+            self._fluoroscopy_image(self.sim.state)
+        return np.repeat(image[..., None], 3, axis=2)
 
     def _info(self, state, terms: dict, failure: str) -> dict:
         return {"scene": self._scene_name, "target": self.target_label, "time": state.time,

@@ -75,9 +75,35 @@ def test_scene_without_centrelines_needs_a_point_target():
 
 
 # -- the environment ------------------------------------------------------------------------------------
-@pytest.mark.parametrize("kw", [{"target": "ICA"}, {"target": None, "normalize_actions": True}])
+@pytest.mark.parametrize("kw", [{"target": "ICA"}, {"target": None, "normalize_actions": True},
+                                {"target": "ECA", "observe_image": True, "render_mode": "rgb_array",
+                                 "fluoroscopy": {"image_size": (64, 96), "noise": 0.02, "blur": 0.5}}])
 def test_check_env_passes(kw):
-    check_env(make(**kw), skip_render_check=True)
+    check_env(make(**kw), skip_render_check=kw.get("render_mode") is None)
+
+
+def test_image_observations_are_seeded_and_count_as_fluoroscopy_time():
+    kw = dict(target="ICA", observe_image=True, render_mode="rgb_array",
+              fluoroscopy={"image_size": (96, 96), "noise": 0.05})
+    a, b = make(**kw), make(**kw)
+    images = []
+    for env in (a, b):
+        obs, _ = env.reset(seed=11)
+        for _ in range(3):
+            obs, *_ = env.step(np.array([[0.03, 0.0]], np.float32))
+        images.append(obs["image"])
+    assert images[0].shape == (96, 96, 1) and images[0].dtype == np.uint8
+    assert np.array_equal(images[0], images[1]) and images[0].std() > 0
+    frame = a.render()
+    assert frame.shape == (96, 96, 3) and np.array_equal(frame[..., 0], images[0][..., 0])
+    m = a.meter.result()
+    assert m.fluoroscopy_time == pytest.approx(m.duration) and m.duration == pytest.approx(0.3)
+    # without images the fluoroscopy is off; rendering on demand does not change the episode's draws
+    c = make(target="ICA", render_mode="rgb_array")
+    c.reset(seed=11)
+    assert c.render().shape == (256, 256, 3)
+    assert c.step(np.zeros((1, 2), np.float32))[4]["time"] == pytest.approx(0.1)
+    assert c.meter.result().fluoroscopy_time == 0.0
 
 
 def test_seeded_episodes_repeat_bit_for_bit():
