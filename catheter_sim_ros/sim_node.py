@@ -32,7 +32,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
-from sensor_msgs.msg import JointState, PointCloud2
+from sensor_msgs.msg import Image, JointState, PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
@@ -41,7 +41,10 @@ from msg_tools import convert
 from msg_tools.bag import LATCHED, RELIABLE, BagWriter
 
 from . import __version__, _kernels
+from .fluoroscopy import Fluoroscope, FluoroscopySettings
 from .scene import DEFAULT_SCENE, find_scene
+from .skill_metrics import SkillMeter
+from .vessel_graph import scene_target
 from .ros_parameters import coerce, declare, table_help
 from .session import CommandError, Limits, Session, build_simulation
 from .surfaces import isosurface
@@ -82,7 +85,21 @@ PARAMETERS = {
                           "them; it costs about four Newton iterations (2.6 ms on a 2-core VM) per tick.", None, False),
     "realtime": (True, "true: tick on the wall clock at `rate`; false: tick as fast as the solver goes and "
                  "publish /clock.", None, True),
+    "fluoroscopy_rate": (0.0, "Frames per second of ~/fluoroscopy (sensor_msgs/Image mono8 from the virtual C-arm); "
+                         "0: off. Like an X-ray pedal: the time it is on counts as fluoroscopy time in "
+                         "~/skill_metrics. A 256 px frame costs about 5 ms.", (0.0, 60.0), False),
+    "fluoroscopy_size": (256, "Rows and columns (px) of the ~/fluoroscopy image.", (32, 1024), True),
+    "fluoroscopy_primary_angle": (0.0, "C-arm swing (rad) about the image's row axis, from the view that sees the "
+                                  "vessel face on.", (-math.pi, math.pi), True),
+    "fluoroscopy_secondary_angle": (0.0, "C-arm tilt (rad) about the image's column axis.", (-math.pi, math.pi),
+                                    True),
+    "target": ("", "Navigation target of ~/skill_metrics: a branch of the scene's vessel (ICA, ECA, LCCA, ...) or "
+               "'x,y,z' in m; empty: none (no success or path ratio).", None, True),
 }
+#: ~/skill_metrics (std_msgs/String, JSON) is published with /diagnostics, once a second.
+METRICS_TOPIC = "~/skill_metrics"
+#: frame_id of ~/fluoroscopy: the C-arm's detector (columns, rows as in the README), not a tf2 frame.
+FLUOROSCOPY_FRAME = "c_arm_detector"
 USAGE = """usage: sim_node [-h] [--ros-args -p NAME:=VALUE ... --params-file FILE]
 
 The catheter simulator node (name catheter_sim): insertion/rotation commands in on ~/cmd_vel and
@@ -173,6 +190,12 @@ class CatheterSimNode(Node):
         self._origin_ns = time.time_ns() if self._realtime else 0
         self._paused = bool(p["start_paused"])
         self._overruns = 0
+        target, path_length = scene_target(scene, p["target"])
+        self._meter = SkillMeter(target, path_length=path_length)
+        self._fluoroscope = None
+        self._fluoroscope_ready = threading.Event()
+        if p["fluoroscopy_rate"] > 0:
+            self._prepare_fluoroscopy(scene, background=False)
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                               durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
@@ -186,6 +209,8 @@ class CatheterSimNode(Node):
             self._pubs[key] = self.create_publisher(mtype, "~/" + key, qos)
         for key in STIFFNESS_TOPICS:
             self._pubs[key] = self.create_publisher(WrenchStamped, STIFFNESS_TOPICS[key], reliable)
+        self._pubs["fluoroscopy"] = self.create_publisher(Image, "~/fluoroscopy", reliable)
+        self._pubs["skill_metrics"] = self.create_publisher(String, METRICS_TOPIC, reliable)
         self._pubs["diagnostics"] = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
         if not self._realtime:
             clock_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -253,6 +278,33 @@ class CatheterSimNode(Node):
         self.get_logger().info(f"vessel mesh: {triangles.shape[0]} triangles in "
                                f"{time.perf_counter() - start:.2f} s")
         return convert.vessel_markers(vertices, triangles, self._frame, self._stamp())
+
+    def _prepare_fluoroscopy(self, scene, background: bool) -> None:
+        """Set up the virtual C-arm and compute its (static) vessel image: about a second at 256 px, so in a
+        thread of its own when switched on at run time (frames start once it is ready)."""
+        if self._fluoroscope is not None:
+            return
+        p = self._params
+        n = int(p["fluoroscopy_size"])
+        settings = FluoroscopySettings(image_size=(n, n), primary_angle=float(p["fluoroscopy_primary_angle"]),
+                                       secondary_angle=float(p["fluoroscopy_secondary_angle"]))
+        frame = None
+        if scene.wall is None and not scene.centerlines:
+            ins = scene.insertion
+            frame = np.vstack([ins.point, ins.point + scene.rod.length * ins.direction,
+                               ins.point + 0.2 * scene.rod.length * ins.frame[:, 1]])
+        self._fluoroscope = Fluoroscope(scene.wall, scene.centerlines, settings, frame_points=frame)
+
+        def build():
+            start = time.perf_counter()
+            self._fluoroscope.vessel_path_length()
+            self._fluoroscope_ready.set()
+            self.get_logger().info(f"fluoroscopy: {n} px C-arm view ready in {time.perf_counter() - start:.2f} s")
+
+        if background:
+            threading.Thread(target=build, name="catheter_sim_fluoroscopy", daemon=True).start()
+        else:
+            build()
 
     # -- helpers ------------------------------------------------------------------------------------
     def _stamp(self) -> int:
@@ -384,6 +436,16 @@ class CatheterSimNode(Node):
             for column, key in enumerate(STIFFNESS_TOPICS):
                 self._publish(key, convert.wrench_stamped(K[:, column], frame, ns), ns)
         self._publish("contacts", convert.contacts_cloud(state, frame, ns), ns)
+        fluoroscopy = self._params["fluoroscopy_rate"] > 0
+        self._meter.update(self.session.time, state.tip_position, state.tip_wrench[:3], state.contact_forces,
+                           fluoroscopy)
+        if fluoroscopy and self._fluoroscope_ready.is_set():
+            every = max(1, int(round(self._params["rate"] / self._params["fluoroscopy_rate"])))
+            if self.session.tick % every == 0:
+                rod = self.session.sim.scene.rod
+                radii = rod.contact_radius_at(state.arc_length + rod.length - state.inserted_length)
+                self._publish("fluoroscopy", convert.mono8_image(self._fluoroscope.render(state.positions, radii),
+                                                                 FLUOROSCOPY_FRAME, ns), ns)
         if self.session.tick % int(self._params["marker_decimation"]) == 0:
             self._publish("markers", convert.rod_markers(state, frame, ns, self._diameter,
                                                          float(self._params["marker_force_scale"])), ns)
@@ -397,6 +459,7 @@ class CatheterSimNode(Node):
     @_serialised
     def _on_reset(self, request, response):
         self.session.reset()
+        self._meter.reset()                    # the skill metrics are those of the attempt since the last reset
         self._log_event(event="reset")
         response.success = True
         response.message = f"reset to the initial state of scene {self.session.sim.scene.name!r}"
@@ -424,7 +487,8 @@ class CatheterSimNode(Node):
                 return SetParametersResult(successful=False, reason=str(exc))
             if prm.name in _RUNTIME_LIMITS:
                 limits[prm.name] = value
-            elif prm.name in ("output_points", "marker_decimation", "marker_force_scale", "publish_stiffness"):
+            elif prm.name in ("output_points", "marker_decimation", "marker_force_scale", "publish_stiffness",
+                              "fluoroscopy_rate"):
                 other[prm.name] = value
         if limits:
             try:
@@ -433,6 +497,8 @@ class CatheterSimNode(Node):
                 return SetParametersResult(successful=False, reason=str(exc))
         self._params.update(limits)
         self._params.update(other)
+        if other.get("fluoroscopy_rate", 0.0) > 0:
+            self._prepare_fluoroscopy(self.session.sim.scene, background=True)
         if limits or other:
             self._log_event(event="parameters", values={**limits, **other})
         return SetParametersResult(successful=True)
@@ -492,6 +558,7 @@ class CatheterSimNode(Node):
                 f"{NODE_NAME}: run log", "error" if self._log_error else "ok", self._log_error or "off", {},
                 hardware_id=NODE_NAME)
         ns = self._stamp()
+        self._publish("skill_metrics", String(data=self._meter.result().as_json(time=self.session.time)), ns)
         # logging this message also flushes the run log when a second has passed (BagWriter.write),
         # so a paused node still flushes once a second
         self._publish("diagnostics", convert.diagnostic_array([solver, commands, log_status], ns), ns)

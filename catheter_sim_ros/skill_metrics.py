@@ -10,6 +10,7 @@ largest single contact force anywhere on the catheter (what the vessel wall feel
 """
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict, dataclass
 
@@ -46,6 +47,11 @@ class SkillMetrics:
 
     def as_dict(self) -> dict:
         return asdict(self)
+
+    def as_json(self, **extra) -> str:
+        """Strict JSON (NaN as null), with ``extra`` fields first."""
+        values = {**extra, **asdict(self)}
+        return json.dumps({k: None if isinstance(v, float) and math.isnan(v) else v for k, v in values.items()})
 
 
 class SkillMeter:

@@ -23,7 +23,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.csgraph import dijkstra
 
-__all__ = ["VesselGraph", "CentrelinePath", "BranchLocation", "BRANCH_ALIASES", "DEFAULT_TARGET_DEPTH",
+__all__ = ["VesselGraph", "CentrelinePath", "BranchLocation", "scene_target", "BRANCH_ALIASES", "DEFAULT_TARGET_DEPTH",
            "JOIN_RADII", "INSIDE_RADII"]
 
 #: Clinical abbreviations of the builders' branch names (carotid bifurcation, aortic arch).
@@ -248,3 +248,27 @@ class VesselGraph:
         length = float(np.linalg.norm(br.points[seg + 1] - br.points[seg]))
         radius = float(br.radii[seg] + t * (br.radii[seg + 1] - br.radii[seg]))
         return (n0, n0 + 1), (t * length, (1.0 - t) * length), foot, radius
+
+
+def scene_target(scene, target, depth: float = DEFAULT_TARGET_DEPTH):
+    """(point (3,) in m, centreline path length (m) from the insertion point or None) of a navigation target in a
+    :class:`~catheter_sim_ros.scene.Scene`: a branch name of its vessel (``ValueError`` lists them), a point
+    (three numbers, or the string ``"x,y,z"``); (None, None) for None or ``""``."""
+    if target is None or (isinstance(target, str) and not target.strip()):
+        return None, None
+    graph = VesselGraph(scene.centerlines) if scene.centerlines else None
+    point = None
+    if isinstance(target, str):
+        try:
+            point = np.array([float(v) for v in target.split(",")])
+        except ValueError:
+            if graph is None:
+                raise ValueError(f"target: the scene's vessel has no centrelines, so no branch {target!r}; give "
+                                 "a point x,y,z (m)") from None
+            point = graph.target(target, depth)
+    else:
+        point = np.asarray(target, dtype=float)
+    if point.shape != (3,) or not np.all(np.isfinite(point)):
+        raise ValueError(f"target: a point must be three finite numbers x,y,z in m (got {target!r})")
+    length = graph.path(scene.insertion.point, point).length if graph is not None else None
+    return point, (length if length else None)

@@ -18,3 +18,8 @@
     start_paused: false
     realtime: true                # false: as fast as possible, publishing /clock
     publish_stiffness: true       # ~/base_stiffness/* while someone subscribes (haptic_bridge)
+    fluoroscopy_rate: 0.0         # Hz of ~/fluoroscopy images; 0: off
+    fluoroscopy_size: 256         # px, rows and columns
+    fluoroscopy_primary_angle: 0.0    # rad, C-arm swing from the face-on view
+    fluoroscopy_secondary_angle: 0.0  # rad, C-arm tilt
+    target: ""                    # ~/skill_metrics target: a vessel branch (ICA, ECA, ...) or "x,y,z"; empty: none

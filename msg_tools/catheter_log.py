@@ -426,36 +426,28 @@ def _log_scene(log: RunLog):
     return scene_from_dict(yaml.safe_load(log.meta["scene_yaml"]), base_dir=log.meta.get("scene_base_dir"))
 
 
-def log_target(log: RunLog, target, depth: float | None = None):
-    """(target point (3,) or None, centreline path length from the insertion point or None) of ``target``: a
-    branch name of the run's vessel, a point (3 numbers, or "x,y,z"), or None."""
-    from catheter_sim_ros.vessel_graph import DEFAULT_TARGET_DEPTH, VesselGraph
+def log_target(log: RunLog, target):
+    """(target point (3,) or None, centreline path length from the insertion point or None) of ``target`` in the
+    run's scene: a branch name of its vessel, a point (3 numbers, or "x,y,z"), or None
+    (:func:`catheter_sim_ros.vessel_graph.scene_target`)."""
+    from catheter_sim_ros.vessel_graph import scene_target
     if target is None or target == "":
         return None, None
     if not log.meta:
         raise ValueError("score: the log has no 'catheter_sim' metadata record, so no scene to find targets in")
-    scene = _log_scene(log)
-    graph = VesselGraph(scene.centerlines) if scene.centerlines else None
-    if isinstance(target, str):
-        try:
-            point = np.array([float(v) for v in target.split(",")])
-        except ValueError:
-            if graph is None:
-                raise ValueError(f"--target: the run's vessel has no centrelines, so no branch {target!r}; "
-                                 "give a point x,y,z (m)") from None
-            point = graph.target(target, DEFAULT_TARGET_DEPTH if depth is None else depth)
-    else:
-        point = np.asarray(target, dtype=float)
-    if point.shape != (3,) or not np.all(np.isfinite(point)):
-        raise ValueError(f"--target: a point must be three finite numbers x,y,z in m (got {target!r})")
-    path = graph.path(scene.insertion.point, point).length if graph is not None else None
-    return point, path if path else None
+    try:
+        return scene_target(_log_scene(log), target)
+    except ValueError as exc:
+        raise ValueError(f"--{exc}") from None
 
 
-def score_log(path, target=None, goal_radius: float | None = None, force_threshold: float | None = None):
+def score_log(path, target=None, goal_radius: float | None = None, force_threshold: float | None = None,
+              until: float | None = None):
     """Skill metrics (:class:`catheter_sim_ros.skill_metrics.SkillMetrics`) of a recorded run, from its logged
     ``~/tip_pose``, ``~/tip_wrench`` and ``~/contacts`` of each tick (joined by their stamps), for ``target``
-    (a branch name, a point, or None: no success or path ratio)."""
+    (a branch name, a point, or None: no success or path ratio), as sim_node's ``~/skill_metrics`` computes
+    them live: over the attempt since the last reset, the fluoroscopy on while ``fluoroscopy_rate`` > 0 (the
+    logged parameter changes), up to run time ``until`` (s; default the end)."""
     from catheter_sim_ros.skill_metrics import DEFAULT_FORCE_THRESHOLD, DEFAULT_GOAL_RADIUS, SkillMeter
 
     from .convert import contacts_from_cloud, stamp_ns
@@ -463,12 +455,16 @@ def score_log(path, target=None, goal_radius: float | None = None, force_thresho
     point, length = log_target(log, target)
     meter = SkillMeter(point, DEFAULT_GOAL_RADIUS if goal_radius is None else goal_radius,
                        DEFAULT_FORCE_THRESHOLD if force_threshold is None else force_threshold, length)
-    tips, wrenches, contacts = {}, {}, {}
-    keys = {log.topics["tip_pose"]: "tip", log.topics["tip_wrench"]: "wrench", log.topics["contacts"]: "contacts"}
+    tips, wrenches, contacts, events = {}, {}, {}, []
+    keys = {log.topics["tip_pose"]: "tip", log.topics["tip_wrench"]: "wrench", log.topics["contacts"]: "contacts",
+            log.commands["events"]: "event"}
     for m in log.reader.messages(list(keys)):
-        msg = m.decode()
-        ns = stamp_ns(msg.header.stamp)
         kind = keys[m.topic]
+        msg = m.decode()
+        if kind == "event":
+            events.append((m.log_time, json.loads(msg.data)))
+            continue
+        ns = stamp_ns(msg.header.stamp)
         if kind == "tip":
             p = msg.pose.position
             tips[ns] = (p.x, p.y, p.z)
@@ -481,8 +477,20 @@ def score_log(path, target=None, goal_radius: float | None = None, force_thresho
         raise ValueError(f"run log {str(path)!r}: no ~/tip_pose messages to score")
     origin = log.origin_ns
     empty = np.zeros((0, 3))
-    for ns in sorted(tips):
-        meter.update((ns - origin) * 1e-9, tips[ns], wrenches.get(ns, (0.0, 0.0, 0.0)), contacts.get(ns, empty))
+    fluoroscopy = float(log.parameters.get("fluoroscopy_rate", 0.0)) > 0
+    # an event logged at a tick's stamp came after that tick (the node logs it at the current time)
+    timeline = sorted([(ns, 0, None) for ns in tips] + [(ns, 1, e) for ns, e in events], key=lambda x: x[:2])
+    for ns, kind, event in timeline:
+        t = (ns - origin) * 1e-9
+        if until is not None and t > until + 1e-12:
+            break
+        if kind == 1:
+            if event.get("event") == "reset":
+                meter.reset()
+            elif event.get("event") == "parameters" and "fluoroscopy_rate" in event.get("values", {}):
+                fluoroscopy = float(event["values"]["fluoroscopy_rate"]) > 0
+            continue
+        meter.update(t, tips[ns], wrenches.get(ns, (0.0, 0.0, 0.0)), contacts.get(ns, empty), fluoroscopy)
     return meter.result()
 
 
@@ -622,7 +630,7 @@ def main(argv=None) -> int:
             return 0 if res["ok"] else 1
         elif args.command == "score":
             m = score_log(args.log, args.target or None, args.goal_radius, args.force_threshold)
-            print(json.dumps(m.as_dict()) if args.json else format_metrics(m))
+            print(m.as_json() if args.json else format_metrics(m))
     except ValueError as exc:
         print(f"catheter_log: error: {exc}", file=sys.stderr)
         return 2

@@ -15,7 +15,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, Pose, PoseArray, PoseStamped, Quaternion, Vector3, Wrench, WrenchStamped
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState, PointCloud2, PointField
+from sensor_msgs.msg import Image, JointState, PointCloud2, PointField
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -23,7 +23,7 @@ __all__ = [
     "JOINT_NAMES", "CONTACT_FIELDS", "stamp", "header", "quaternions_from_rotations", "resample",
     "pose_array", "tip_pose", "joint_state", "wrench_stamped", "contacts_cloud", "rod_markers",
     "vessel_markers", "diagnostic_status", "diagnostic_array", "clock", "positions_from_pose_array",
-    "contacts_from_cloud", "stamp_ns", "targets_from_joint_state",
+    "contacts_from_cloud", "stamp_ns", "targets_from_joint_state", "mono8_image", "image_from_msg",
 ]
 
 #: The device "joints" of ``~/joint_states`` and ``~/cmd_position``: a prismatic one (m) and a revolute one (rad).
@@ -137,6 +137,20 @@ def wrench_stamped(wrench6: np.ndarray, frame_id: str, ns: int) -> WrenchStamped
     return WrenchStamped(header=header(frame_id, ns),
                          wrench=Wrench(force=Vector3(x=w[0], y=w[1], z=w[2]),
                                        torque=Vector3(x=w[3], y=w[4], z=w[5])))
+
+
+def mono8_image(pixels: np.ndarray, frame_id: str, ns: int) -> Image:
+    """A (rows, cols) uint8 array as a ``mono8`` Image, rows top to bottom."""
+    a = np.ascontiguousarray(pixels, dtype=np.uint8)
+    return Image(header=header(frame_id, ns), height=int(a.shape[0]), width=int(a.shape[1]), encoding="mono8",
+                 is_bigendian=0, step=int(a.shape[1]), data=a.tobytes())
+
+
+def image_from_msg(msg) -> np.ndarray:
+    """(rows, cols) uint8 from a ``mono8`` Image."""
+    if msg.encoding != "mono8" or int(msg.step) != int(msg.width):
+        raise ValueError(f"image: expected mono8 with step = width, got {msg.encoding!r}, step {msg.step}")
+    return np.frombuffer(bytes(msg.data), dtype=np.uint8).reshape(int(msg.height), int(msg.width))
 
 
 def contacts_cloud(state, frame_id: str, ns: int) -> PointCloud2:

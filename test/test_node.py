@@ -29,6 +29,8 @@ from ros_harness import NODE, OUTPUTS, Observer, node_command, start_node, stop_
 RATE = 100.0
 INITIAL = 0.005          # catheter_tube's initial inserted length (m)
 FAST_MESH = "vessel_mesh_samples:=20000"
+#: ~/skill_metrics' target in catheter_tube (no vessel graph: a point), 7 mm past the initial tip
+TARGET = "0.012,0.0,0.0"
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +39,7 @@ def run(tmp_path_factory):
     log_path = tmp / "run"
     obs = Observer()
     proc = start_node(tmp, "start_paused:=true", f"rate:={RATE}", "cmd_timeout:=0.5", FAST_MESH,
-                      log_path=log_path)
+                      f"target:={TARGET}", log_path=log_path)
     try:
         obs.wait_for(lambda: obs.counts["vessel_markers"] >= 1 and obs.cmd_vel.get_subscription_count() > 0
                      and obs.node.count_publishers(f"{NODE}/markers") > 0, 60.0, "sim_node to start")
@@ -221,6 +223,34 @@ def test_invalid_runtime_parameters_are_refused_with_reason(run):
         obs.destroy("subscription", sub)
 
 
+def test_fluoroscopy_switched_on_at_run_time_publishes_images(run):
+    from sensor_msgs.msg import Image
+
+    from msg_tools.convert import image_from_msg
+    obs = run["obs"]
+    got = []
+    sub = obs.create("subscription", Image, f"{NODE}/fluoroscopy", got.append, 10)
+    try:
+        (res,) = _set_parameters(obs, fluoroscopy_rate=20.0)
+        assert res.successful
+        # into the tube's bend, where the catheter meets the wall (the skill metrics' contacts: see the score test)
+        obs.cmd_position.publish(JointState(name=["insertion"], position=[0.035]))
+        obs.wait_for(lambda: abs(insertion(obs.latest_joint()) - 0.035) < 1e-9, 10.0, "35 mm inserted")
+        obs.wait_for(lambda: len(got) >= 3, 30.0, "fluoroscopy images")   # the view is built first (seconds)
+        img = image_from_msg(got[-1])
+        assert img.shape == (256, 256) and got[-1].header.frame_id == "c_arm_detector"
+        assert img.max() > img.min() + 50                     # vessel and catheter over the background
+        (res,) = _set_parameters(obs, fluoroscopy_rate=-1.0)
+        assert not res.successful and "fluoroscopy_rate" in res.reason
+    finally:
+        (res,) = _set_parameters(obs, fluoroscopy_rate=0.0)
+        obs.destroy("subscription", sub)
+    assert res.successful
+    n = len(got)
+    time.sleep(0.5)
+    assert len(got) <= n + 1                                  # off again (one may have been in flight)
+
+
 def test_pause_stops_simulated_time(run):
     obs = run["obs"]
     assert obs.call(obs.pause_client, SetBool.Request(data=True)).success
@@ -378,25 +408,28 @@ def test_verify_reproduces_the_run_and_catches_altered_states(run, tmp_path):
     assert catheter_log_main(["verify", str(run["log_path"])]) == 0
 
 
-def test_score_from_the_log_matches_the_metrics_live(run, capsys):
-    """catheter_log score reads the logged tip, tip wrench and contacts; the same meter fed the states the node
-    computed (re-simulated exactly by verify) gives the same metrics."""
-    import dataclasses
+def test_score_from_the_log_matches_the_live_skill_metrics(run, capsys):
+    """The node's ~/skill_metrics (computed live, tick by tick, since the last reset) and catheter_log score of the
+    log up to the same time agree."""
+    import json
 
-    from catheter_sim_ros.skill_metrics import SkillMeter
-    from msg_tools.catheter_log import RunLog, log_tables, score_log
-    tip = log_tables(RunLog(run["log_path"]))["tip"][1]
-    target = tip[len(tip) // 2, 1:]                       # a point the tip passed halfway through the run
-    logged = score_log(run["log_path"], target=",".join(repr(float(v)) for v in target))
-    live = SkillMeter(target)
-    assert verify_log(run["log_path"], on_state=lambda t, st: live.update_state(st, time=t))["ok"]
-    live = live.result()
-    assert logged.success and live.success
-    for f in dataclasses.fields(logged):
-        a, b = getattr(logged, f.name), getattr(live, f.name)
-        # contact forces travel as float32 in ~/contacts
-        assert a == pytest.approx(b, rel=1e-5, abs=1e-9, nan_ok=True), f.name
-    assert logged.tip_path_length > 0.005 and logged.duration > 1.0
+    from msg_tools.catheter_log import score_log
+    logged = [json.loads(m.decode().data) for m in BagReader(run["log_path"]).messages([f"{NODE}/skill_metrics"])]
+    # the run's last metrics, the first with the run's largest wall force (an attempt that pushed into the tube's
+    # bend) and the first with the most fluoroscopy time (switched on in the fluoroscopy test)
+    pushed = max(logged, key=lambda m: m["max_wall_force"])
+    imaged = max(logged, key=lambda m: m["fluoroscopy_time"])
+    assert pushed["max_wall_force"] > 1e-3 and pushed["wall_contacts"] >= 1 and imaged["fluoroscopy_time"] > 0.5
+    for live in (logged[-1], pushed, imaged):
+        scored = score_log(run["log_path"], target=TARGET, until=live["time"]).as_dict()
+        assert set(scored) == set(live) - {"time"}
+        for key, value in scored.items():
+            if value != value:                                   # NaN from the log is null live
+                assert live[key] is None, key
+            else:
+                # contact forces travel as float32 in ~/contacts; the node has them in double
+                assert live[key] == pytest.approx(value, rel=1e-5, abs=1e-9), key
+        assert live["tip_path_length"] > 0.005
     assert catheter_log_main(["score", str(run["log_path"]), "--target", "0.01,0,0"]) == 0
     assert "success                    yes" in capsys.readouterr().out
     assert catheter_log_main(["score", str(run["log_path"]), "--target", "ICA"]) == 2      # no vessel graph
