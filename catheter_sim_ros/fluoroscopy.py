@@ -349,3 +349,47 @@ class Fluoroscope:
         if s.invert:
             img = 1.0 - img
         return np.round(255.0 * np.clip(img, 0.0, 1.0)).astype(np.uint8)
+
+
+def main(argv=None) -> int:
+    """``python -m catheter_sim_ros.fluoroscopy SCENE [--insertion M] [--rotation RAD] [--size PX] -o FILE.png``:
+    drive the scene's catheter to a device pose and write its fluoroscopy image."""
+    import argparse
+
+    from .simulation import Simulation
+    parser = argparse.ArgumentParser(prog="python -m catheter_sim_ros.fluoroscopy", description=main.__doc__)
+    parser.add_argument("scene", help="built-in scene name or scene file")
+    parser.add_argument("--insertion", type=float, default=None, help="inserted length (m) to drive to")
+    parser.add_argument("--rotation", type=float, default=0.0, help="base rotation (rad) to turn to first")
+    parser.add_argument("--size", type=int, default=512, help="image rows and columns (px)")
+    parser.add_argument("--primary-angle", type=float, default=0.0)
+    parser.add_argument("--secondary-angle", type=float, default=0.0)
+    parser.add_argument("--noise", type=float, default=0.0)
+    parser.add_argument("--blur", type=float, default=0.0)
+    parser.add_argument("--invert", action="store_true", help="dark contrast on a bright field")
+    parser.add_argument("-o", "--output", required=True)
+    args = parser.parse_args(argv)
+    try:
+        settings = FluoroscopySettings(image_size=(args.size, args.size), primary_angle=args.primary_angle,
+                                       secondary_angle=args.secondary_angle, noise=args.noise, blur=args.blur,
+                                       invert=args.invert)
+        sim = Simulation.from_yaml(args.scene)
+        sim.move_to(rotation=args.rotation)
+        state = sim.move_to(insertion=args.insertion) if args.insertion is not None else sim.state
+        scene, rod = sim.scene, sim.scene.rod
+        scope = Fluoroscope(scene.wall, scene.centerlines, settings)
+        image = scope.render(state.positions, rod.contact_radius_at(state.arc_length + rod.length
+                                                                    - state.inserted_length))
+    except ValueError as exc:
+        print(f"fluoroscopy: error: {exc}")
+        return 2
+    from PIL import Image
+    Image.fromarray(image).save(args.output, optimize=True)
+    print(f"wrote {args.output}: {args.size} px, inserted {state.inserted_length * 1e3:.1f} mm, rotation "
+          f"{state.base_rotation:.2f} rad")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())

@@ -28,7 +28,7 @@ from gymnasium import spaces
 
 from . import _register_gymnasium_env
 from .fluoroscopy import Fluoroscope, FluoroscopySettings
-from .scene import load_scene
+from .scene import Scene, load_scene
 from .simulation import Simulation
 from .skill_metrics import DEFAULT_FORCE_THRESHOLD, DEFAULT_GOAL_RADIUS, SkillMeter
 from .vessel_graph import DEFAULT_TARGET_DEPTH, VesselGraph
@@ -73,7 +73,8 @@ class CatheterNavEnv(gymnasium.Env):
     """Navigate the catheter's tip to a target in a vessel. See the module docstring.
 
     Args:
-        scene: a built-in scene name or a scene file (or a list of them, sampled at reset).
+        scene: a built-in scene name, a scene file or a :class:`~catheter_sim_ros.scene.Scene` (or a list of them,
+            sampled at reset).
         target: a branch name, a point [x, y, z] in m, a list of those (sampled at reset), or None.
         control_period: seconds one action is held (> 0; a whole number of ticks).
         tick: the solver's step in s (> 0).
@@ -132,14 +133,17 @@ class CatheterNavEnv(gymnasium.Env):
             raise ValueError(f"reward_weights: must be a RewardWeights or a mapping (got {reward_weights!r})")
         self.weights = reward_weights
 
-        names = [scene] if isinstance(scene, str) else list(scene)
-        if not names or not all(isinstance(n, str) for n in names):
+        given = [scene] if isinstance(scene, (str, Scene)) else list(scene)
+        if not given or not all(isinstance(n, (str, Scene)) for n in given):
             raise ValueError(f"scene: must be a scene name or path, or a list of them (got {scene!r})")
         self._scenes = {}
-        for n in names:
-            sc = load_scene(n)
+        names = []
+        for n in given:
+            sc = n if isinstance(n, Scene) else load_scene(n)
+            name = sc.name if isinstance(n, Scene) else n
             graph = VesselGraph(sc.centerlines) if sc.centerlines else None
-            self._scenes[n] = (sc, graph)
+            self._scenes[name] = (sc, graph)
+            names.append(name)
         self._scene_names = names
         first, _ = self._scenes[names[0]]
         limits_of = (lambda ins: (ins.max_speed, ins.max_rotation_speed))
@@ -331,27 +335,37 @@ class CatheterNavEnv(gymnasium.Env):
             return None
         return loc.branch if loc.arc > self.no_return_depth else None
 
-    def _tracking(self, state) -> np.ndarray:
+    @staticmethod
+    def _tracking(arc_length: np.ndarray, positions: np.ndarray) -> np.ndarray:
         """TRACKING_POINTS points (k, 3) along the catheter from the tip back, TRACKING_SPACING apart."""
-        s = state.arc_length
-        want = s[-1] - TRACKING_SPACING * np.arange(TRACKING_POINTS)
-        want = np.clip(want, s[0], s[-1])
-        return np.stack([np.interp(want, s, state.positions[:, i]) for i in range(3)], axis=1)
+        s = arc_length
+        want = np.clip(s[-1] - TRACKING_SPACING * np.arange(TRACKING_POINTS), s[0], s[-1])
+        return np.stack([np.interp(want, s, positions[:, i]) for i in range(3)], axis=1)
 
     def _observation(self, state) -> dict:
-        pts = self._tracking(state)
+        obs = self.observe(state.arc_length, state.positions, state.rotations[-1][:, 0], state.inserted_length,
+                           state.base_rotation, state.base_wrench, self._last_action)
+        if self.observe_image:
+            obs["image"] = self._fluoroscopy_image(state)[..., None]
+        return obs
+
+    def observe(self, arc_length, positions, tip_direction, inserted_length, base_rotation, base_wrench,
+                last_action) -> dict:
+        """The observation (without the image) of a catheter state given as arrays, in this episode (target,
+        C-arm): what :meth:`step` returns, and what ``catheter_log export --format dataset`` builds from a log."""
+        pts = self._tracking(np.asarray(arc_length, dtype=float), np.asarray(positions, dtype=float))
         f32 = (lambda v: np.asarray(v, dtype=np.float32))
         b = self._pixel_bound
-        rotation = math.remainder(state.base_rotation, 2.0 * math.pi)      # in [-pi, pi]
+        rotation = math.remainder(float(base_rotation), 2.0 * math.pi)      # in [-pi, pi]
         return {
             "tracking": np.clip(f32(pts), self._obs_low, self._obs_high),
             "tracking_2d": np.clip(f32(np.nan_to_num(self.camera.project(pts), nan=-b)), -b, 2 * b),
-            "tip_direction": np.clip(f32(state.rotations[-1][:, 0]), -1.0, 1.0),
-            "device": np.clip(f32([[state.inserted_length, rotation]]), -self._device_high, self._device_high),
-            "base_wrench": np.clip(f32(state.base_wrench), -WRENCH_BOUND, WRENCH_BOUND),
+            "tip_direction": np.clip(f32(tip_direction), -1.0, 1.0),
+            "device": np.clip(f32([[inserted_length, rotation]]), -self._device_high, self._device_high),
+            "base_wrench": np.clip(f32(base_wrench), -WRENCH_BOUND, WRENCH_BOUND),
             "target": np.clip(f32(self.target_point), self._obs_low[0], self._obs_high[0]),
-            "last_action": f32(self._last_action),
-            **({"image": self._fluoroscopy_image(state)[..., None]} if self.observe_image else {}),
+            "last_action": np.clip(f32(last_action).reshape(self.n_instruments, 2), self.action_space.low,
+                                   self.action_space.high),
         }
 
     def _fluoroscopy_image(self, state) -> np.ndarray:

@@ -2,6 +2,7 @@
 
     catheter_log info    RUN                          # topics, counts, QoS, scene, parameters, completeness
     catheter_log export  RUN -o OUT [--format csv|npz] # tip path, joints, base wrench, contacts, commands
+    catheter_log export  RUN -o D.npz --format dataset --target ICA   # (observation, action) pairs
     catheter_log plot    RUN -o run.png               # tip path in the vessel, insertion/rotation, base force
     catheter_log replay  RUN [--rate 1] [--loop] [--clock] [--topics T ...]   # needs rclpy
     catheter_log verify  RUN [--tolerance 1e-9]       # re-simulate from the logged commands and compare
@@ -27,7 +28,7 @@ import yaml
 from .bag import WRITER_METADATA, BagReader
 
 __all__ = ["main", "verify_log", "export_log", "plot_log", "log_info", "log_tables", "completeness", "RunLog",
-           "TABLE_COLUMNS", "COMMAND_KINDS", "score_log"]
+           "TABLE_COLUMNS", "COMMAND_KINDS", "score_log", "dataset_from_log", "export_dataset"]
 
 
 class RunLog:
@@ -494,6 +495,116 @@ def score_log(path, target=None, goal_radius: float | None = None, force_thresho
     return meter.result()
 
 
+def _x_axis(q: np.ndarray) -> np.ndarray:
+    """First column of the rotation of a unit quaternion (x, y, z, w)."""
+    x, y, z, w = q
+    return np.array([1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)])
+
+
+def dataset_from_log(path, target=None, control_period: float = 0.1, normalize_actions: bool = False) -> dict:
+    """(observation, action) pairs of a recorded run in ``CatheterNav-v0``'s spaces, for imitation learning.
+
+    The run is cut into control periods of ``control_period`` s (a whole number of the node's ticks); each pair is
+    the observation at the start of a period (from the logged ``~/poses``, ``~/tip_pose``, ``~/joint_states`` and
+    ``~/base_wrench`` of that tick, built by the environment for ``target``; the tracking points interpolate the
+    ``output_points`` frames of ``~/poses``) and the action over the period (the device's mean insertion and
+    rotation speed in its ticks: the commands as the device followed them, within the limits). A reset starts a
+    new episode. Returns
+    ``observations`` (key -> (n, ...) float32), ``actions`` (n, 1, 2) float32, ``times`` (n,) s, ``episodes``
+    (n,) int and the ``env`` the spaces are those of."""
+    from catheter_sim_ros.nav_env import CatheterNavEnv
+
+    from .convert import positions_from_pose_array, stamp_ns
+    log = RunLog(path)
+    if not log.meta:
+        raise ValueError(f"run log {str(path)!r}: no 'catheter_sim' metadata record; not a sim_node log")
+    scene = _log_scene(log)
+    rate = float(log.parameters["rate"])
+    per = int(round(control_period * rate))
+    if per < 1 or abs(per / rate - control_period) > 1e-9 * max(control_period, 1.0):
+        raise ValueError(f"--control-period: must be a whole number of the run's {1.0 / rate:g} s ticks "
+                         f"(got {control_period!r})")
+    point, _ = log_target(log, target)
+    if point is None:
+        raise ValueError("--target: a dataset needs the target the run aimed at (a branch name or x,y,z)")
+    env = CatheterNavEnv(scene=scene, target=[float(v) for v in point], control_period=per / rate,
+                         tick=1.0 / rate, normalize_actions=normalize_actions)
+    env.reset(seed=0)
+    topics = {log.topics[k]: k for k in ("poses", "tip_pose", "joint_states", "base_wrench")}
+    topics[log.commands["events"]] = "events"
+    ticks: dict[int, dict] = {}
+    resets = []
+    for m in log.reader.messages(list(topics)):
+        kind = topics[m.topic]
+        msg = m.decode()
+        if kind == "events":
+            if json.loads(msg.data).get("event") == "reset":
+                resets.append(m.log_time)
+            continue
+        entry = ticks.setdefault(stamp_ns(msg.header.stamp), {})
+        if kind == "poses":
+            entry["positions"] = positions_from_pose_array(msg)[0]
+        elif kind == "tip_pose":
+            o = msg.pose.orientation
+            entry["tip_direction"] = _x_axis(np.array([o.x, o.y, o.z, o.w]))
+        elif kind == "joint_states":
+            entry["device"] = (msg.position[0], msg.position[1])
+            entry["speed"] = (msg.velocity[0], msg.velocity[1])
+        else:
+            f, t = msg.wrench.force, msg.wrench.torque
+            entry["wrench"] = (f.x, f.y, f.z, t.x, t.y, t.z)
+    stamps = [ns for ns in sorted(ticks) if len(ticks[ns]) == 5]
+    # episodes: the ticks between resets, each cut into whole control periods
+    episode = np.searchsorted(np.array(sorted(resets), dtype=np.int64), np.array(stamps, dtype=np.int64),
+                              side="left")
+    limits = env._limits
+    obs, actions, times, episodes = {}, [], [], []
+    last = np.zeros((1, 2))
+    for e in np.unique(episode):
+        run = [stamps[i] for i in np.flatnonzero(episode == e)]
+        last = np.zeros((1, 2))
+        for start in range(0, len(run) - per, per):
+            tick = ticks[run[start]]
+            pos = tick["positions"]
+            arc = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(pos, axis=0), axis=1))))
+            o = env.observe(arc, pos, tick["tip_direction"], tick["device"][0], tick["device"][1], tick["wrench"],
+                            last / limits if normalize_actions else last)
+            speed = np.mean([ticks[ns]["speed"] for ns in run[start + 1:start + per + 1]], axis=0).reshape(1, 2)
+            action = np.clip(speed / limits if normalize_actions else speed, env.action_space.low,
+                             env.action_space.high)
+            for k, v in o.items():
+                obs.setdefault(k, []).append(v)
+            actions.append(action.astype(np.float32))
+            times.append((run[start] - log.origin_ns) * 1e-9)
+            episodes.append(int(e))
+            last = speed
+    if not actions:
+        raise ValueError(f"run log {str(path)!r}: shorter than one control period of {control_period:g} s")
+    return {"observations": {k: np.stack(v) for k, v in obs.items()}, "actions": np.stack(actions),
+            "times": np.array(times), "episodes": np.array(episodes), "env": env}
+
+
+def export_dataset(path, output, target=None, control_period: float = 0.1, normalize_actions: bool = False) -> Path:
+    """:func:`dataset_from_log` as one ``.npz``: ``obs_<key>`` arrays, ``actions``, ``times``, ``episodes`` and
+    ``spaces_yaml`` (the observation and action spaces: shapes, dtypes and bounds)."""
+    data = dataset_from_log(path, target, control_period, normalize_actions)
+    env = data["env"]
+    out = Path(output)
+    out = out if out.suffix == ".npz" else out.with_suffix(out.suffix + ".npz")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    space = (lambda b: {"shape": list(b.shape), "dtype": str(b.dtype), "low": b.low.tolist(), "high": b.high.tolist()})
+    info = {"source": str(Path(path)), "env": "catheter_sim_ros:CatheterNav-v0", "control_period_s": control_period,
+            "normalize_actions": normalize_actions, "target": [float(v) for v in env.target_point],
+            "action": "mean device speed over the period: [insertion m/s, rotation rad/s]"
+                      + (" / the speed limits" if normalize_actions else ""),
+            "observation_space": {k: space(b) for k, b in env.observation_space.spaces.items()},
+            "action_space": space(env.action_space)}
+    np.savez_compressed(out, **{f"obs_{k}": v for k, v in data["observations"].items()}, actions=data["actions"],
+                        times=data["times"], episodes=data["episodes"],
+                        spaces_yaml=np.array(yaml.safe_dump(info, sort_keys=False)))
+    return out
+
+
 def format_metrics(m) -> str:
     """The metrics as aligned lines, in SI units with the unit named."""
     nan = (lambda v: "n/a" if v != v else None)
@@ -586,8 +697,12 @@ def main(argv=None) -> int:
     p.add_argument("log")
     p = sub.add_parser("export", help="tip path, joints, base wrench, contacts, commands as CSV or NPZ")
     p.add_argument("log")
-    p.add_argument("-o", "--output", required=True, help="directory (csv) or file (npz)")
-    p.add_argument("--format", choices=("csv", "npz"), default="csv")
+    p.add_argument("-o", "--output", required=True, help="directory (csv) or file (npz, dataset)")
+    p.add_argument("--format", choices=("csv", "npz", "dataset"), default="csv",
+                   help="dataset: (observation, action) pairs in CatheterNav-v0's spaces (.npz; needs --target)")
+    p.add_argument("--target", default="", help="dataset: the run's target, a branch name or x,y,z in m")
+    p.add_argument("--control-period", type=float, default=0.1, help="dataset: seconds per action")
+    p.add_argument("--normalize-actions", action="store_true", help="dataset: actions in [-1, 1]")
     p = sub.add_parser("plot", help="PNG of the tip path, the device motion and the base force")
     p.add_argument("log")
     p.add_argument("-o", "--output", default="", help="PNG path (default: <log>/run.png)")
@@ -610,6 +725,10 @@ def main(argv=None) -> int:
     try:
         if args.command == "info":
             print(log_info(args.log))
+        elif args.command == "export" and args.format == "dataset":
+            out = export_dataset(args.log, args.output, args.target or None, args.control_period,
+                                 args.normalize_actions)
+            print(f"wrote {out}")
         elif args.command == "export":
             for f in export_log(args.log, args.output, args.format):
                 print(f"wrote {f}")

@@ -23,7 +23,7 @@ from catheter_sim_ros.sim_node import MAX_LAG
 from msg_tools import convert
 from msg_tools.bag import BagReader
 from msg_tools.catheter_log import main as catheter_log_main
-from msg_tools.catheter_log import completeness, log_info, verify_log
+from msg_tools.catheter_log import RunLog, completeness, log_info, verify_log
 from ros_harness import NODE, OUTPUTS, Observer, node_command, start_node, stop_node
 
 RATE = 100.0
@@ -434,6 +434,33 @@ def test_score_from_the_log_matches_the_live_skill_metrics(run, capsys):
     assert "success                    yes" in capsys.readouterr().out
     assert catheter_log_main(["score", str(run["log_path"]), "--target", "ICA"]) == 2      # no vessel graph
     assert "no centrelines" in capsys.readouterr().err
+
+
+def test_dataset_export_is_in_the_environments_spaces(run, tmp_path):
+    from msg_tools.catheter_log import dataset_from_log, log_tables
+    data = dataset_from_log(run["log_path"], target=TARGET)
+    env, obs, actions = data["env"], data["observations"], data["actions"]
+    n = actions.shape[0]
+    assert n > 30 and actions.shape == (n, 1, 2) and set(obs) == set(env.observation_space.spaces)
+    for i in range(n):
+        assert env.observation_space.contains({k: v[i] for k, v in obs.items()}), i
+        assert env.action_space.contains(actions[i]), i
+    # the observed device pose is the logged joint state of that tick; the action the device's speed after it
+    joints = log_tables(RunLog(run["log_path"]))["joints"][1]
+    row = np.searchsorted(joints[:, 0], data["times"][5] - 1e-9)
+    assert obs["device"][5, 0, 0] == pytest.approx(joints[row, 1], abs=1e-7)
+    assert actions[5, 0, 0] == pytest.approx(np.mean(joints[row + 1:row + 11, 3]), abs=1e-6)
+    assert obs["last_action"][6, 0, 0] == pytest.approx(actions[5, 0, 0], abs=1e-6)
+    # the run was reset (the reset test): a new episode, starting from a zero last action
+    assert data["episodes"].max() >= 1
+    first = np.flatnonzero(np.diff(data["episodes"]))[0] + 1
+    assert np.all(obs["last_action"][first] == 0.0)
+    assert catheter_log_main(["export", str(run["log_path"]), "-o", str(tmp_path / "demos"), "--format", "dataset",
+                              "--target", TARGET]) == 0
+    saved = np.load(tmp_path / "demos.npz")
+    assert np.array_equal(saved["actions"], actions) and "observation_space" in str(saved["spaces_yaml"])
+    assert catheter_log_main(["export", str(run["log_path"]), "-o", str(tmp_path / "x"), "--format",
+                              "dataset"]) == 2                              # no target
 
 
 def test_export_and_plot(run, tmp_path):
