@@ -40,6 +40,8 @@ setup(
         "standalone": ROS_WHEELS,
         # the Gymnasium environment CatheterNav-v0 (catheter_sim_ros/nav_env.py) and its vector envs
         "train": ["gymnasium>=1.0"],
+        # catheter_sim_ros/rollouts.py on Ray, and its results as Parquet (without them: processes and JSON lines)
+        "rollouts": ["gymnasium>=1.0", "ray>=2.9", "pyarrow>=14"],
         # mcap-ros2-support is the second, independent reader the log tests check against
         # ament_flake8 / ament_pep257 are the lint tests `ros2 pkg create` generates (flake8 and pydocstyle are
         # their checkers); colcon-common-extensions builds and tests the package the ROS way in CI
