@@ -31,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["EpisodeSpec", "EpisodeResult", "run_episode", "run_episodes", "sweep", "write_results", "POLICIES",
-           "BACKENDS"]
+__all__ = ["EpisodeSpec", "EpisodeResult", "run_episode", "run_episodes", "sweep", "write_results", "stop_ray",
+           "POLICIES", "BACKENDS"]
 
 POLICIES = ("follower", "constant", "random")
 BACKENDS = ("auto", "ray", "processes", "serial")
@@ -208,6 +208,14 @@ def _local_ray(workers: int | None):
     return ray, started
 
 
+def stop_ray() -> None:
+    """Shut down a Ray that ``run_episodes(..., shutdown=False)`` left running (nothing if none)."""
+    import sys
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        ray.shutdown()
+
+
 def _ray_available() -> bool:
     try:
         import importlib.util
@@ -217,7 +225,7 @@ def _ray_available() -> bool:
 
 
 def run_episodes(specs, backend: str = "auto", workers: int | None = None, address: str | None = None,
-                 shutdown: bool = True) -> list[EpisodeResult]:
+                 shutdown: bool = True, pool=None) -> list[EpisodeResult]:
     """Run ``specs`` and return their results in the same order.
 
     Args:
@@ -227,6 +235,7 @@ def run_episodes(specs, backend: str = "auto", workers: int | None = None, addre
         workers: processes (or Ray CPUs for a local Ray); default: the machine's cores.
         address: a Ray cluster's address (``ray``/``auto`` only); default: a local Ray on loopback.
         shutdown: stop a Ray this call started when it is done.
+        pool: an existing ``concurrent.futures`` executor for ``processes`` (its workers stay warm between calls).
     """
     specs = list(specs)
     if backend not in BACKENDS:
@@ -237,6 +246,8 @@ def run_episodes(specs, backend: str = "auto", workers: int | None = None, addre
         raise ValueError(f"workers: must be an integer >= 1 (got {workers!r})")
     if backend == "serial" or not specs:
         return [run_episode(s) for s in specs]
+    if backend == "processes" and pool is not None:
+        return list(pool.map(run_episode, specs))
     if backend == "processes":
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
