@@ -195,12 +195,18 @@ class VesselGraph:
 
     def target(self, name: str, depth: float = DEFAULT_TARGET_DEPTH) -> np.ndarray:
         """The centreline point ``depth`` m (>= 0) into the branch ``name`` from where it leaves its parent (its
-        proximal end), or the branch's distal end if it is shorter."""
+        proximal end); for a shorter branch its distal end (an outlet) or, where other branches leave there, its
+        middle."""
         if not (isinstance(depth, (int, float)) and np.isfinite(depth) and depth >= 0):
             raise ValueError(f"target_depth: must be a finite number >= 0 m (got {depth!r})")
-        b = self.branches[self.resolve(name)]
+        k = self.resolve(name)
+        b = self.branches[k]
         arc = b.arc
-        s = min(float(depth), arc[-1])
+        # a branch shorter than the depth: its end if that is an outlet, else its middle (its end is the junction
+        # where its children leave, in none of them and in all)
+        first, last = self._offsets[k], self._offsets[k + 1]
+        parent_of_children = any(first <= node < last for j, node in self._parent.items() if j != k)
+        s = float(depth) if depth <= arc[-1] else (0.5 * arc[-1] if parent_of_children else arc[-1])
         return np.array([np.interp(s, arc, b.points[:, i]) for i in range(3)])
 
     def path(self, start, goal) -> CentrelinePath:

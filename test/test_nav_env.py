@@ -66,6 +66,29 @@ def test_arch_graph_joins_the_branches_to_the_aorta():
     assert lengths == sorted(lengths)
 
 
+def test_vmtk_centrelines_make_a_graph_of_their_groups():
+    from pathlib import Path
+
+    from catheter_sim_ros.meshes import load_centerline_vtp
+    data = Path(__file__).resolve().parent / "data"
+    branches = load_centerline_vtp(data / "vmtk_branches_mm.vtp", scale=1e-3)     # vmtkbranchextractor groups
+    graph = VesselGraph(branches)
+    inlet = branches[0].points[0]
+    assert graph.path(inlet, graph.target("group_2")).branches == ("group_0", "group_1", "group_2")
+    assert graph.path(inlet, graph.target("group_3")).branches == ("group_0", "group_1", "group_3")
+    assert graph.path(inlet, graph.target("group_4")).branches == ("group_0", "group_4")
+    # group_0 (15 mm, shorter than the 20 mm depth) ends where its children leave: its target is its middle
+    assert graph.path(inlet, graph.target("group_0")).branches == ("group_0",)
+    assert graph.branch_at(graph.target("group_0")) == "group_0"
+    # a vmtkcenterlines network (overlapping inlet-to-outlet lines) split into a tree
+    lines = load_centerline_vtp(data / "vmtk_network_mm.vtp", scale=1e-3)
+    network = VesselGraph(lines)
+    for b in lines[1:]:
+        path = network.path(lines[0].points[0], b.points[-1])
+        assert path.branches == (lines[0].name, b.name)
+        assert path.length == pytest.approx(np.sum(np.linalg.norm(np.diff(path.points, axis=0), axis=1)))
+
+
 def test_scene_without_centrelines_needs_a_point_target():
     with pytest.raises(ValueError, match="no vessel graph.*point"):
         make(scene="catheter_tube", target="ICA")
