@@ -25,8 +25,9 @@ from .scene import DEFAULT_SCENE
 
 __all__ = ["main"]
 
-#: The demo scores its run against the internal carotid: the default scene's J tip takes it at rotation 0.
-DEMO_TARGET = "ICA"
+#: The demo scores its run against the external carotid: the profile's twist (+0.5 rad/s, then back) turns the
+#: default scene's J tip there at the fork (the tip reaches the target 14 s in).
+DEMO_TARGET = "ECA"
 
 
 def summarise(log_path: Path) -> dict:
@@ -100,7 +101,7 @@ def main(argv=None) -> int:
     s = summarise(log_path)
     png = plot_log(log_path, log_path / "run.png")
     check = verify_log(log_path)
-    try:                   # the default scene's J tip heads for the internal carotid; other scenes: no target
+    try:                   # the default scene's branch the demo's twist takes; other scenes: no target
         score, target = score_log(log_path, target=DEMO_TARGET), DEMO_TARGET
     except ValueError:
         score, target = score_log(log_path), None

@@ -111,6 +111,7 @@ class CatheterNavEnv(gymnasium.Env):
             raise ValueError(f"control_period: must be a whole number of ticks of {self.tick:g} s "
                              f"(got {control_period!r})")
         self.control_period = period
+        self.metadata = {**self.metadata, "render_fps": 1.0 / period}     # a frame per step
         if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
             raise ValueError(f"max_steps: must be an integer >= 1 (got {max_steps!r})")
         self.max_steps = int(max_steps)
@@ -152,7 +153,6 @@ class CatheterNavEnv(gymnasium.Env):
                 raise ValueError("scene: scenes sampled in one environment must share their speed limits "
                                  "(the action space)")
         # the targets each scene offers, checked now so that a bad name fails here, not at a later reset
-        self._target_spec = target
         self._targets = {n: self._scene_targets(n, target) for n in names}
         if fluoroscopy is None:
             fluoroscopy = FluoroscopySettings()
