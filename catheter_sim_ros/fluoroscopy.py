@@ -15,7 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["CArm", "Fluoroscope", "FluoroscopySettings", "SOURCE_TO_IMAGE", "SOURCE_TO_ISOCENTRE", "FIELD_MARGIN",
+from .vessel_graph import project_polyline
+
+__all__ = ["CArm", "catheter_radii", "Fluoroscope", "FluoroscopySettings", "SOURCE_TO_IMAGE", "SOURCE_TO_ISOCENTRE",
+           "FIELD_MARGIN",
            "VESSEL_SAMPLES", "VESSEL_REACH", "MIN_SINE"]
 
 #: Typical interventional C-arm: 1.0 m source-to-image and 0.75 m source-to-isocentre distance (magnification
@@ -181,6 +184,12 @@ def _field_distance(wall, points: np.ndarray) -> np.ndarray:
     return out
 
 
+def catheter_radii(rod, state) -> np.ndarray:
+    """Outer radius (m) of the catheter ``rod`` at each node (N,) of a simulation ``state`` (nodes are at arc lengths
+    from the insertion point; the rod's sections from its proximal end)."""
+    return rod.contact_radius_at(state.arc_length + rod.length - state.inserted_length)
+
+
 class Fluoroscope:
     """A virtual C-arm over a vessel: the contrast-filled lumen as the line integral of the blob field's inside
     along each ray (cached: the vessel does not move), the radio-opaque catheter and its tip marker as the
@@ -283,7 +292,7 @@ class Fluoroscope:
         self._vessel = out
         return out
 
-    def catheter_attenuation(self, positions, radii, tip_first: bool = False) -> np.ndarray:
+    def catheter_attenuation(self, positions, radii) -> np.ndarray:
         """Attenuation (rows, cols), dimensionless (attenuation x path length), of the catheter whose centreline
         is ``positions`` (N, 3) in m, base to tip, with outer ``radii`` (N,) in m; the last
         ``marker_length`` m carry the marker's attenuation."""
@@ -311,19 +320,12 @@ class Fluoroscope:
         if rr.size == 0:
             return out
         q = np.stack([cc, rr], axis=1).astype(float)                       # (n, 2) pixel centres
-        a, ab = px[:-1], px[1:] - px[:-1]                                   # (S, 2)
-        den = np.maximum(np.einsum("si,si->s", ab, ab), 1e-12)
-        t = np.clip(np.einsum("nsi,si->ns", q[:, None, :] - a[None], ab) / den, 0.0, 1.0)
-        foot = a[None] + t[..., None] * ab[None]
-        d2 = np.einsum("nsi,nsi->ns", foot - q[:, None, :], foot - q[:, None, :])
-        seg = np.argmin(d2, axis=1)
-        n = np.arange(q.shape[0])
-        ts = t[n, seg]
+        seg, ts, _, d_px = project_polyline(px, q)
         # the foot's 3D point: its depth sets the pixel size in the object; the ray's angle to the segment
         # sets the chord's stretch
         p3 = P[seg] + ts[:, None] * (P[seg + 1] - P[seg])
         depth = (p3 - cam.source) @ cam.axes[:, 2]
-        d_obj = np.sqrt(d2[n, seg]) * cam.pixel_size * depth / cam.source_to_image
+        d_obj = d_px * cam.pixel_size * depth / cam.source_to_image
         ray = p3 - cam.source
         ray /= np.linalg.norm(ray, axis=1, keepdims=True)
         axis = P[seg + 1] - P[seg]
@@ -332,6 +334,10 @@ class Fluoroscope:
         chord = 2.0 * np.sqrt(np.maximum(seg_r[seg] ** 2 - d_obj ** 2, 0.0)) / sine
         out[rr, cc] = mu[seg] * chord
         return out
+
+    def render_state(self, state, rod, rng=None) -> np.ndarray:
+        """The image of a simulation ``state`` of the catheter ``rod`` (:class:`~catheter_sim_ros.rod.RodModel`)."""
+        return self.render(state.positions, catheter_radii(rod, state), rng)
 
     def render(self, positions=None, radii=None, rng=None) -> np.ndarray:
         """The image (rows, cols) uint8 of the vessel and, when ``positions`` are given, the catheter (see
@@ -376,10 +382,8 @@ def main(argv=None) -> int:
         sim = Simulation.from_yaml(args.scene)
         sim.move_to(rotation=args.rotation)
         state = sim.move_to(insertion=args.insertion) if args.insertion is not None else sim.state
-        scene, rod = sim.scene, sim.scene.rod
-        scope = Fluoroscope(scene.wall, scene.centerlines, settings)
-        image = scope.render(state.positions, rod.contact_radius_at(state.arc_length + rod.length
-                                                                    - state.inserted_length))
+        scene = sim.scene
+        image = Fluoroscope(scene.wall, scene.centerlines, settings).render_state(state, scene.rod)
     except ValueError as exc:
         print(f"fluoroscopy: error: {exc}")
         return 2

@@ -370,9 +370,7 @@ class CatheterNavEnv(gymnasium.Env):
 
     def _fluoroscopy_image(self, state) -> np.ndarray:
         """The C-arm's image (rows, cols) uint8 of this state (noise drawn from the env's seeded generator)."""
-        rod = self.sim.scene.rod
-        radii = rod.contact_radius_at(state.arc_length + rod.length - state.inserted_length)
-        self._image = self.scope.render(state.positions, radii, rng=self._image_rng)
+        self._image = self.scope.render_state(state, self.sim.scene.rod, rng=self._image_rng)
         return self._image
 
     def render(self):

@@ -281,15 +281,26 @@ def _parse_vessel(raw, key: str = "vessel", base_dir: Path | None = None):
 
 
 def _builder_centerlines(kind: str, kwargs: dict) -> tuple:
-    """The straight tube's axis as a one-branch centreline (the other tube builders have none yet)."""
-    if kind != "straight_tube":
-        return ()
+    """The tube builders' centrelines as one branch named ``tube`` (the sphere has none)."""
     from .vessels import Branch
-    defaults = {p: v.default for p, v in inspect.signature(surfaces.straight_tube).parameters.items()}
-    start = np.asarray(kwargs.get("start", defaults["start"]), dtype=float)
-    d = np.asarray(kwargs.get("direction", defaults["direction"]), dtype=float)
-    end = start + float(kwargs.get("length", defaults["length"])) * d / np.linalg.norm(d)
-    return (Branch("tube", np.stack([start, end]), float(kwargs.get("radius", defaults["radius"]))),)
+    if kind not in ("straight_tube", "curved_tube", "helix_tube"):
+        return ()
+    builder = VESSEL_BUILDERS[kind]
+    given = {**{p: v.default for p, v in inspect.signature(builder).parameters.items()
+                if v.default is not inspect.Parameter.empty}, **kwargs}
+    if kind == "straight_tube":
+        start = np.asarray(given["start"], dtype=float)
+        d = np.asarray(given["direction"], dtype=float)
+        points, radius = np.stack([start, start + float(given["length"]) * d / np.linalg.norm(d)]), given["radius"]
+    elif kind == "curved_tube":
+        points = surfaces.curved_tube_centerline(given["bend_radius"], given["bend_angle"], given["lead_in"],
+                                                 given["lead_out"], given["back"], int(given["n_arc"]))
+        radius = given["radius"]
+    else:
+        points = surfaces.helix_centerline(given["lead_in"], given["ramp"], given["helix_radius"], given["pitch"],
+                                           given["length"])
+        radius = given["tube_radius"]
+    return (Branch("tube", points, float(radius)),)
 
 
 def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:

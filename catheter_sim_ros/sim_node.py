@@ -442,10 +442,8 @@ class CatheterSimNode(Node):
         if fluoroscopy and self._fluoroscope_ready.is_set():
             every = max(1, int(round(self._params["rate"] / self._params["fluoroscopy_rate"])))
             if self.session.tick % every == 0:
-                rod = self.session.sim.scene.rod
-                radii = rod.contact_radius_at(state.arc_length + rod.length - state.inserted_length)
-                self._publish("fluoroscopy", convert.mono8_image(self._fluoroscope.render(state.positions, radii),
-                                                                 FLUOROSCOPY_FRAME, ns), ns)
+                image = self._fluoroscope.render_state(state, self.session.sim.scene.rod)
+                self._publish("fluoroscopy", convert.mono8_image(image, FLUOROSCOPY_FRAME, ns), ns)
         if self.session.tick % int(self._params["marker_decimation"]) == 0:
             self._publish("markers", convert.rod_markers(state, frame, ns, self._diameter,
                                                          float(self._params["marker_force_scale"])), ns)

@@ -28,7 +28,8 @@ from scipy.spatial import cKDTree
 from . import _kernels
 
 __all__ = ["BlobSurface", "WallSample", "cauchy_profile", "sphere", "tube_from_centerline",
-           "straight_tube", "curved_tube", "helix_tube", "helix_centerline", "threshold_for_radius",
+           "straight_tube", "curved_tube", "curved_tube_centerline", "helix_tube", "helix_centerline",
+           "threshold_for_radius",
            "isosurface", "save_blobs", "load_blobs", "vessel_from_centerline",
            "load_centerline_csv", "save_centerline_csv"]
 
@@ -588,12 +589,18 @@ def curved_tube(radius: float = 2e-3, bend_radius: float = 0.02, bend_angle: flo
     then a straight lead-out. The insertion point of the built-in scenes is the origin."""
     if bend_radius <= radius:
         raise ValueError(f"vessel.bend_radius: must exceed the tube radius {radius} (got {bend_radius!r})")
+    pts = curved_tube_centerline(bend_radius, bend_angle, lead_in, lead_out, back, n_arc)
+    return tube_from_centerline(pts, radius, name="curved_tube", **kw)
+
+
+def curved_tube_centerline(bend_radius: float = 0.02, bend_angle: float = np.pi / 2, lead_in: float = 0.02,
+                           lead_out: float = 0.06, back: float = 0.005, n_arc: int = 200) -> np.ndarray:
+    """Centreline (n, 3) of :func:`curved_tube`."""
     a = np.linspace(0.0, bend_angle, n_arc)
     arc = np.stack([lead_in + bend_radius * np.sin(a), np.zeros_like(a),
                     bend_radius * (1 - np.cos(a))], axis=1)
     end_dir = np.array([np.cos(bend_angle), 0.0, np.sin(bend_angle)])
-    pts = np.vstack([[-back, 0.0, 0.0], arc, arc[-1] + lead_out * end_dir])
-    return tube_from_centerline(pts, radius, name="curved_tube", **kw)
+    return np.vstack([[-back, 0.0, 0.0], arc, arc[-1] + lead_out * end_dir])
 
 
 def helix_centerline(lead_in: float = 0.25, ramp: float = 0.1, helix_radius: float = 0.03,

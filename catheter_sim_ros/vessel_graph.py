@@ -23,7 +23,8 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.csgraph import dijkstra
 
-__all__ = ["VesselGraph", "CentrelinePath", "BranchLocation", "scene_target", "BRANCH_ALIASES", "DEFAULT_TARGET_DEPTH",
+__all__ = ["VesselGraph", "CentrelinePath", "BranchLocation", "scene_target", "project_polyline", "BRANCH_ALIASES",
+           "DEFAULT_TARGET_DEPTH",
            "JOIN_RADII", "INSIDE_RADII"]
 
 #: Clinical abbreviations of the builders' branch names (carotid bifurcation, aortic arch).
@@ -59,13 +60,13 @@ class BranchLocation:
         return self.distance <= INSIDE_RADII * self.radius
 
 
-def _project_polyline(points: np.ndarray, query: np.ndarray):
-    """Nearest points of the polyline ``points`` (n, 3) to each of ``query`` (k, 3).
+def project_polyline(points: np.ndarray, query: np.ndarray):
+    """Nearest points of the polyline ``points`` (n, d) to each of ``query`` (k, d), in any dimension d.
 
-    Returns (segment index (k,), fraction along it (k,) in [0, 1], point (k, 3), distance (k,))."""
+    Returns (segment index (k,), fraction along it (k,) in [0, 1], point (k, d), distance (k,))."""
     a, b = points[:-1], points[1:]
-    ab = b - a                                                   # (s, 3)
-    den = np.einsum("ij,ij->i", ab, ab)
+    ab = b - a                                                   # (s, d)
+    den = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
     t = np.einsum("kij,ij->ki", query[:, None, :] - a[None], ab) / den   # (k, s)
     t = np.clip(t, 0.0, 1.0)
     foot = a[None] + t[..., None] * ab[None]                     # (k, s, 3)
@@ -95,7 +96,7 @@ class CentrelinePath:
 
     def project(self, point) -> tuple[float, float]:
         """(arc length along the path of the nearest path point (m), distance to it (m)) for one point."""
-        seg, t, _, d = _project_polyline(self.points, np.asarray(point, dtype=float).reshape(1, 3))
+        seg, t, _, d = project_polyline(self.points, np.asarray(point, dtype=float).reshape(1, 3))
         s = self.arc[seg[0]] + t[0] * (self.arc[seg[0] + 1] - self.arc[seg[0]])
         return float(s), float(d[0])
 
@@ -179,7 +180,7 @@ class VesselGraph:
         p = np.asarray(point, dtype=float).reshape(1, 3)
         best = None
         for k, b in enumerate(self.branches):
-            seg, t, foot, d = _project_polyline(b.points, p)
+            seg, t, foot, d = project_polyline(b.points, p)
             if best is None or d[0] < best.distance:
                 arc = b.arc
                 s = arc[seg[0]] + t[0] * (arc[seg[0] + 1] - arc[seg[0]])
@@ -245,7 +246,7 @@ class VesselGraph:
         each, the foot (3,), the radius there)."""
         best = None
         for k, br in enumerate(self.branches):
-            seg, t, foot, d = _project_polyline(br.points, point.reshape(1, 3))
+            seg, t, foot, d = project_polyline(br.points, point.reshape(1, 3))
             if best is None or d[0] < best[0]:
                 best = (d[0], k, int(seg[0]), float(t[0]), foot[0])
         _, k, seg, t, foot = best

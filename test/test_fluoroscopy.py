@@ -6,7 +6,7 @@ import pytest
 from scipy.optimize import brentq
 
 from catheter_sim_ros import Simulation, surfaces
-from catheter_sim_ros.fluoroscopy import Fluoroscope, FluoroscopySettings
+from catheter_sim_ros.fluoroscopy import Fluoroscope, FluoroscopySettings, catheter_radii
 from catheter_sim_ros.vessels import Branch
 
 PLANE = np.array([[-0.01, -0.005, 0.0], [0.01, 0.005, 0.0], [0.01, -0.005, 0.0], [-0.01, 0.005, 0.0]])
@@ -40,9 +40,7 @@ def carotid_run():
     sim.command(insertion_rate=0.03)
     for _ in range(200):                                   # 60 mm: past the fork into the ICA
         state = sim.step(0.01)
-    rod = sim.scene.rod
-    radii = rod.contact_radius_at(state.arc_length + rod.length - state.inserted_length)
-    return sim.scene, state, radii
+    return sim.scene, state, catheter_radii(sim.scene.rod, state)
 
 
 def _segment_distance(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:

@@ -91,10 +91,22 @@ def test_vmtk_centrelines_make_a_graph_of_their_groups():
 
 def test_scene_without_centrelines_needs_a_point_target():
     with pytest.raises(ValueError, match="no vessel graph.*point"):
-        make(scene="catheter_tube", target="ICA")
-    env = make(scene="catheter_tube", target=[0.03, 0.0, 0.0])
+        make(scene="sphere", target="ICA")
+    env = make(scene="sphere", target=[0.0, 0.0, 0.0])
     obs, info = env.reset(seed=1)
-    assert info["branch"] is None and info["distance_to_go"] == pytest.approx(0.03 - obs["tracking"][0, 0], abs=1e-3)
+    # no graph: the distance to go is the straight distance from the tip
+    assert info["branch"] is None
+    assert info["distance_to_go"] == pytest.approx(np.linalg.norm(obs["tracking"][0]), abs=1e-6)
+
+
+def test_tube_builders_carry_their_centrelines():
+    # the curved tube: 5 mm behind the insertion point, 20 mm straight, a quarter circle of 20 mm, 60 mm on
+    graph = VesselGraph(load_scene("catheter_tube").centerlines)
+    assert graph.names == ("tube",)
+    assert graph.branches[0].arc[-1] == pytest.approx(0.005 + 0.02 + 0.02 * math.pi / 2 + 0.06, rel=1e-4)
+    env = make(scene="catheter_tube", target="tube", target_depth=0.045)
+    obs, info = env.reset(seed=0)
+    assert env.path.length == pytest.approx(0.04, abs=1e-3) and info["branch"] == "tube"
 
 
 # -- the environment ------------------------------------------------------------------------------------

@@ -432,8 +432,8 @@ def test_score_from_the_log_matches_the_live_skill_metrics(run, capsys):
         assert live["tip_path_length"] > 0.005
     assert catheter_log_main(["score", str(run["log_path"]), "--target", "0.01,0,0"]) == 0
     assert "success                    yes" in capsys.readouterr().out
-    assert catheter_log_main(["score", str(run["log_path"]), "--target", "ICA"]) == 2      # no vessel graph
-    assert "no centrelines" in capsys.readouterr().err
+    assert catheter_log_main(["score", str(run["log_path"]), "--target", "ICA"]) == 2      # the tube's only branch
+    assert "unknown branch 'ICA' (branches: tube)" in capsys.readouterr().err
 
 
 def test_dataset_export_is_in_the_environments_spaces(run, tmp_path):

@@ -55,13 +55,12 @@ def _random(envs, steps: int, seed: int) -> float:
 def _fluoroscopy(frames: int) -> dict:
     """Per-frame render time (the catheter over the cached vessel) and the view's one-off build, 256 and 512 px."""
     from catheter_sim_ros import Simulation
-    from catheter_sim_ros.fluoroscopy import Fluoroscope, FluoroscopySettings
+    from catheter_sim_ros.fluoroscopy import Fluoroscope, FluoroscopySettings, catheter_radii
     sim = Simulation.from_yaml("carotid")
     sim.command(insertion_rate=0.03)
     for _ in range(200):
         state = sim.step(0.01)
-    rod = sim.scene.rod
-    radii = rod.contact_radius_at(state.arc_length + rod.length - state.inserted_length)
+    radii = catheter_radii(sim.scene.rod, state)
     out = {}
     for n in (256, 512):
         scope = Fluoroscope(sim.scene.wall, sim.scene.centerlines,
