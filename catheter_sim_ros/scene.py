@@ -109,7 +109,7 @@ class Scene:
     max_segment_length: float = DEFAULT_MAX_SEGMENT_LENGTH   # the kinematic grid's largest segment (m)
     #: the vessel's centrelines (:class:`~catheter_sim_ros.vessels.Branch`, for targets and paths:
     #: :mod:`catheter_sim_ros.vessel_graph`): the anatomy builders' branches, those of the builder a shipped
-    #: blob set was made by (its ``# name:``), imported centrelines, the straight tube's axis; () otherwise
+    #: blob set was made by (its ``# name:``), imported centrelines, the tube builders' axes; () otherwise
     centerlines: tuple = ()
 
 
