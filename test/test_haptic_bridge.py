@@ -113,13 +113,17 @@ def test_bridge_renders_the_local_model_maps_the_device_and_releases_the_device(
         for _ in range(20):                                             # at rest: engages at the catheter's pose
             device.publish(_pose(0.1))
             time.sleep(0.005)
-        time.sleep(0.2)
+        # the bridge discovers the new simulation's publishers (DDS: 0.1 s to over a second on a loaded machine)
+        # and ramps the force in; from then on it renders F_k
+        rest_force = FORCE_SCALE * WRENCH[0]
+        obs.wait_for(lambda: forces and forces[-1][1] == pytest.approx(rest_force, rel=1e-9), 10.0,
+                     "the bridge to render the simulation's force")
         t_rest = time.monotonic()
         time.sleep(0.1)
         with lock:
             rest = [f for t, f, _ in forces if t > t_rest]
         # F_k along the insertion direction, scaled (the device is where the catheter is: no model term)
-        assert np.allclose(rest, FORCE_SCALE * WRENCH[0], rtol=1e-9), rest[:5]
+        assert rest and np.allclose(rest, rest_force, rtol=1e-9), rest[:5]
         for i in range(1, 41):                                          # 4 mm of device: 2 mm of catheter
             device.publish(_pose(0.1 + 1e-4 * i))
             time.sleep(0.005)
