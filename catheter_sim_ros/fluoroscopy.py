@@ -221,6 +221,19 @@ class Fluoroscope:
                                       settings.image_size)
         self._vessel = None
 
+    @classmethod
+    def for_scene(cls, scene, settings: FluoroscopySettings = FluoroscopySettings(), extra_points=()) -> "Fluoroscope":
+        """The C-arm over a :class:`~catheter_sim_ros.scene.Scene`'s vessel; a scene with neither a wall nor
+        centrelines frames the catheter's reach (its length along the insertion direction, a fifth of it to the
+        side) and ``extra_points`` (n, 3), e.g. a target."""
+        frame = None
+        if scene.wall is None and not scene.centerlines:
+            ins = scene.insertion
+            frame = np.vstack([ins.point, ins.point + scene.rod.length * ins.direction,
+                               ins.point + 0.2 * scene.rod.length * ins.frame[:, 1],
+                               np.asarray(extra_points, dtype=float).reshape(-1, 3)])
+        return cls(scene.wall, scene.centerlines, settings, frame_points=frame)
+
     # -- geometry --------------------------------------------------------------------------------------
     def _rays(self):
         """Unit ray directions (rows, cols, 3) from the source through each pixel's centre."""
@@ -382,8 +395,7 @@ def main(argv=None) -> int:
         sim = Simulation.from_yaml(args.scene)
         sim.move_to(rotation=args.rotation)
         state = sim.move_to(insertion=args.insertion) if args.insertion is not None else sim.state
-        scene = sim.scene
-        image = Fluoroscope(scene.wall, scene.centerlines, settings).render_state(state, scene.rod)
+        image = Fluoroscope.for_scene(sim.scene, settings).render_state(state, sim.scene.rod)
     except ValueError as exc:
         print(f"fluoroscopy: error: {exc}")
         return 2

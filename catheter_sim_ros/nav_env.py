@@ -259,11 +259,7 @@ class CatheterNavEnv(gymnasium.Env):
         self.path = graph.path(sc.insertion.point, point) if graph is not None else None
         self._on_path = set(self.path.branches) if self.path is not None else set()
         if name not in self._scopes:
-            frame = None
-            if graph is None and sc.wall is None:          # nothing but the catheter: frame its reach and the target
-                ins = sc.insertion
-                frame = np.vstack([ins.point, point, ins.point + sc.rod.length * ins.direction])
-            self._scopes[name] = Fluoroscope(sc.wall, sc.centerlines, self.fluoroscopy, frame_points=frame)
+            self._scopes[name] = Fluoroscope.for_scene(sc, self.fluoroscopy, extra_points=point)
         self.scope = self._scopes[name]
         self.camera = self.scope.camera
         self._image = None

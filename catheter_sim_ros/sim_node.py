@@ -288,12 +288,7 @@ class CatheterSimNode(Node):
         n = int(p["fluoroscopy_size"])
         settings = FluoroscopySettings(image_size=(n, n), primary_angle=float(p["fluoroscopy_primary_angle"]),
                                        secondary_angle=float(p["fluoroscopy_secondary_angle"]))
-        frame = None
-        if scene.wall is None and not scene.centerlines:
-            ins = scene.insertion
-            frame = np.vstack([ins.point, ins.point + scene.rod.length * ins.direction,
-                               ins.point + 0.2 * scene.rod.length * ins.frame[:, 1]])
-        self._fluoroscope = Fluoroscope(scene.wall, scene.centerlines, settings, frame_points=frame)
+        self._fluoroscope = Fluoroscope.for_scene(scene, settings)
 
         def build():
             start = time.perf_counter()

@@ -329,12 +329,9 @@ def plot_log(path, output) -> Path:
 
 
 # -- verify -----------------------------------------------------------------------------------------------
-def verify_log(path, tolerance: float = 1e-9, on_state=None) -> dict:
+def verify_log(path, tolerance: float = 1e-9) -> dict:
     """Re-simulate a run from its scene, parameters and logged commands/events, in the order the node
-    handled them, and compare every logged ``~/poses`` and ``~/tip_pose`` with the re-simulated state
-    (``on_state(run_time, state)``, when given, sees every re-simulated state with the run time it was
-    stamped with: what the node computed live; the run time keeps counting over resets, the state's own
-    ``time`` starts again).
+    handled them, and compare every logged ``~/poses`` and ``~/tip_pose`` with the re-simulated state.
 
     Returns dict(ok, ticks, max_position_error (m), max_orientation_error, worst_time (s), message)."""
     from catheter_sim_ros.session import CommandError, Limits, Session, build_simulation
@@ -390,8 +387,6 @@ def verify_log(path, tolerance: float = 1e-9, on_state=None) -> dict:
         elif m.topic == poses:
             state = session.step()
             ticks += 1
-            if on_state is not None:
-                on_state(session.time, state)
             expected_ns = origin + int(round(session.time * 1e9))
             if stamp_ns(msg.header.stamp) != expected_ns:
                 problems.append(f"tick {ticks}: logged stamp {stamp_ns(msg.header.stamp)} ns, re-simulated "
@@ -559,7 +554,6 @@ def dataset_from_log(path, target=None, control_period: float = 0.1, normalize_a
                               side="left")
     limits = env._limits
     obs, actions, times, episodes = {}, [], [], []
-    last = np.zeros((1, 2))
     for e in np.unique(episode):
         run = [stamps[i] for i in np.flatnonzero(episode == e)]
         last = np.zeros((1, 2))
