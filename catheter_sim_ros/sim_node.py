@@ -307,12 +307,17 @@ class CatheterSimNode(Node):
 
     def _publish(self, key: str, msg, ns: int) -> None:
         pub = self._pubs[key]
-        if self._log is None:
-            pub.publish(msg)
+        data = msg if self._log is None else serialize_message(msg)
+        try:
+            pub.publish(data)
+        except Exception:  # noqa: BLE001 - rclpy's RCLError is private; anything else while the context is up
+            if self.context.ok():
+                raise
+            # SIGTERM or Ctrl-C shut the context down while a timer callback or a tick was publishing: what
+            # was not published is not logged either, and main() finishes the log
             return
-        data = serialize_message(msg)
-        pub.publish(data)
-        self._log_write(pub.topic_name, data, ns)
+        if self._log is not None:
+            self._log_write(pub.topic_name, data, ns)
 
     def _log_write(self, topic: str, data: bytes, ns: int) -> None:
         if self._log is None:

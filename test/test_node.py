@@ -231,6 +231,7 @@ def test_fluoroscopy_switched_on_at_run_time_publishes_images(run):
     got = []
     sub = obs.create("subscription", Image, f"{NODE}/fluoroscopy", got.append, 10)
     try:
+        switched_on = obs.latest_joint()[1]
         (res,) = _set_parameters(obs, fluoroscopy_rate=20.0)
         assert res.successful
         # into the tube's bend, where the catheter meets the wall (the skill metrics' contacts: see the score test)
@@ -240,6 +241,9 @@ def test_fluoroscopy_switched_on_at_run_time_publishes_images(run):
         img = image_from_msg(got[-1])
         assert img.shape == (256, 256) and got[-1].header.frame_id == "c_arm_detector"
         assert img.max() > img.min() + 50                     # vessel and catheter over the background
+        # on for a second of simulated time at least, which the score test finds in the skill metrics (a cheap view
+        # is built and the 35 mm reached in less, and a node that drops lag while building runs slower than real time)
+        obs.wait_for(lambda: obs.latest_joint()[1] - switched_on > 1.2e9, 20.0, "1.2 s of simulated time")
         (res,) = _set_parameters(obs, fluoroscopy_rate=-1.0)
         assert not res.successful and "fluoroscopy_rate" in res.reason
     finally:
