@@ -62,12 +62,13 @@ import numpy as np
 from scipy.special import expit
 
 from . import _kernels
+from .kinematics import fixed_node_spacing
 from .lie import cross, hat3
 from .surfaces import BlobSurface, WallSample, select_pairs
 
-__all__ = ["ContactParams", "ContactResponse", "SegmentPeaks", "segment_peaks", "hermite_basis", "taubin_hessian",
-           "SURFACES", "GRIDS", "LAWS", "node_spacing", "activation", "silu", "softplus", "contact_forces",
-           "contact_response", "friction_profile", "return_map"]
+__all__ = ["ContactParams", "ContactResponse", "SegmentPeaks", "segment_peaks", "hermite_basis", "taubin_gradient",
+           "taubin_hessian", "SURFACES", "GRIDS", "LAWS", "node_spacing", "activation", "silu", "softplus",
+           "contact_forces", "contact_response", "friction_profile", "return_map", "surface_penetration"]
 
 #: A (1, 3, 3) placeholder for the kernel's frame argument when there is no friction in twist.
 _IDENTITY_FRAMES = np.eye(3)[None]
@@ -153,8 +154,29 @@ def node_spacing(params: ContactParams, catheter_length: float, inserted_length:
     """Distance (m) between neighbouring contact nodes: ``params.spacing`` or catheter length / (nodes - 1) on
     the fixed grid, inserted length / (nodes - 1) on the fractional one (5.36)."""
     if params.grid == "fixed":
-        return params.spacing if params.spacing is not None else catheter_length / max(params.nodes - 1, 1)
+        return fixed_node_spacing(catheter_length, params.nodes, params.spacing)
     return inserted_length / max(params.nodes - 1, 1)
+
+
+def surface_penetration(wall: BlobSurface, rod, arc_length: np.ndarray, positions: np.ndarray,
+                        inserted_length: float, sample_spacing: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """How deep the catheter's surface is in the wall, whichever gap the contact law used: the centreline's
+    Taubin distance (5.14) plus the section's outer radius there.
+
+    arc_length (N,) m from the insertion point and positions (N, 3) m: a state's nodes; inserted_length: m;
+    rod: the :class:`~catheter_sim_ros.rod.RodModel`. With ``sample_spacing`` (m, > 0) the rod is sampled that
+    densely along a cubic spline through the nodes instead, which sees a wall feature poking between two nodes.
+    Returns the sample's arc lengths (K,) m and penetrations (K,) m (> 0 inside the wall)."""
+    s = np.asarray(arc_length, dtype=float)
+    x = np.asarray(positions, dtype=float)
+    if sample_spacing is not None:
+        if not (sample_spacing > 0 and math.isfinite(sample_spacing)):
+            raise ValueError(f"sample_spacing: must be a finite length > 0 m (got {sample_spacing!r})")
+        from scipy.interpolate import CubicSpline
+        dense = np.linspace(0.0, s[-1], int(s[-1] / sample_spacing) + 1)
+        s, x = dense, CubicSpline(s, x)(dense)
+    sample = wall.evaluate(x, hessian=False)
+    return s, sample.zeta / sample.grad_norm + rod.contact_radius_at(rod.length - float(inserted_length) + s)
 
 
 def silu(phi: np.ndarray, z: float):
@@ -346,7 +368,7 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
         return ContactResponse(force, moment, phi)
     Hn = sample.hessian / gnorm[:, None, None]                        # Hessian / |grad|
     eye = np.eye(3)
-    dphi = np.einsum("mij,mj->mi", taubin[:, None, None] * Hn, w) - w   # (5.30); the offset is constant
+    dphi = taubin_gradient(sample.zeta, sample.gradient, sample.hessian)   # the offset is constant
     ww = w[:, :, None] * w[:, None, :]
     dw = (ww - eye) @ Hn                                              # (5.31), row i = d w_i / dr
     D = lam * (da[:, None, None] * w[:, :, None] * dphi[:, None, :] + a[:, None, None] * dw)
@@ -464,6 +486,13 @@ def _no_peaks() -> SegmentPeaks:
                         np.zeros((0, 3, 4)))
 
 
+def taubin_gradient(zeta: np.ndarray, grad: np.ndarray, hess: np.ndarray) -> np.ndarray:
+    """Gradient (M, 3) of the Taubin distance ``zeta / |grad zeta|`` (5.30) from the field's value (M,), gradient
+    g (M, 3) and Hessian H (M, 3, 3): ``g/n - zeta H g/n^3`` with ``n = |g|``."""
+    n = np.maximum(np.linalg.norm(grad, axis=1), 1e-300)[:, None]
+    return grad / n - zeta[:, None] * np.einsum("mij,mj->mi", hess, grad) / n ** 3
+
+
 def taubin_hessian(zeta: np.ndarray, grad: np.ndarray, hess: np.ndarray, third_along_grad: np.ndarray) -> np.ndarray:
     """Hessian (M, 3, 3) of the Taubin distance ``zeta / |grad zeta|`` (5.14) from the field's value (M,), gradient
     g (M, 3), Hessian H (M, 3, 3) and third derivatives contracted with g, ``T.g`` (M, 3, 3)
@@ -492,8 +521,7 @@ def _peak_newton(wall, ends, length, dr, radius0, sigma, pairs, screen, compiled
         sub = select_pairs(pairs, active)
         field = wall.evaluate(point, hessian=True, compiled=compiled, pairs=sub)
         n = np.linalg.norm(field.gradient, axis=1)[:, None]
-        Hg = np.einsum("mij,mj->mi", field.hessian, field.gradient)
-        slope = field.gradient / n - field.zeta[:, None] * Hg / n ** 3            # grad of the Taubin gap (5.30)
+        slope = taubin_gradient(field.zeta, field.gradient, field.hessian)
         hess = taubin_hessian(field.zeta, field.gradient, field.hessian,
                               wall.third_derivative_along(point, field.gradient, sub))
         ps, pss = curve[:, 1], curve[:, 2]

@@ -31,9 +31,9 @@ from .bases import StrainBasis
 from .lie import Ad, Ad_inv, ad, coad_matrix, dexp_series, exp_se3, hat3, series_terms, series_terms_for_bound
 from .rod import RodModel
 
-__all__ = ["Grid", "build_grid", "Kinematics", "forward", "add_tangents", "generalized_force", "stiffness_matrix",
-           "MAGNUS_C", "base_pose", "compliance_weights", "DEFAULT_MAX_SEGMENT_LENGTH", "split_to_length", "gram",
-           "transmitted_wrench_hessian"]
+__all__ = ["Grid", "build_grid", "fixed_node_spacing", "Kinematics", "forward", "add_tangents", "generalized_force",
+           "stiffness_matrix", "MAGNUS_C", "base_pose", "compliance_weights", "DEFAULT_MAX_SEGMENT_LENGTH",
+           "split_to_length", "gram", "transmitted_wrench_hessian"]
 
 MAGNUS_C = math.sqrt(3.0) / 12.0
 #: Default largest kinematic segment (m). The Magnus step's error falls as h^4 (helix tip error 0.29 mm at
@@ -96,6 +96,12 @@ class Grid:
         return self.length - self.s
 
 
+def fixed_node_spacing(catheter_length: float, n_contact: int, spacing: float | None = None) -> float:
+    """Distance (m) between the fixed grid's contact nodes: ``spacing`` where given, else the catheter length
+    spread over ``n_contact`` nodes, ``l / (m_c - 1)``, so the whole catheter inserted carries m_c nodes."""
+    return catheter_length / max(n_contact - 1, 1) if spacing is None else float(spacing)
+
+
 def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_contact: int,
                fixed: bool = False, max_segment_length: float = DEFAULT_MAX_SEGMENT_LENGTH,
                spacing: float | None = None) -> Grid:
@@ -116,7 +122,7 @@ def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_cont
     s = l - L
     weight = None
     if fixed:
-        spacing = l / max(n_contact - 1, 1) if spacing is None else float(spacing)
+        spacing = fixed_node_spacing(l, n_contact, spacing)
         d = np.arange(0.0, L, spacing)
         if L - d[-1] <= 1e-9 * l:                         # the tip is (at) a node
             d = d[:-1]

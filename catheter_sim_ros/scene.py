@@ -31,7 +31,7 @@ from .resources import builtin_files
 from .steppers import parse_solver_settings
 from .rod import RodModel, Section, TipShape
 
-__all__ = ["Scene", "InsertionSettings", "load_scene", "scene_from_dict",
+__all__ = ["Scene", "InsertionSettings", "load_scene", "scene_data", "scene_from_dict",
            "builtin_scenes", "find_scene", "VESSEL_BUILDERS", "SOLVER_NAMES", "DEFAULT_SCENE"]
 
 #: The scene sim_node, ``python -m catheter_sim_ros`` and the demo use when none is named: the thesis
@@ -418,8 +418,9 @@ def find_scene(name_or_path: str) -> Path:
     return scenes[name_or_path]
 
 
-def load_scene(name_or_path: str) -> Scene:
-    """Load a scene by built-in name (``helix_tube``) or path; errors name the file."""
+def scene_data(name_or_path: str) -> dict:
+    """The mapping of a scene file (built-in name or path), unparsed: to change a key or two before
+    ``Simulation.from_dict(data, base_dir=find_scene(name).parent)``; errors name the file."""
     path = find_scene(str(name_or_path))
     try:
         with open(path, "r", encoding="utf-8") as fh:
@@ -428,6 +429,13 @@ def load_scene(name_or_path: str) -> Scene:
         raise ValueError(f"scene {str(path)!r}: malformed YAML: {exc}") from None
     if not isinstance(data, dict):
         raise ValueError(f"scene {str(path)!r}: top level must be a mapping")
+    return data
+
+
+def load_scene(name_or_path: str) -> Scene:
+    """Load a scene by built-in name (``helix_tube``) or path; errors name the file."""
+    path = find_scene(str(name_or_path))
+    data = scene_data(path)
     try:
         return scene_from_dict(data, name=path.stem, base_dir=path.resolve().parent)
     except ValueError as exc:

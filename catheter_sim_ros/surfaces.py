@@ -296,12 +296,7 @@ class BlobSurface:
             a, b = self._blob_taper2[bj], self._blob_cutoff2[bj]
             tail = r2 > a
             if np.any(tail):          # the C2 window of evaluate, to third order
-                span = b[tail] - a[tail]
-                u = np.clip((r2[tail] - a[tail]) / span, 0.0, 1.0)
-                w = 1.0 - u * u * u * (u * (6.0 * u - 15.0) + 10.0)
-                w1 = -30.0 * u * u * (u - 1.0) ** 2 / span
-                w2 = -60.0 * u * (u - 1.0) * (2.0 * u - 1.0) / span ** 2
-                w3 = -60.0 * (6.0 * u * u - 6.0 * u + 1.0) / span ** 3
+                w, w1, w2, w3 = _cutoff_window(r2[tail], a[tail], b[tail], third=True)
                 f, f1, f2, f3 = g0[tail], g1[tail], g2[tail], g3[tail]
                 g3[tail] = f3 * w + 3.0 * f2 * w1 + 3.0 * f1 * w2 + f * w3
                 g2[tail] = f2 * w + 2.0 * f1 * w1 + f * w2
@@ -397,14 +392,17 @@ def _run_starts(index: np.ndarray) -> np.ndarray:
     return np.flatnonzero(change)
 
 
-def _cutoff_window(t, a, b):
-    """w(t) = 1 - smootherstep((t - a) / (b - a)) and its first two t-derivatives: 1 below ``a``, 0 at
-    ``b``, C2 across both."""
-    u = np.clip((t - a) / (b - a), 0.0, 1.0)
+def _cutoff_window(t, a, b, third: bool = False):
+    """w(t) = 1 - smootherstep((t - a) / (b - a)) and its first two t-derivatives (with ``third``, the third
+    as well, which ``BlobSurface.third_derivative_along`` needs): 1 below ``a``, 0 at ``b``, C2 across both."""
+    span = b - a
+    u = np.clip((t - a) / span, 0.0, 1.0)
     w = 1.0 - u * u * u * (u * (6.0 * u - 15.0) + 10.0)
-    dw = -30.0 * u * u * (u - 1.0) ** 2 / (b - a)
-    d2w = -60.0 * u * (u - 1.0) * (2.0 * u - 1.0) / (b - a) ** 2
-    return w, dw, d2w
+    dw = -30.0 * u * u * (u - 1.0) ** 2 / span
+    d2w = -60.0 * u * (u - 1.0) * (2.0 * u - 1.0) / span ** 2
+    if not third:
+        return w, dw, d2w
+    return w, dw, d2w, -60.0 * (6.0 * u * u - 6.0 * u + 1.0) / span ** 3
 
 
 def _hessian_mask(want, zeta, grad):

@@ -5,11 +5,10 @@ import math
 import numpy as np
 import pytest
 
-import yaml
 
 from catheter_sim_ros import Simulation
 from catheter_sim_ros.quasi_static import SolverSettings
-from catheter_sim_ros.scene import find_scene
+from catheter_sim_ros.scene import find_scene, scene_data
 
 #: The equilibria of the difference quotient are solved to this relative residual (the ticks' is 1e-8).
 TIGHT = SolverSettings(max_iterations=50, tolerance=3e-11)
@@ -22,7 +21,7 @@ ROTATION_STEP = 1e-3
 def _scene(name, **sections):
     """A built-in scene with some of its sections updated."""
     path = find_scene(name)
-    data = yaml.safe_load(open(path))
+    data = scene_data(path)
     for key, changes in sections.items():
         data[key] = {**data.get(key, {}), **changes}
     return Simulation.from_dict(data, base_dir=path.parent)

@@ -4,16 +4,15 @@ import math
 
 import numpy as np
 import pytest
-import yaml
 
 from catheter_sim_ros import Simulation
 from catheter_sim_ros.contact import ContactParams, hermite_basis
-from catheter_sim_ros.scene import find_scene
+from catheter_sim_ros.scene import find_scene, scene_data
 from test_jacobian import _fd_jacobian
 
 
 def _carotid(closest_point=True, **contact):
-    data = yaml.safe_load(open(find_scene("carotid")))
+    data = scene_data("carotid")
     data["contact"]["closest_point"] = closest_point
     data["contact"].update(contact)
     return Simulation.from_dict(data, base_dir=find_scene("carotid").parent)

@@ -103,11 +103,9 @@ def test_bad_loads_are_refused():
 
 
 def _clamped_scene(solver):
-    import yaml
+    from catheter_sim_ros.scene import scene_data
 
-    from catheter_sim_ros.scene import find_scene
-
-    data = yaml.safe_load(open(find_scene("catheter_tube")))
+    data = scene_data("catheter_tube")
     data["vessel"] = {"type": "none"}
     data["catheter"]["tip"] = {"shape": "j", "radius": 0.01, "angle": 1.0}
     data["model"] = {"strains": "cosserat", "modes": 12, "max_segment_length": 0.0025}
@@ -134,12 +132,10 @@ def test_the_collocation_stepper_runs_a_scene_and_agrees_with_newton():
 
 
 def test_the_collocation_stepper_refuses_a_vessel_and_bad_settings():
-    import yaml
-
     from catheter_sim_ros import Simulation
-    from catheter_sim_ros.scene import find_scene
+    from catheter_sim_ros.scene import scene_data
 
-    data = yaml.safe_load(open(find_scene("catheter_tube")))
+    data = scene_data("catheter_tube")
     data["solver"] = {"name": "collocation"}
     with pytest.raises(ValueError, match="collocation solves a clamped rod without a vessel"):
         Simulation.from_dict(data)

@@ -8,11 +8,10 @@ the block's equilibrium with Newton on the exact contact derivative, then update
 """
 import numpy as np
 import pytest
-import yaml
 
 from catheter_sim_ros import Simulation
 from catheter_sim_ros.contact import ContactParams, contact_forces, return_map
-from catheter_sim_ros.scene import find_scene
+from catheter_sim_ros.scene import scene_data
 
 MU = 0.3
 PRESS = 1e-3                 # N, normal load
@@ -21,7 +20,7 @@ PARAMS = ContactParams(stiffness=1000.0, activation=6.5e6, friction=MU, slip_len
 
 @pytest.fixture(scope="module")
 def block():
-    wall = Simulation.from_dict(yaml.safe_load(open(find_scene("catheter_tube")))).scene.wall
+    wall = Simulation.from_dict(scene_data("catheter_tube")).scene.wall
     r = np.array([[0.01, 0.0, -0.002]])
     for _ in range(3):                                       # onto the wall surface
         s = wall.evaluate(r, hessian=False)

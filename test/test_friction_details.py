@@ -4,13 +4,12 @@ import copy
 
 import numpy as np
 import pytest
-import yaml
 
 from catheter_sim_ros import Simulation
 from catheter_sim_ros.contact import ContactParams, contact_forces
-from catheter_sim_ros.scene import find_scene
+from catheter_sim_ros.scene import scene_data
 
-BASE = yaml.safe_load(open(find_scene("catheter_tube")))
+BASE = scene_data("catheter_tube")
 
 
 def _points_across_the_wall(sim, rng, spread):

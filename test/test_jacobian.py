@@ -2,12 +2,11 @@
 configurations in contact: equilibria of the built-in scenes, perturbed at random."""
 import numpy as np
 import pytest
-import yaml
 from scipy.linalg import expm
 
 from catheter_sim_ros import Simulation
 from catheter_sim_ros.lie import hat3
-from catheter_sim_ros.scene import find_scene
+from catheter_sim_ros.scene import scene_data
 
 
 def _fd_jacobian(solver, q, L, g0, anchors, step=1e-7):
@@ -22,7 +21,7 @@ def _fd_jacobian(solver, q, L, g0, anchors, step=1e-7):
 
 
 def _scene(name, **changes):
-    data = yaml.safe_load(open(find_scene(name)))
+    data = scene_data(name)
     for dotted, value in changes.items():
         d = data
         *path, last = dotted.split(".")

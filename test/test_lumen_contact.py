@@ -5,13 +5,12 @@ import copy
 
 import numpy as np
 import pytest
-import yaml
 
 from catheter_sim_ros import Simulation
 from catheter_sim_ros.contact import ContactParams, contact_forces
-from catheter_sim_ros.scene import find_scene
+from catheter_sim_ros.scene import scene_data
 
-BASE = yaml.safe_load(open(find_scene("catheter_tube")))
+BASE = scene_data("catheter_tube")
 
 
 def _sim(surface, **contact):
@@ -75,3 +74,23 @@ def test_catheter_surface_stays_at_the_wall_where_the_centreline_model_lets_it_s
 def test_surface_must_be_a_known_choice():
     with pytest.raises(ValueError, match="contact.surface: must be one of centerline, catheter"):
         _sim("outer")
+
+
+def test_surface_penetration_is_the_centreline_gap_plus_the_radius_at_nodes_and_between_them():
+    from catheter_sim_ros.contact import surface_penetration
+    sim = _sim("catheter")
+    st = sim.move_to(insertion=0.07)
+    rod, wall = sim.scene.rod, sim.scene.wall
+    s, gaps = surface_penetration(wall, rod, st.arc_length, st.positions, st.inserted_length)
+    sample = wall.evaluate(st.positions, hessian=False)
+    radius = rod.contact_radius_at(rod.length - st.inserted_length + st.arc_length)
+    assert np.array_equal(s, st.arc_length) and np.allclose(gaps, sample.zeta / sample.grad_norm + radius, atol=1e-15)
+    # the nodes' contact gaps are the same measure (where the law reports contact)
+    assert st.contact_gaps.size and gaps.max() == pytest.approx(st.contact_gaps.max(), abs=1e-9)
+    # sampled every 50 um along the spline through the nodes: as deep at least as at the nodes, never far off
+    dense_s, dense = surface_penetration(wall, rod, st.arc_length, st.positions, st.inserted_length,
+                                         sample_spacing=5e-5)
+    assert dense_s.size > 10 * s.size and dense.max() >= gaps.max() - 1e-6
+    assert dense.max() < gaps.max() + 0.1 * radius.max()
+    with pytest.raises(ValueError, match="sample_spacing: must be a finite length > 0 m"):
+        surface_penetration(wall, rod, st.arc_length, st.positions, st.inserted_length, sample_spacing=0.0)

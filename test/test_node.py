@@ -18,7 +18,7 @@ from rcl_interfaces.srv import SetParameters
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
-from catheter_sim_ros.scene import find_scene
+from catheter_sim_ros.scene import scene_data
 from catheter_sim_ros.sim_node import MAX_LAG
 from msg_tools import convert
 from msg_tools.bag import BagReader
@@ -647,7 +647,7 @@ def test_a_fold_is_reported_as_relaxing_not_as_failed(tmp_path):
     """The curved tube with lumen contact, SiLU and a tight work budget (tick_work: 24) meets a fold at 28.1 mm: the
     node spreads it over several ticks and says so in /diagnostics (``relaxing_steps``, level OK), without
     counting failed steps or warning."""
-    scene = yaml.safe_load(open(find_scene("catheter_tube")))
+    scene = scene_data("catheter_tube")
     scene["contact"]["surface"] = "catheter"
     scene["contact"]["law"] = "silu"              # the fold is the SiLU's (the scene's softplus has none here)
     scene["solver"]["tick_work"] = 24

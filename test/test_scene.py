@@ -5,9 +5,9 @@ import pytest
 import yaml
 
 from catheter_sim_ros import Simulation
-from catheter_sim_ros.scene import builtin_scenes, find_scene, load_scene, scene_from_dict
+from catheter_sim_ros.scene import builtin_scenes, load_scene, scene_data, scene_from_dict
 
-BASE = yaml.safe_load(open(find_scene("catheter_tube")))
+BASE = scene_data("catheter_tube")
 
 
 def _with(path, value):

@@ -3,12 +3,11 @@ import math
 
 import numpy as np
 import pytest
-import yaml
 
 from catheter_sim_ros import Simulation
-from catheter_sim_ros.scene import find_scene
+from catheter_sim_ros.scene import scene_data
 
-BASE = yaml.safe_load(open(find_scene("catheter_tube")))
+BASE = scene_data("catheter_tube")
 
 
 def _sim(**solver):

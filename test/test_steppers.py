@@ -4,11 +4,10 @@ import dataclasses
 
 import numpy as np
 import pytest
-import yaml
 
 from catheter_sim_ros import Simulation, steppers
 from catheter_sim_ros.quasi_static_steppers import FlowStepper, NewtonStepper, QuasiStaticSettings, parse_settings
-from catheter_sim_ros.scene import find_scene, load_scene
+from catheter_sim_ros.scene import find_scene, load_scene, scene_data
 from catheter_sim_ros.steppers import DevicePose, StepOutcome, Stepper, make_stepper, register_stepper
 from test_simulation import _sim          # catheter_tube with solver settings changed
 
@@ -48,7 +47,7 @@ def test_a_registered_stepper_runs_through_the_facade_and_the_scene(monkeypatch)
 def test_each_solver_parses_its_own_settings(monkeypatch):
     """The scene hands the ``solver:`` mapping to the named solver's module: the quasi-static one checks its
     keys and ranges; a stepper registered without a parser gets the mapping as it is."""
-    data = yaml.safe_load(open(find_scene("catheter_tube")))
+    data = scene_data("catheter_tube")
     scene = Simulation.from_dict(data).scene
     assert isinstance(scene.solver, QuasiStaticSettings) and scene.solver.equilibrium.max_iterations == 12
     data["solver"]["max_iterations"] = 0
@@ -120,7 +119,7 @@ def test_a_position_target_is_still_reached_after_failed_ticks():
 
 
 def test_from_dict_resolves_relative_files_against_base_dir(tmp_path):
-    data = yaml.safe_load(open(find_scene("carotid")))
+    data = scene_data("carotid")
     assert data["vessel"]["path"].startswith("../vessels/")
     with pytest.raises(ValueError, match="cannot be read"):
         Simulation.from_dict(data)                    # relative to the working folder: not there

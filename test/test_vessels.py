@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from catheter_sim_ros import Simulation, surfaces, vessels
+from catheter_sim_ros.contact import surface_penetration
 
 
 def _tube_branches():
@@ -79,8 +80,6 @@ def _nearest_branch(p, branches):
 
 @pytest.mark.parametrize("rotation, expected", [(0.0, "internal_carotid"), (np.pi, "external_carotid")])
 def test_carotid_branch_is_chosen_by_base_rotation(rotation, expected):
-    from scipy.interpolate import CubicSpline
-
     sim = Simulation.from_yaml("carotid")
     sim.move_to(rotation=rotation)
     rod, wall = sim.scene.rod, sim.scene.wall
@@ -90,10 +89,8 @@ def test_carotid_branch_is_chosen_by_base_rotation(rotation, expected):
         st = sim.step(0.01)
         assert st.converged or st.relaxing, st.message
         # the catheter surface's penetration along the whole rod (every 50 um), not only at the contact nodes
-        s = np.linspace(0.0, st.arc_length[-1], int(st.arc_length[-1] / 5e-5) + 1)
-        sample = wall.evaluate(CubicSpline(st.arc_length, st.positions)(s), hessian=False)
-        depth = float(np.max(sample.zeta / sample.grad_norm
-                             + rod.contact_radius_at(rod.length - st.inserted_length + s)))
+        _, gaps = surface_penetration(wall, rod, st.arc_length, st.positions, st.inserted_length, sample_spacing=5e-5)
+        depth = float(np.max(gaps))
         if st.relaxing:
             relaxing = max(relaxing, depth)
         else:

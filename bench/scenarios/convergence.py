@@ -4,14 +4,13 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import yaml
 
 from catheter_sim_ros import Simulation
-from catheter_sim_ros.scene import find_scene
+from catheter_sim_ros.scene import scene_data
 
 
 def _tip(modes: int, nodes: int, depth: float) -> tuple[np.ndarray, float, float]:
-    data = yaml.safe_load(open(find_scene("helix_tube")))
+    data = scene_data("helix_tube")
     data["model"]["modes"] = modes
     data["contact"]["nodes"] = nodes
     sim = Simulation.from_dict(data)

@@ -2,14 +2,13 @@
 from __future__ import annotations
 
 import numpy as np
-import yaml
 
 from catheter_sim_ros import Simulation
-from catheter_sim_ros.scene import find_scene
+from catheter_sim_ros.scene import scene_data
 
 
 def _scene(mu: float | None) -> dict:
-    data = yaml.safe_load(open(find_scene("helix_tube")))
+    data = scene_data("helix_tube")
     if mu is None:
         data["contact"].pop("friction", None)
     else:

@@ -4,16 +4,15 @@ from __future__ import annotations
 import copy
 
 import numpy as np
-import yaml
 
 from catheter_sim_ros import Simulation
-from catheter_sim_ros.scene import find_scene
+from catheter_sim_ros.scene import scene_data
 
 MUS = (0.0, 0.1, 0.2)
 
 
 def _jtip(mu: float) -> Simulation:
-    data = yaml.safe_load(open(find_scene("catheter_tube")))
+    data = scene_data("catheter_tube")
     data["catheter"]["tip"] = {"shape": "j", "radius": 0.006, "angle": 1.2}
     data["contact"]["friction"] = mu
     return Simulation.from_dict(data)
@@ -35,7 +34,7 @@ def _turn(mu: float, seconds: float):
 
 
 def _withdraw(dt: float, seconds: float):
-    data = yaml.safe_load(open(find_scene("catheter_tube")))
+    data = scene_data("catheter_tube")
     data["contact"]["friction"] = 0.3
     sim = Simulation.from_dict(copy.deepcopy(data))
     sim.move_to(insertion=0.06)

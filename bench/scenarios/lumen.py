@@ -4,12 +4,12 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import yaml
 from scipy.spatial import cKDTree
 
 from catheter_sim_ros import Simulation
+from catheter_sim_ros.contact import surface_penetration
 from catheter_sim_ros.devices import DEVICE_PRESETS
-from catheter_sim_ros.scene import find_scene
+from catheter_sim_ros.scene import find_scene, scene_data
 from catheter_sim_ros.vessels import named_branches
 
 ANATOMIES = {"carotid": "carotid_bifurcation", "y_bifurcation": "y_bifurcation",
@@ -29,7 +29,7 @@ def _local_radius(branches):
 
 
 def _run(scene_name: str, preset: str, surface: str, advance: float, radius_of):
-    data = yaml.safe_load(open(find_scene(scene_name)))
+    data = scene_data(scene_name)
     tip = data["catheter"].get("tip")
     data["catheter"] = {"preset": preset, **({"tip": tip} if tip else {})}
     data["contact"]["surface"] = surface
@@ -42,11 +42,8 @@ def _run(scene_name: str, preset: str, surface: str, advance: float, radius_of):
         st = sim.step(DT)
         conv += st.converged or st.relaxing           # a tick relaxing through a fold has not failed
         times.append(st.wall_time)
-        # penetration of the catheter's surface at every node, whichever gap the contact law used: the
-        # centreline's Taubin distance plus the section radius there
-        sample = wall.evaluate(st.positions, hessian=False)
-        surface_gap = sample.zeta / sample.grad_norm + rod.contact_radius_at(
-            rod.length - st.inserted_length + st.arc_length)
+        # penetration of the catheter's surface at every node, whichever gap the contact law used
+        _, surface_gap = surface_penetration(wall, rod, st.arc_length, st.positions, st.inserted_length)
         worst = max(worst, float(np.max(surface_gap / radius_of(st.positions))))
     return dict(worst=worst, converged=conv, ticks=n, median_ms=float(np.median(times) * 1e3),
                 p99_ms=float(np.percentile(times, 99) * 1e3), inserted=float(st.inserted_length))

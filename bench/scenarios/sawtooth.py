@@ -2,11 +2,10 @@
 from __future__ import annotations
 
 import numpy as np
-import yaml
 
 from catheter_sim_ros import Simulation
 from catheter_sim_ros.profile import DEMO_PROFILE, load_profile
-from catheter_sim_ros.scene import find_scene
+from catheter_sim_ros.scene import find_scene, scene_data
 
 DT = 0.01
 #: Periods up to this insertion length (m) count as sawtooth (the issue's definition), longer ones as the force.
@@ -28,7 +27,7 @@ VARIANTS = {"fractional": dict(grid="fractional"), "fixed": dict(grid="fixed"),
 def _demo(nodes: int, variant: str):
     """The README demo profile on the default scene with ``nodes`` contact nodes of ``variant`` (``VARIANTS``):
     insertion and axial base force per tick."""
-    data = yaml.safe_load(open(find_scene("carotid")))
+    data = scene_data("carotid")
     data["contact"]["nodes"] = nodes
     data["contact"]["closest_point"] = False
     data["contact"].update(VARIANTS[variant])
