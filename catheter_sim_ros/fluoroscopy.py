@@ -96,6 +96,25 @@ class CArm:
     def magnification(self) -> float:
         return self.source_to_image / self.source_to_isocentre
 
+    @property
+    def intrinsics(self) -> np.ndarray:
+        """The pinhole matrix K (3, 3) of the cone beam, in pixels: focal length source-to-image / pixel pitch,
+        principal point at the image centre, with (0, 0) at the top-left pixel's centre as in :meth:`project`
+        (and sensor_msgs/CameraInfo). ``K @ x / x[2]`` for a point x in the :attr:`source_pose` frame is its
+        (column, row)."""
+        rows, cols = self.image_size
+        f = self.source_to_image / self.pixel_size
+        return np.array([[f, 0.0, 0.5 * (cols - 1)], [0.0, f, 0.5 * (rows - 1)], [0.0, 0.0, 1.0]])
+
+    @property
+    def source_pose(self) -> np.ndarray:
+        """Pose (4, 4) in the world of the C-arm's optical frame: origin at the X-ray source, z along the beam,
+        x along the image's columns and y down its rows (ROS's camera optical-frame convention)."""
+        g = np.eye(4)
+        g[:3, :3] = self.axes
+        g[:3, 3] = self.source
+        return g
+
     def _detector(self, points: np.ndarray) -> np.ndarray:
         """Detector coordinates (n, 2) in m of points (n, 3), from the beam's centre."""
         local = (np.asarray(points, dtype=float).reshape(-1, 3) - self.source) @ self.axes

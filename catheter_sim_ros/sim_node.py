@@ -32,7 +32,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
-from sensor_msgs.msg import Image, JointState, PointCloud2
+from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
@@ -98,8 +98,10 @@ PARAMETERS = {
 }
 #: ~/skill_metrics (std_msgs/String, JSON) is published with /diagnostics, once a second.
 METRICS_TOPIC = "~/skill_metrics"
-#: frame_id of ~/fluoroscopy: the C-arm's detector (columns, rows as in the README), not a tf2 frame.
-FLUOROSCOPY_FRAME = "c_arm_detector"
+#: frame_id of ~/fluoroscopy and its camera_info: the C-arm's optical frame (origin at the X-ray source, z along
+#: the beam, x along the columns, y down the rows); there is no tf2 here: its pose in the world frame travels with
+#: every frame on ~/fluoroscopy/c_arm_pose.
+FLUOROSCOPY_FRAME = "c_arm"
 USAGE = """usage: sim_node [-h] [--ros-args -p NAME:=VALUE ... --params-file FILE]
 
 The catheter simulator node (name catheter_sim): insertion/rotation commands in on ~/cmd_vel and
@@ -210,6 +212,8 @@ class CatheterSimNode(Node):
         for key in STIFFNESS_TOPICS:
             self._pubs[key] = self.create_publisher(WrenchStamped, STIFFNESS_TOPICS[key], reliable)
         self._pubs["fluoroscopy"] = self.create_publisher(Image, "~/fluoroscopy", reliable)
+        self._pubs["fluoroscopy_info"] = self.create_publisher(CameraInfo, "~/fluoroscopy/camera_info", reliable)
+        self._pubs["fluoroscopy_pose"] = self.create_publisher(PoseStamped, "~/fluoroscopy/c_arm_pose", reliable)
         self._pubs["skill_metrics"] = self.create_publisher(String, METRICS_TOPIC, reliable)
         self._pubs["diagnostics"] = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
         if not self._realtime:
@@ -443,6 +447,11 @@ class CatheterSimNode(Node):
             every = max(1, int(round(self._params["rate"] / self._params["fluoroscopy_rate"])))
             if self.session.tick % every == 0:
                 image = self._fluoroscope.render_state(state, self.session.sim.scene.rod)
+                c_arm = self._fluoroscope.camera
+                # what image_transport / image_geometry expect beside an Image: the pinhole of the cone beam, and
+                # (without tf2) where that optical frame stands
+                self._publish("fluoroscopy_info", convert.camera_info(c_arm, FLUOROSCOPY_FRAME, ns), ns)
+                self._publish("fluoroscopy_pose", convert.pose_stamped(c_arm.source_pose, frame, ns), ns)
                 self._publish("fluoroscopy", convert.mono8_image(image, FLUOROSCOPY_FRAME, ns), ns)
         if self.session.tick % int(self._params["marker_decimation"]) == 0:
             self._publish("markers", convert.rod_markers(state, frame, ns, self._diameter,

@@ -15,7 +15,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, Pose, PoseArray, PoseStamped, Quaternion, Vector3, Wrench, WrenchStamped
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import Image, JointState, PointCloud2, PointField
+from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2, PointField
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -24,6 +24,7 @@ __all__ = [
     "pose_array", "tip_pose", "joint_state", "wrench_stamped", "contacts_cloud", "rod_markers",
     "vessel_markers", "diagnostic_status", "diagnostic_array", "clock", "positions_from_pose_array",
     "contacts_from_cloud", "stamp_ns", "targets_from_joint_state", "mono8_image", "image_from_msg",
+    "camera_info", "pose_stamped",
 ]
 
 #: The device "joints" of ``~/joint_states`` and ``~/cmd_position``: a prismatic one (m) and a revolute one (rad).
@@ -119,6 +120,12 @@ def tip_pose(state, frame_id: str, ns: int) -> PoseStamped:
     return PoseStamped(header=header(frame_id, ns), pose=_pose(state.positions[-1], q))
 
 
+def pose_stamped(pose: np.ndarray, frame_id: str, ns: int) -> PoseStamped:
+    """A (4, 4) homogeneous pose as a PoseStamped in ``frame_id``."""
+    g = np.asarray(pose, dtype=float)
+    return PoseStamped(header=header(frame_id, ns), pose=_pose(g[:3, 3], quaternions_from_rotations(g[:3, :3])))
+
+
 def joint_state(state, ns: int, axis: np.ndarray) -> JointState:
     """``insertion`` (m) and ``rotation`` (rad): position, velocity and effort. The efforts are the
     axial force (N) and axial torque (N m) the catheter applies on the device at the insertion point,
@@ -144,6 +151,17 @@ def mono8_image(pixels: np.ndarray, frame_id: str, ns: int) -> Image:
     a = np.ascontiguousarray(pixels, dtype=np.uint8)
     return Image(header=header(frame_id, ns), height=int(a.shape[0]), width=int(a.shape[1]), encoding="mono8",
                  is_bigendian=0, step=int(a.shape[1]), data=a.tobytes())
+
+
+def camera_info(c_arm, frame_id: str, ns: int) -> CameraInfo:
+    """The cone beam of a :class:`~catheter_sim_ros.fluoroscopy.CArm` as a pinhole CameraInfo (no distortion,
+    ``K`` = ``P[:, :3]``, ``R`` the identity) for the images stamped ``ns`` in ``frame_id``."""
+    K = np.asarray(c_arm.intrinsics, dtype=float)
+    rows, cols = c_arm.image_size
+    P = np.zeros((3, 4))
+    P[:, :3] = K
+    return CameraInfo(header=header(frame_id, ns), height=int(rows), width=int(cols), distortion_model="plumb_bob",
+                      d=[0.0] * 5, k=K.ravel().tolist(), r=np.eye(3).ravel().tolist(), p=P.ravel().tolist())
 
 
 def image_from_msg(msg) -> np.ndarray:

@@ -6,7 +6,7 @@ import pytest
 from scipy.optimize import brentq
 
 from catheter_sim_ros import Simulation, surfaces
-from catheter_sim_ros.fluoroscopy import Fluoroscope, FluoroscopySettings, catheter_radii
+from catheter_sim_ros.fluoroscopy import CArm, Fluoroscope, FluoroscopySettings, catheter_radii
 from catheter_sim_ros.vessels import Branch
 
 PLANE = np.array([[-0.01, -0.005, 0.0], [0.01, 0.005, 0.0], [0.01, -0.005, 0.0], [-0.01, 0.005, 0.0]])
@@ -110,3 +110,28 @@ def test_settings_are_validated():
         Fluoroscope(None, (), FluoroscopySettings(image_size=(4, 4)), frame_points=PLANE)
     with pytest.raises(ValueError, match="nothing to frame"):
         Fluoroscope(None, ())
+
+
+def test_pinhole_intrinsics_and_source_pose_reproduce_the_projection(rng):
+    from msg_tools.convert import camera_info, pose_stamped
+    points = rng.uniform(-0.03, 0.03, size=(50, 3))
+    cam = CArm.looking_at(points, primary_angle=0.4, secondary_angle=-0.2, image_size=(200, 300))
+    g = cam.source_pose
+    assert np.allclose(g[:3, :3].T @ g[:3, :3], np.eye(3), atol=1e-12) and np.linalg.det(g[:3, :3]) > 0
+    local = (points - g[:3, 3]) @ g[:3, :3]                  # world -> optical frame (z along the beam)
+    assert np.all(local[:, 2] > 0)
+    pix = local @ cam.intrinsics.T
+    assert np.allclose(pix[:, :2] / pix[:, 2:], cam.project(points), rtol=0, atol=1e-9)
+    # the same pinhole as sensor_msgs/CameraInfo and the pose as a PoseStamped carry it
+    info = camera_info(cam, "c_arm", 123)
+    assert (info.height, info.width) == (200, 300) and info.header.frame_id == "c_arm"
+    P = np.array(info.p).reshape(3, 4)
+    assert np.array_equal(P[:, :3], cam.intrinsics) and np.array_equal(np.array(info.k).reshape(3, 3), cam.intrinsics)
+    msg = pose_stamped(g, "world", 123)
+    q = np.array([msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z, msg.pose.orientation.w])
+    x, y, z, w = q
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    assert np.allclose(R, g[:3, :3], atol=1e-12)
+    assert np.allclose([msg.pose.position.x, msg.pose.position.y, msg.pose.position.z], cam.source, atol=1e-15)

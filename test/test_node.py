@@ -224,12 +224,16 @@ def test_invalid_runtime_parameters_are_refused_with_reason(run):
 
 
 def test_fluoroscopy_switched_on_at_run_time_publishes_images(run):
-    from sensor_msgs.msg import Image
+    from geometry_msgs.msg import PoseStamped
+    from sensor_msgs.msg import CameraInfo, Image
 
-    from msg_tools.convert import image_from_msg
+    from msg_tools.convert import image_from_msg, stamp_ns
     obs = run["obs"]
-    got = []
-    sub = obs.create("subscription", Image, f"{NODE}/fluoroscopy", got.append, 10)
+    got, infos, c_arm, tips = [], [], [], []
+    subs = [obs.create("subscription", Image, f"{NODE}/fluoroscopy", got.append, 10),
+            obs.create("subscription", CameraInfo, f"{NODE}/fluoroscopy/camera_info", infos.append, 10),
+            obs.create("subscription", PoseStamped, f"{NODE}/fluoroscopy/c_arm_pose", c_arm.append, 10),
+            obs.create("subscription", PoseStamped, f"{NODE}/tip_pose", tips.append, 10)]
     try:
         switched_on = obs.latest_joint()[1]
         (res,) = _set_parameters(obs, fluoroscopy_rate=20.0)
@@ -239,8 +243,29 @@ def test_fluoroscopy_switched_on_at_run_time_publishes_images(run):
         obs.wait_for(lambda: abs(insertion(obs.latest_joint()) - 0.035) < 1e-9, 10.0, "35 mm inserted")
         obs.wait_for(lambda: len(got) >= 3, 30.0, "fluoroscopy images")   # the view is built first (seconds)
         img = image_from_msg(got[-1])
-        assert img.shape == (256, 256) and got[-1].header.frame_id == "c_arm_detector"
+        assert img.shape == (256, 256) and got[-1].header.frame_id == "c_arm"
         assert img.max() > img.min() + 50                     # vessel and catheter over the background
+        # each image has its pinhole and the C-arm's pose at its stamp; the tip, projected with them, is drawn
+        ns = stamp_ns(got[-1].header.stamp)
+        obs.wait_for(lambda: any(stamp_ns(m.header.stamp) == ns for m in tips), 5.0, "the image's tip pose")
+        info = next(m for m in infos if stamp_ns(m.header.stamp) == ns)
+        pose = next(m for m in c_arm if stamp_ns(m.header.stamp) == ns)
+        tip = next(m for m in tips if stamp_ns(m.header.stamp) == ns)
+        assert info.header.frame_id == "c_arm" and (info.height, info.width) == (256, 256)
+        assert pose.header.frame_id == "world"
+        q = pose.pose.orientation
+        x, y, z, w = q.x, q.y, q.z, q.w
+        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        origin = np.array([pose.pose.position.x, pose.pose.position.y, pose.pose.position.z])
+        p = tip.pose.position
+        local = R.T @ (np.array([p.x, p.y, p.z]) - origin)
+        col, row, depth = np.array(info.k).reshape(3, 3) @ local
+        col, row = int(round(col / depth)), int(round(row / depth))
+        assert 0 <= row < 256 and 0 <= col < 256
+        # the radio-opaque tip marker (attenuation display: bright) stands out from the image's median
+        assert img[max(row - 1, 0):row + 2, max(col - 1, 0):col + 2].max() > np.median(img) + 50
         # on for a second of simulated time at least, which the score test finds in the skill metrics (a cheap view
         # is built and the 35 mm reached in less, and a node that drops lag while building runs slower than real time)
         obs.wait_for(lambda: obs.latest_joint()[1] - switched_on > 1.2e9, 20.0, "1.2 s of simulated time")
@@ -248,7 +273,8 @@ def test_fluoroscopy_switched_on_at_run_time_publishes_images(run):
         assert not res.successful and "fluoroscopy_rate" in res.reason
     finally:
         (res,) = _set_parameters(obs, fluoroscopy_rate=0.0)
-        obs.destroy("subscription", sub)
+        for sub in subs:
+            obs.destroy("subscription", sub)
     assert res.successful
     n = len(got)
     time.sleep(0.5)
