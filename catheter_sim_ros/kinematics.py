@@ -182,9 +182,10 @@ def compliance_weights(rod: RodModel, X: np.ndarray) -> np.ndarray:
     scaled by the local compliance, so that it is the *stress* H eps that is polynomial. Across a
     change of section the internal wrench is continuous while the strain jumps with the stiffness;
     plain polynomial strains would smear that jump over the whole rod (Gibbs oscillations), these
-    represent it exactly. H_ref is the proximal section's; a uniform rod has weights 1."""
+    represent it exactly. H_ref is ``rod.reference_hookean()`` (the proximal section's); a uniform rod has
+    weights 1."""
     H = rod.hookean(np.asarray(X, dtype=float))
-    return rod.sections[0].hookean_diagonal()[None, :] / H
+    return rod.reference_hookean()[None, :] / H
 
 
 @functools.lru_cache(maxsize=16)

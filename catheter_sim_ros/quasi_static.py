@@ -35,7 +35,7 @@ from . import _kernels
 from ._blas import limit_blas_threads
 from .bases import StrainBasis
 from .contact import CANDIDATE_GAP, ContactParams, SegmentPeaks, activation, contact_response, segment_peaks
-from .kinematics import (DEFAULT_MAX_SEGMENT_LENGTH, Kinematics, add_tangents, build_grid, forward,
+from .kinematics import (DEFAULT_MAX_SEGMENT_LENGTH, Grid, Kinematics, add_tangents, build_grid, forward,
                          generalized_force, gram, stiffness_matrix, transmitted_wrench_hessian)
 from .lie import cross, hat3
 from .rod import RodModel
@@ -125,6 +125,7 @@ class Evaluation:
     gap_jacobian: np.ndarray | None = None   # (m_c, k) d gap / dq, for the contact step limiter
     _contact: object = field(default=None, repr=False)   # the ContactResponse with derivatives, if kept
     peaks: "ClosestPoints | None" = None     # contact between the nodes (``contact.closest_point``)
+    grid: Grid | None = field(default=None, repr=False)   # the nodes it was evaluated on
 
 
 @dataclass
@@ -293,7 +294,7 @@ class QuasiStaticRod:
         r0 = g0[:3, 3]
         total = tail[0]
         base = np.concatenate((total[3:], total[:3] - cross(r0, total[3:])))
-        ev = Evaluation(q, kin, G, Qe, force, fc, gap, base)
+        ev = Evaluation(q, kin, G, Qe, force, fc, gap, base, grid=grid)
         ev._context = (inserted_length, anchors, W)
         ev._contact = contact if contact is not None and contact.D is not None else None
         ev.peaks = peaks

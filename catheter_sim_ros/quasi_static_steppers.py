@@ -169,6 +169,19 @@ class _QuasiStaticStepper:
         """Base pose g(s) (4, 4) for a base ``rotation`` (rad)."""
         return base_pose(self._point, self._frame, rotation)
 
+    def set_rod(self, rod) -> None:
+        """Solve with ``rod`` (a :class:`~catheter_sim_ros.rod.RodModel` or a coaxial
+        :class:`~catheter_sim_ros.coaxial.BundleRod` of the same material length) from the next tick on: the
+        instruments of a coaxial scene moved relative to each other. The last equilibrium stays the warm start
+        (its unknowns are stress-like, ``H_ref P q`` with a fixed H_ref) and keeps the grid it was solved on; the
+        friction anchors are in the bundle's material coordinate (the reach instrument's)."""
+        if rod.length != self.rod.rod.length:
+            raise ValueError(f"set_rod: the material length must stay {self.rod.rod.length} m (got {rod.length})")
+        self.rod.rod = rod
+        self.rod._grid_cache.clear()
+        self.rod._radii = None
+        self._stiffness = None
+
     # -- the Stepper interface ----------------------------------------------------------------------------------
     def reset(self, pose: DevicePose) -> StepOutcome:
         self._good = None
@@ -259,7 +272,7 @@ class _QuasiStaticStepper:
         :func:`~catheter_sim_ros.contact.return_map`, with the slip of the section's rotation): a node that
         sticks keeps its friction force from tick to tick and a sliding one restarts at the Coulomb limit, so
         the force does not depend on the tick rate. The new anchor frames are this equilibrium's."""
-        grid = self.rod.prepare(result.L)[0]
+        grid = result.ev.grid if result.ev.grid is not None else self.rod.prepare(result.L)[0]
         c = grid.contact
         Xc = grid.X[c].copy()
         rc = result.ev.kin.positions[c]
@@ -276,7 +289,7 @@ class _QuasiStaticStepper:
 
     def _outcome(self, result: _Equilibrium) -> StepOutcome:
         ev = result.ev
-        grid = self.rod.prepare(result.L)[0]
+        grid = ev.grid if ev.grid is not None else self.rod.prepare(result.L)[0]
         pos = ev.kin.positions
         active = ev.gap > 0
         tip_force = ev.contact_force[-1] if ev.contact_force.size else np.zeros(3)

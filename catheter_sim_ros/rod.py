@@ -257,6 +257,11 @@ class RodModel:
         pts = np.unique(np.asarray(pts, dtype=float))
         return pts[(pts > 0) & (pts < self.length)]
 
+    def reference_hookean(self) -> np.ndarray:
+        """H_ref (6,) of the strain modes' compliance weights (:func:`~catheter_sim_ros.kinematics.
+        compliance_weights`): the proximal section's Hookean diagonal."""
+        return self.sections[0].hookean_diagonal()
+
     def section_index(self, X: np.ndarray) -> np.ndarray:
         """Index of the section containing each X (a point on a boundary belongs to the distal one)."""
         ends = self.section_ends

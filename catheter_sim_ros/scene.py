@@ -7,6 +7,7 @@ documented in the README ("Scene files") and by the scenes in ``config/scenes/``
 """
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import math
 from dataclasses import dataclass
@@ -111,6 +112,9 @@ class Scene:
     #: :mod:`catheter_sim_ros.vessel_graph`): the anatomy builders' branches, those of the builder a shipped
     #: blob set was made by (its ``# name:``), imported centrelines, the tube builders' axes; () otherwise
     centerlines: tuple = ()
+    #: the coaxial instruments (:class:`~catheter_sim_ros.coaxial.Instrument`), outermost first, of a scene with an
+    #: ``instruments`` list; () for one catheter. With them ``rod`` is the bundle at the initial configuration.
+    instruments: tuple = ()
 
 
 def _parse_sections(raw, key: str) -> tuple[Section, ...]:
@@ -303,34 +307,101 @@ def _builder_centerlines(kind: str, kwargs: dict) -> tuple:
     return (Branch("tube", points, float(radius)),)
 
 
+#: The keys of an ``instruments`` entry beyond a ``catheter``'s (sections or preset, length, tip).
+INSTRUMENT_KEYS = ("name", "initial_length", "initial_rotation", "max_speed", "max_rotation_speed", "allow_removal")
+
+
+def _parse_device(cat: dict, key: str, instrument: bool = False) -> RodModel:
+    """The rod of a ``catheter`` mapping or of one ``instruments`` entry (its own keys are read later)."""
+    _check_keys(cat, ("sections", "tip", "preset", "length") + (INSTRUMENT_KEYS if instrument else ()), key)
+    if "preset" in cat:
+        if "sections" in cat:
+            _fail(key, "give either sections or a preset, not both")
+        from .devices import preset_sections
+        length = _number(cat, "length", key, low=0.0) if "length" in cat else None
+        try:
+            raw_sections = preset_sections(str(cat["preset"]), length)
+        except ValueError as exc:
+            raise ValueError(str(exc).replace("catheter.", f"{key}.")) from None
+        sections = _parse_sections(raw_sections, f"{key}.preset")
+    else:
+        if "sections" not in cat:
+            _fail(f"{key}.sections", "is required (or give a preset)")
+        if "length" in cat:
+            _fail(f"{key}.length", "only goes with a preset (sections carry their own lengths)")
+        sections = _parse_sections(cat["sections"], f"{key}.sections")
+    tip = _parse_tip(cat.get("tip"), f"{key}.tip")
+    return RodModel(sections, tip)
+
+
+def _parse_instruments(raw: list, rods: list, insertion: InsertionSettings) -> tuple:
+    """The coaxial instruments (:class:`~catheter_sim_ros.coaxial.Instrument`), outermost first, validated: unique
+    names, each inner one fitting inside the lumen of the one around it and longer than it, and initial lengths
+    within :func:`~catheter_sim_ros.coaxial.coaxial_limits`."""
+    from .coaxial import Instrument, coaxial_limits
+    out = []
+    for i, (entry, rod) in enumerate(zip(raw, rods)):
+        key = f"instruments[{i}]"
+        default_name = str(entry.get("preset", f"instrument{i}"))
+        ins_name = entry.get("name", default_name)
+        if not isinstance(ins_name, str) or not ins_name.replace("_", "").isalnum():
+            _fail(f"{key}.name", f"must be letters, digits and underscores (got {ins_name!r})")
+        if any(o.name == ins_name for o in out):
+            _fail(f"{key}.name", f"must be unique (got {ins_name!r} twice)")
+        if i > 0:
+            outer = rods[i - 1]
+            lumen = min(sec.inner_radius for sec in outer.sections)
+            widest = max(sec.contact_radius for sec in rod.sections)
+            if not widest < lumen:
+                _fail(key, f"must fit inside {out[-1].name}: outer radius {widest:.6g} m, but the narrowest lumen "
+                           f"there is {lumen:.6g} m")
+            if not rod.length > outer.length:
+                _fail(f"{key}.length", f"must exceed {out[-1].name}'s {outer.length:g} m (to reach past its tip "
+                                       f"and be held at its hub; got {rod.length:g} m)")
+        default_initial = insertion.initial_length if i == 0 else 0.0
+        allow = entry.get("allow_removal", False)
+        if not isinstance(allow, bool):
+            _fail(f"{key}.allow_removal", f"must be true or false (got {allow!r})")
+        out.append(Instrument(
+            name=ins_name, rod=rod,
+            initial_length=_number(entry, "initial_length", key, default=default_initial, low=-rod.length,
+                                   low_open=False, high=rod.length),
+            initial_rotation=_number(entry, "initial_rotation", key, default=0.0 if i else insertion.initial_rotation),
+            max_speed=_number(entry, "max_speed", key, default=insertion.max_speed, low=0.0, high=10.0),
+            max_rotation_speed=_number(entry, "max_rotation_speed", key, default=insertion.max_rotation_speed,
+                                       low=0.0, high=1000.0),
+            allow_removal=allow))
+    lengths = [ins.initial_length for ins in out]
+    for i, ins in enumerate(out):
+        lo, hi = coaxial_limits(out, lengths, i, insertion.min_length)
+        if not lo - 1e-12 <= ins.initial_length <= hi + 1e-12:
+            _fail(f"instruments[{i}].initial_length",
+                  f"must be in [{lo:.6g}, {hi:.6g}] m with the instruments around it where they start "
+                  f"(got {ins.initial_length!r})")
+    return tuple(out)
+
+
 def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
     """Validate a scene mapping and build the physics objects; relative file paths in it (blob
     files) are resolved against ``base_dir`` (the scene file's folder), else the working folder."""
     data = _mapping(data, "scene")
-    top = ("name", "description", "catheter", "model", "vessel", "insertion", "contact", "loads", "solver")
+    top = ("name", "description", "catheter", "instruments", "model", "vessel", "insertion", "contact", "loads",
+           "solver")
     _check_keys(data, top, "")
     name = str(data.get("name", name))
 
-    cat = _mapping(data.get("catheter"), "catheter")
-    _check_keys(cat, ("sections", "tip", "preset", "length"), "catheter")
-    if "preset" in cat:
-        if "sections" in cat:
-            _fail("catheter", "give either sections or a preset, not both")
-        from .devices import preset_sections
-        length = _number(cat, "length", "catheter", low=0.0) if "length" in cat else None
-        try:
-            raw_sections = preset_sections(str(cat["preset"]), length)
-        except ValueError as exc:
-            raise ValueError(str(exc)) from None
-        sections = _parse_sections(raw_sections, "catheter.preset")
+    if "instruments" in data:
+        if "catheter" in data:
+            _fail("instruments", "give either catheter (one device) or instruments (coaxial), not both")
+        raw_instruments = data["instruments"]
+        if not isinstance(raw_instruments, list) or not raw_instruments:
+            _fail("instruments", "must be a non-empty list of devices, outermost first")
+        rods = [_parse_device(_mapping(raw, f"instruments[{i}]"), f"instruments[{i}]", instrument=True)
+                for i, raw in enumerate(raw_instruments)]
+        rod = rods[0]
     else:
-        if "sections" not in cat:
-            _fail("catheter.sections", "is required (or give a preset)")
-        if "length" in cat:
-            _fail("catheter.length", "only goes with a preset (sections carry their own lengths)")
-        sections = _parse_sections(cat["sections"], "catheter.sections")
-    tip = _parse_tip(cat.get("tip"), "catheter.tip")
-    rod = RodModel(sections, tip)
+        rod = _parse_device(_mapping(data.get("catheter"), "catheter"), "catheter")
+        raw_instruments, rods = None, None
 
     model = _mapping(data.get("model"), "model")
     _check_keys(model, ("strains", "modes", "max_segment_length"), "model")
@@ -393,8 +464,18 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
 
     # each solver parses its own settings (steppers.register_stepper)
     solver = parse_solver_settings(_mapping(data.get("solver"), "solver"))
+    instruments = ()
+    if raw_instruments is not None:
+        if solver.name != "newton":
+            _fail("solver.name", f"coaxial instruments run on the newton solver only (got {solver.name!r})")
+        instruments = _parse_instruments(raw_instruments, rods, insertion)
+        from .coaxial import bundle_rod
+        rod = bundle_rod(instruments, [i.initial_length for i in instruments],
+                         [i.initial_rotation for i in instruments])
+        insertion = dataclasses.replace(insertion, initial_length=instruments[0].initial_length,
+                                        initial_rotation=instruments[0].initial_rotation)
     return Scene(name, rod, basis, wall, vessel, insertion, contact, loads, solver, data, max_segment_length,
-                 centerlines)
+                 centerlines, instruments)
 
 
 # -- files ------------------------------------------------------------------------------------------

@@ -29,11 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .coaxial import bundle_rod, coaxial_limits, instrument_wrenches
 from .kinematics import base_pose
 from .scene import Scene, load_scene, scene_from_dict
 from .steppers import DevicePose, StepOutcome, make_stepper
 
-__all__ = ["Simulation", "State"]
+__all__ = ["Simulation", "State", "InstrumentState"]
 
 
 def _finite_number(v) -> bool:
@@ -76,6 +77,9 @@ class State:
     #: torque); None until asked for (``Simulation.base_stiffness`` or ``Simulation(stiffness=True)``) or where
     #: the state is no equilibrium (relaxing) or the solver gives none (the dynamic solvers)
     base_stiffness: np.ndarray | None = field(default=None, repr=False)
+    #: coaxial scenes: name -> :class:`InstrumentState`, outermost first (the top-level device fields are the
+    #: outermost instrument's, the arrays the bundle's); {} for one catheter
+    instruments: dict = field(default_factory=dict, repr=False)
 
     @property
     def tip_position(self) -> np.ndarray:
@@ -84,6 +88,20 @@ class State:
     @property
     def max_penetration(self) -> float:
         return float(self.contact_gaps.max()) if self.contact_gaps.size else 0.0
+
+
+@dataclass
+class InstrumentState:
+    """One coaxial instrument in a :class:`State` (SI units, world frame)."""
+
+    name: str
+    inserted_length: float          # m, its tip's distance from the insertion point (<= 0: parked behind it)
+    base_rotation: float            # rad, at its hub
+    insertion_rate: float
+    rotation_rate: float
+    base_wrench: np.ndarray         # (6,) its share of the bundle's base wrench (coaxial.instrument_wrenches)
+    tip_position: np.ndarray        # (3,) its tip (on the insertion axis while parked behind the insertion point)
+    clamped: str = ""               # why its command was limited this tick (coaxial constraints), or ""
 
 
 class Simulation:
@@ -115,12 +133,31 @@ class Simulation:
         return self.scene.rod.length
 
     # -- commands -----------------------------------------------------------------------------------
+    @property
+    def instrument_names(self) -> tuple[str, ...]:
+        """The coaxial instruments' names, outermost first; () for one catheter."""
+        return tuple(ins.name for ins in self.scene.instruments)
+
+    def _instrument_index(self, instrument) -> int:
+        if instrument is None:
+            return 0
+        names = self.instrument_names
+        if instrument not in names:
+            have = ", ".join(names) if names else "none: this scene has one catheter, command it without a name"
+            raise ValueError(f"command.instrument: unknown instrument {instrument!r} (instruments: {have})")
+        return names.index(instrument)
+
     def command(self, insertion_rate: float | None = None, rotation_rate: float | None = None,
-                insertion: float | None = None, rotation: float | None = None) -> None:
+                insertion: float | None = None, rotation: float | None = None, instrument: str | None = None) -> None:
         """Velocity mode (``insertion_rate`` m/s, ``rotation_rate`` rad/s, clamped to the limits) or
         position mode (absolute ``insertion`` m, clamped to ``[min_length, length]``, and
         ``rotation`` rad, reached at the speed limits). Non-finite values raise ``ValueError``
-        and change nothing."""
+        and change nothing. ``instrument``: which one of a coaxial scene (default: the outermost; its limits and,
+        each tick, the coaxial constraints of :func:`~catheter_sim_ros.coaxial.coaxial_limits` apply)."""
+        index = self._instrument_index(instrument)
+        if self.scene.instruments:
+            self._command_instrument(index, insertion_rate, rotation_rate, insertion, rotation)
+            return
         vel = insertion_rate is not None or rotation_rate is not None
         pos = insertion is not None or rotation is not None
         if vel and pos:
@@ -144,16 +181,50 @@ class Simulation:
             if rotation is not None:
                 self._targets[1] = float(rotation)
 
+    def _command_instrument(self, index, insertion_rate, rotation_rate, insertion, rotation) -> None:
+        vel = insertion_rate is not None or rotation_rate is not None
+        pos = insertion is not None or rotation is not None
+        if vel and pos:
+            raise ValueError("command: give either rates (insertion_rate, rotation_rate) or targets "
+                             "(insertion, rotation), not both")
+        for key, v in (("insertion_rate", insertion_rate), ("rotation_rate", rotation_rate),
+                       ("insertion", insertion), ("rotation", rotation)):
+            if v is not None and not _finite_number(v):
+                raise ValueError(f"command.{key}: must be a finite number (got {v!r})")
+        ins = self.scene.instruments[index]
+        if vel:
+            self._modes[index] = "velocity"
+            if insertion_rate is not None:
+                self._irates[index, 0] = float(np.clip(insertion_rate, -ins.max_speed, ins.max_speed))
+            if rotation_rate is not None:
+                self._irates[index, 1] = float(np.clip(rotation_rate, -ins.max_rotation_speed,
+                                                       ins.max_rotation_speed))
+        elif pos:
+            self._modes[index] = "position"
+            if insertion is not None:
+                self._itargets[index, 0] = float(np.clip(insertion, -ins.rod.length, ins.rod.length))
+            if rotation is not None:
+                self._itargets[index, 1] = float(rotation)
+
     def move_to(self, insertion: float | None = None, rotation: float | None = None, dt: float = 0.05,
-                max_time: float = 600.0) -> State:
-        """Drive the device to an absolute pose at the speed limits (position mode), stepping
-        ``dt``, and return the state on arrival, once a relaxation there has settled (or after ``max_time`` s of
-        simulated time)."""
-        self.command(insertion=insertion, rotation=rotation)
+                max_time: float = 600.0, instrument: str | None = None) -> State:
+        """Drive the device (of a coaxial scene: ``instrument``, default the outermost) to an absolute pose at the
+        speed limits (position mode), stepping ``dt``, and return the state on arrival, once a relaxation there has
+        settled (or after ``max_time`` s of simulated time; a coaxial constraint that keeps it from the target ends
+        it too)."""
+        self.command(insertion=insertion, rotation=rotation, instrument=instrument)
+        index = self._instrument_index(instrument)
         state = self.state
         for _ in range(max(1, int(math.ceil(max_time / dt)))):
+            before = None if not self.scene.instruments else self._idevice[index].copy()
             state = self.step(dt)
-            if abs(self._device[0] - self._targets[0]) < 1e-12 and abs(self._device[1] - self._targets[1]) < 1e-12 \
+            if self.scene.instruments:
+                device, target = self._idevice[index], self._itargets[index]
+                stuck = (np.array_equal(before, device) and bool(state.instruments[self.instrument_names[index]]
+                                                                 .clamped) and state.converged)
+            else:
+                device, target, stuck = self._device, self._targets, False
+            if (abs(device[0] - target[0]) < 1e-12 and abs(device[1] - target[1]) < 1e-12 or stuck) \
                     and not state.relaxing:
                 break
         return state
@@ -179,6 +250,8 @@ class Simulation:
         the friction anchors held (stick); None where the state is no equilibrium (``relaxing``) or the solver
         gives none. Never raises."""
         st = self.state
+        if self.scene.instruments:
+            return None                    # not derived for coaxial instruments yet (one column per instrument)
         if st.base_stiffness is None and not st.relaxing:
             compute = getattr(self.stepper, "base_stiffness", None)
             try:
@@ -196,6 +269,8 @@ class Simulation:
         self._rates = [0.0, 0.0]
         self._device = [ins.initial_length, ins.initial_rotation]
         self._targets = [ins.initial_length, ins.initial_rotation]
+        if self.scene.instruments:
+            return self._reset_instruments()
         outcome = self.stepper.reset(DevicePose(ins.initial_length, ins.initial_rotation))
         self.state = self._make_state(outcome, 0.0, 0.0, 0.0)
         if self.stiffness:
@@ -211,6 +286,8 @@ class Simulation:
         """Advance ``dt`` seconds (> 0) of simulated time and return the new state."""
         if not _finite_number(dt) or dt <= 0:
             raise ValueError(f"step: dt must be a finite number > 0 s (got {dt!r})")
+        if self.scene.instruments:
+            return self._step_instruments(dt)
         start = time.perf_counter()
         reached = DevicePose(self.state.inserted_length, self.state.base_rotation)
         L, th, vL, vth = self._advance_device(dt)
@@ -251,3 +328,107 @@ class Simulation:
             converged=bool(outcome.converged), iterations=int(outcome.iterations),
             residual=float(outcome.residual), wall_time=wall, message=outcome.message,
             solver=self.stepper.name, q=outcome.q, relaxing=bool(outcome.relaxing))
+
+    # -- coaxial instruments ------------------------------------------------------------------------------------
+    def _reset_instruments(self) -> State:
+        insts = self.scene.instruments
+        n = len(insts)
+        self._modes = ["velocity"] * n
+        self._irates = np.zeros((n, 2))
+        self._idevice = np.array([[i.initial_length, i.initial_rotation] for i in insts], dtype=float)
+        self._itargets = self._idevice.copy()
+        self._bundle = bundle_rod(insts, self._idevice[:, 0], self._idevice[:, 1])
+        self.stepper.set_rod(self._bundle)
+        outcome = self.stepper.reset(DevicePose(float(self._idevice[:, 0].max()), float(self._idevice[0, 1])))
+        self.state = self._instrument_state(outcome, self._idevice, np.zeros((n, 2)), [""] * n, self._bundle, 0.0)
+        return self.state
+
+    def _advance_instruments(self, dt: float):
+        """The instruments' device poses after ``dt`` (outermost first, each within its limits and the coaxial
+        constraints given the new pose of the one around it), their speeds, and what clamped each."""
+        insts = self.scene.instruments
+        old = self._idevice
+        new = old.copy()
+        speeds = np.zeros_like(old)
+        why = [""] * len(insts)
+        min_length = self.scene.insertion.min_length
+        for i, ins in enumerate(insts):
+            L, th = old[i]
+            if self._modes[i] == "velocity":
+                vL, vth = self._irates[i]
+            else:
+                vL = float(np.clip((self._itargets[i, 0] - L) / dt, -ins.max_speed, ins.max_speed))
+                vth = float(np.clip((self._itargets[i, 1] - th) / dt, -ins.max_rotation_speed,
+                                    ins.max_rotation_speed))
+            lo, hi = coaxial_limits(insts, new[:, 0], i, min_length)
+            wanted = L + vL * dt
+            L_new = float(np.clip(wanted, lo, hi))
+            if abs(L_new - wanted) > _POSE_TOLERANCE:
+                if i == 0:
+                    why[i] = f"insertion limited to [{lo:.6g}, {hi:.6g}] m"
+                elif L_new > wanted:
+                    why[i] = (f"carried forward by {insts[i - 1].name}, its tip at that hub (allow_removal: false)"
+                              if L_new > L + _POSE_TOLERANCE
+                              else f"tip held at the hub of {insts[i - 1].name} (allow_removal: false)")
+                else:
+                    why[i] = (f"carried back by {insts[i - 1].name}, hub against its hub"
+                              if L_new < L - _POSE_TOLERANCE else f"hub against the hub of {insts[i - 1].name}")
+            new[i] = (L_new, th + vth * dt)
+            speeds[i] = ((L_new - L) / dt, vth)
+        return new, speeds, why
+
+    def _step_instruments(self, dt: float) -> State:
+        start = time.perf_counter()
+        old = self._idevice.copy()
+        if self.state.relaxing:
+            # a relaxation (or a carried solve) belongs to the bundle it started with: the instruments hold
+            new, speeds, why = old.copy(), np.zeros_like(old), [""] * len(old)
+        else:
+            new, speeds, why = self._advance_instruments(dt)
+        self.time += dt
+        bundle = bundle_rod(self.scene.instruments, new[:, 0], new[:, 1])
+        if bundle.key != self.stepper.rod.rod.key:
+            self.stepper.set_rod(bundle)
+        target = DevicePose(float(new[:, 0].max()), float(new[0, 1]))
+        try:
+            outcome = self.stepper.advance(DevicePose(float(old[:, 0].max()), float(old[0, 1])), target, dt)
+        except Exception as exc:  # noqa: BLE001 - as in step
+            outcome = self._failed(exc)
+        behind = (abs(outcome.pose.inserted_length - target.inserted_length) > _POSE_TOLERANCE
+                  or abs(outcome.pose.rotation - target.rotation) > _POSE_TOLERANCE)
+        if outcome.converged and not behind:
+            config = new
+        elif outcome.relaxing or outcome.converged:
+            # on the way to (or just at) the equilibrium of this bundle at a pose short of the command: the
+            # instruments keep their relative poses and stand where the reach and the outer rotation are
+            config = new.copy()
+            config[:, 0] -= target.inserted_length - outcome.pose.inserted_length
+            config[:, 1] -= target.rotation - outcome.pose.rotation
+            speeds = np.zeros_like(speeds)
+            bundle = bundle_rod(self.scene.instruments, config[:, 0], config[:, 1])     # the same key
+        else:
+            config, bundle, speeds = old, self._bundle, np.zeros_like(speeds)    # the last good equilibrium's
+        self._idevice = config
+        self._bundle = bundle
+        self.state = self._instrument_state(outcome, config, speeds, why, self._bundle,
+                                            time.perf_counter() - start)
+        return self.state
+
+    def _instrument_state(self, outcome: StepOutcome, config, speeds, why, bundle, wall: float) -> State:
+        st = self._make_state(outcome, float(speeds[0, 0]), float(speeds[0, 1]), wall)
+        st.inserted_length, st.base_rotation = float(config[0, 0]), float(config[0, 1])
+        R0 = self.pose(float(config[0, 1]))[:3, :3]
+        shares = instrument_wrenches(bundle, st.base_wrench, R0)
+        ins = self.scene.insertion
+        out = {}
+        for i, instrument in enumerate(self.scene.instruments):
+            L = float(config[i, 0])
+            if L <= 0.0:
+                tip = ins.point + L * ins.direction
+            else:
+                tip = np.array([np.interp(min(L, st.arc_length[-1]), st.arc_length, st.positions[:, k])
+                                for k in range(3)])
+            out[instrument.name] = InstrumentState(instrument.name, L, float(config[i, 1]), float(speeds[i, 0]),
+                                                   float(speeds[i, 1]), shares[i], tip, why[i])
+        st.instruments = out
+        return st

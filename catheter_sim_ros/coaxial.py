@@ -1,0 +1,244 @@
+"""Coaxial instruments: a guidewire inside a catheter (and a microcatheter inside both), each pushed and twisted
+from its own hub, sharing one centreline where they overlap.
+
+The model. All instruments enter at the insertion point; instrument i is inserted by ``L_i`` (m, its tip's
+distance from the insertion point; <= 0 while it is parked behind it) and turned by ``theta_i`` (rad) at its hub.
+Along the inserted part, at a distance s from the insertion point, the instruments with ``s < L_i`` are present.
+They share the centreline and the cross-section frame, so the bundle is one Cosserat rod whose elastic energy is
+the sum of theirs (Hookean diagonals H_i, reference strains xi*_i, thesis (2.5)-(2.7)):
+
+    sum_i 1/2 (xi - R_i xi*_i)^T H_i (xi - R_i xi*_i) = 1/2 (xi - xi*)^T H (xi - xi*) + const,
+    H = sum_i H_i,   xi* = H^-1 sum_i H_i R_i xi*_i,
+
+with ``R_i`` the rotation of instrument i's rest curvature by its twist relative to the bundle's frame,
+``theta_i - theta_0`` (the outermost instrument, 0, carries the bundle's frame and is the solver's base
+rotation). Exact for sections that are isotropic in bending and shear (every circular and square section),
+which makes ``R_i H_i R_i^T = H_i``. So where a stiff wire is inside a J-tipped catheter the bundle's rest
+curvature is the stiffness-weighted mean of the two, and pulling the wire back restores the J.
+
+Our approximation, beyond the thesis: the relative twist of an inner instrument is uniform along its length (its
+hub's), i.e. the instruments slide and turn inside each other without friction but their torsion is shared; an
+inner instrument's own torsion field (a wire twisting inside a catheter against the rest-curvature coupling, its
+whip) is not modelled. Rotating only the wire turns the wire's tip and not the catheter; rotating only the
+catheter leaves the wire's tip where it was.
+
+Material coordinate. The bundle is a rod of length ``l_v`` (the longest instrument's length) whose tip is the tip
+of the instrument inserted furthest (the reach, ``L = max L_i``): its material coordinate is
+``X = l_v - L + s``, and instrument i's own is ``X_i = X + c_i`` with the offset
+``c_i = l_i - l_v + (L - L_i)``, which does not change while the instruments move together. The solver sees a
+:class:`BundleRod` like a :class:`~catheter_sim_ros.rod.RodModel` (the same methods), one per configuration.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .rod import RodModel
+
+__all__ = ["Instrument", "BundleRod", "bundle_rod", "instrument_wrenches", "coaxial_limits"]
+
+
+@dataclass(frozen=True)
+class Instrument:
+    """One device of a coaxial set, outermost first in a scene's ``instruments`` list.
+
+    name: unique, used by commands (``Simulation.command(instrument=...)``) and the node's topics.
+    rod: its sections and pre-shaped tip.
+    initial_length / initial_rotation: m, rad at reset.
+    max_speed (m/s) / max_rotation_speed (rad/s): its command limits.
+    allow_removal: an inner instrument may be pulled back out of the proximal hub of the one around it (default:
+        its tip stops at that hub).
+    """
+
+    name: str
+    rod: RodModel
+    initial_length: float
+    initial_rotation: float
+    max_speed: float
+    max_rotation_speed: float
+    allow_removal: bool = False
+
+
+def _rotate_rest_curvature(xi: np.ndarray, angle: float) -> np.ndarray:
+    """The reference strains (n, 6) of a section turned by ``angle`` (rad) about its axis: the curvature
+    (components 1, 2) rotates, torsion and the linear strains do not."""
+    c, s = math.cos(angle), math.sin(angle)
+    out = xi.copy()
+    out[:, 1] = c * xi[:, 1] - s * xi[:, 2]
+    out[:, 2] = s * xi[:, 1] + c * xi[:, 2]
+    return out
+
+
+class BundleRod:
+    """The overlapping instruments as one rod for one configuration, with the methods the quasi-static solver
+    calls on a :class:`~catheter_sim_ros.rod.RodModel` (material coordinate X as in the module docstring).
+
+    Args:
+        rods: the instruments' rods, outermost first.
+        lengths: inserted lengths L_i (m).
+        rotations: hub rotations theta_i (rad); the rest curvature of instrument i is turned by
+            ``theta_i - theta_0``.
+    """
+
+    def __init__(self, rods, lengths, rotations):
+        self.rods = tuple(rods)
+        self.inserted = np.asarray(lengths, dtype=float).copy()
+        self.rotations = np.asarray(rotations, dtype=float).copy()
+        n = len(self.rods)
+        if self.inserted.shape != (n,) or self.rotations.shape != (n,):
+            raise ValueError("BundleRod: one inserted length and one rotation per instrument")
+        self._length = max(r.length for r in self.rods)
+        reach = float(self.inserted.max())
+        self.offsets = np.array([r.length - self._length + (reach - L) for r, L in zip(self.rods, self.inserted)])
+        # the constant H_ref of the strain modes' compliance weights: the same for every configuration, so a
+        # solver's unknowns (stress-like, H_ref P q) keep their meaning when the bundle changes
+        self._reference_hookean = np.sum([r.sections[0].hookean_diagonal() for r in self.rods], axis=0)
+        self.key = (tuple(self.offsets.round(15)), tuple((self.rotations - self.rotations[0]).round(15)))
+
+    # -- what the solvers use -------------------------------------------------------------------------------
+    @property
+    def length(self) -> float:
+        return self._length
+
+    @property
+    def sections(self):
+        """The outermost instrument's cross-sections: what a caller reads for the outer radius."""
+        return self.rods[0].sections
+
+    def reference_hookean(self) -> np.ndarray:
+        return self._reference_hookean
+
+    def _present(self, X):
+        """(n_instruments, n) masks of which instruments exist at X, and their own coordinates X_i."""
+        X = np.atleast_1d(np.asarray(X, dtype=float))
+        Xi = X[None, :] + self.offsets[:, None]
+        ends = np.array([r.length for r in self.rods])[:, None]
+        return (Xi < ends) & (Xi >= 0.0), np.clip(Xi, 0.0, ends)
+
+    def hookean(self, X) -> np.ndarray:
+        """Summed Hookean diagonals (n, 6) at X; where only the reach's material is (its tip, X = l_v), its own."""
+        X = np.asarray(X, dtype=float)
+        present, Xi = self._present(X)
+        H = np.zeros((X.size, 6))
+        for i, rod in enumerate(self.rods):
+            H += present[i][:, None] * rod.hookean(Xi[i])
+        empty = H[:, 0] == 0.0
+        if np.any(empty):
+            reach = int(np.argmax(self.inserted))
+            H[empty] = self.rods[reach].hookean(Xi[reach][empty])
+        return H.reshape(X.shape + (6,))
+
+    def reference_strain(self, X) -> np.ndarray:
+        """The stiffness-weighted mean (n, 6) of the present instruments' reference strains, each instrument's
+        rest curvature turned by its twist relative to the bundle's frame."""
+        X = np.asarray(X, dtype=float)
+        present, Xi = self._present(X)
+        num = np.zeros((X.size, 6))
+        den = np.zeros((X.size, 6))
+        for i, rod in enumerate(self.rods):
+            H = present[i][:, None] * rod.hookean(Xi[i])
+            xi = _rotate_rest_curvature(rod.reference_strain(Xi[i]).reshape(-1, 6),
+                                        float(self.rotations[i] - self.rotations[0]))
+            num += H * xi
+            den += H
+        out = np.zeros((X.size, 6))
+        out[:, 3] = 1.0
+        np.divide(num, den, out=out, where=den > 0)
+        return out.reshape(X.shape + (6,))
+
+    def _sum(self, X, prop: str) -> np.ndarray:
+        X = np.asarray(X, dtype=float)
+        present, Xi = self._present(X)
+        total = 0.0
+        for i, rod in enumerate(self.rods):
+            total = total + present[i] * getattr(rod, prop)(Xi[i])
+        return np.asarray(total, dtype=float).reshape(X.shape)
+
+    def linear_density(self, X) -> np.ndarray:
+        return self._sum(X, "linear_density")
+
+    def inertia(self, X) -> np.ndarray:
+        X = np.asarray(X, dtype=float)
+        present, Xi = self._present(X)
+        out = np.zeros((X.size, 6))
+        for i, rod in enumerate(self.rods):
+            out += present[i][:, None] * rod.inertia(Xi[i])
+        return out.reshape(X.shape + (6,))
+
+    def contact_radius_at(self, X) -> np.ndarray:
+        """The outermost present instrument's outer radius at X: the wall meets the bundle's outside."""
+        X = np.asarray(X, dtype=float)
+        present, Xi = self._present(X)
+        out = np.zeros(X.size)
+        for i, rod in enumerate(self.rods):
+            out = np.maximum(out, np.where(present[i], rod.contact_radius_at(Xi[i]), 0.0))
+        return out.reshape(X.shape)
+
+    def _changes(self) -> np.ndarray:
+        """Material coordinates in (0, l_v) where H or xi* jump: every instrument's own breakpoints and section
+        ends, and the tips of the instruments short of the reach."""
+        pts = []
+        for rod, c in zip(self.rods, self.offsets):
+            own = np.concatenate((rod.breakpoints(), rod.section_ends[:-1], [rod.length]))
+            pts.append(own - c)
+        pts = np.unique(np.concatenate(pts))
+        return pts[(pts > 0.0) & (pts < self._length * (1.0 - 1e-12))]
+
+    def breakpoints(self) -> np.ndarray:
+        return self._changes()
+
+    @property
+    def section_ends(self) -> np.ndarray:
+        """Ends of the stretches of constant H (the last one is l_v), as RodModel.section_ends."""
+        return np.append(self._changes(), self._length)
+
+
+def bundle_rod(instruments, lengths, rotations) -> BundleRod:
+    """The :class:`BundleRod` of ``instruments`` (:class:`Instrument`, outermost first) at a configuration."""
+    return BundleRod([ins.rod for ins in instruments], lengths, rotations)
+
+
+def coaxial_limits(instruments, lengths, index: int, min_length: float) -> tuple[float, float]:
+    """The inserted lengths (m) instrument ``index`` may take with the others at ``lengths``: the outermost
+    within ``[min_length, its length]``; an inner one no further than its own length past the hub of the one
+    around it (its hub cannot enter that hub) and, unless ``allow_removal``, no further back than that hub
+    (its tip stays inside the outer instrument: ``L_outer - l_outer``)."""
+    ins = instruments[index]
+    if index == 0:
+        return float(min_length), float(ins.rod.length)
+    outer, L_outer = instruments[index - 1], float(lengths[index - 1])
+    hub = L_outer - outer.rod.length                      # the outer's proximal end, behind the insertion point
+    hi = min(ins.rod.length, hub + ins.rod.length)
+    lo = -ins.rod.length if ins.allow_removal else hub
+    return float(lo), float(hi)
+
+
+def instrument_wrenches(bundle: BundleRod, base_wrench: np.ndarray, base_rotation: np.ndarray) -> np.ndarray:
+    """Each instrument's share (n_instruments, 6) of the bundle's ``base_wrench`` (force then torque, world
+    frame, the catheter on the device) at the insertion point.
+
+    Each instrument carries ``Lambda_i = H_i (xi - R_i xi*_i)`` (thesis (2.6)) of the internal wrench
+    ``Lambda = H (xi - xi*)``; with ``xi - xi* = H^-1 Lambda`` that is
+    ``Lambda_i = H_i H^-1 Lambda + H_i (xi* - R_i xi*_i)``, which sums to Lambda exactly: its share of the
+    transmitted wrench plus the self-equilibrated stress between instruments whose rest curvatures disagree (a
+    curved wire held straight by its catheter). ``base_rotation`` (3, 3): the bundle's section frame at the
+    insertion point. Instruments not inserted there carry nothing."""
+    R0 = np.asarray(base_rotation, dtype=float)
+    w = np.asarray(base_wrench, dtype=float)
+    lam = np.concatenate((R0.T @ w[3:], R0.T @ w[:3]))     # body frame, torque first (the rod's ordering)
+    X0 = np.array([bundle.length - float(bundle.inserted.max())])
+    present, Xi = bundle._present(X0)
+    H = bundle.hookean(X0)[0]
+    xi_star = bundle.reference_strain(X0)[0]
+    out = np.zeros((len(bundle.rods), 6))
+    for i, rod in enumerate(bundle.rods):
+        if not present[i, 0] or bundle.inserted[i] <= 0.0:
+            continue
+        Hi = rod.hookean(Xi[i])[0]
+        xi_i = _rotate_rest_curvature(rod.reference_strain(Xi[i]).reshape(-1, 6),
+                                      float(bundle.rotations[i] - bundle.rotations[0]))[0]
+        li = Hi / H * lam + Hi * (xi_star - xi_i)
+        out[i] = np.concatenate((R0 @ li[3:], R0 @ li[:3]))
+    return out

@@ -1,0 +1,193 @@
+"""Coaxial instruments (catheter_sim_ros.coaxial): the bundle's rest curvature is the stiffness-weighted closed form
+and recovers when the wire is pulled back, each instrument turns on its own, the Jacobian stays exact, the base
+wrench splits into shares that sum to it, and bad commands are refused or clamped."""
+import math
+
+import numpy as np
+import pytest
+
+from catheter_sim_ros import Simulation
+from catheter_sim_ros.coaxial import bundle_rod
+from catheter_sim_ros.scene import scene_data
+
+from test_jacobian import _fd_jacobian
+
+E_CATHETER, E_WIRE = 3.0e8, 6.0e10            # Pa: polymer, nitinol
+R_OUT, R_IN, R_WIRE = 5.0e-4, 3.0e-4, 2.0e-4
+J_RADIUS, J_ANGLE = 0.01, 1.2                  # the catheter's J: 12 mm of arc at its tip
+
+
+def _second_moment(r_out, r_in=0.0):
+    return math.pi * (r_out ** 4 - r_in ** 4) / 4.0
+
+
+def _scene(catheter_tip=None, wire_tip=None, wire_length=0.3, vessel=None, **insertion):
+    catheter = {"name": "catheter", "initial_length": insertion.pop("catheter", 0.05),
+                "sections": [{"length": 0.2, "outer_radius": R_OUT, "inner_radius": R_IN,
+                              "youngs_modulus": E_CATHETER, "poissons_ratio": 0.4}]}
+    wire = {"name": "wire", "initial_length": insertion.pop("wire", 0.0),
+            "sections": [{"length": wire_length, "outer_radius": R_WIRE, "youngs_modulus": E_WIRE,
+                          "poissons_ratio": 0.3}]}
+    if catheter_tip:
+        catheter["tip"] = catheter_tip
+    if wire_tip:
+        wire["tip"] = wire_tip
+    return {"instruments": [catheter, wire], "vessel": vessel or {"type": "none"},
+            "model": {"modes": 10, "max_segment_length": 1e-3},
+            "insertion": {"min_length": 1e-3, "max_speed": 0.05, **insertion}}
+
+
+def _turn(st, s0, s1):
+    """The angle (rad) between the centreline tangents at arc lengths s0 and s1."""
+    t = np.array([np.interp(s, st.arc_length, st.rotations[:, k, 0]) for s in (s0, s1) for k in range(3)])
+    a, b = t[:3] / np.linalg.norm(t[:3]), t[3:] / np.linalg.norm(t[3:])
+    return float(np.arccos(np.clip(a @ b, -1.0, 1.0)))
+
+
+def test_a_stiff_wire_straightens_the_j_to_the_stiffness_weighted_curvature_and_pulled_back_restores_it():
+    sim = Simulation.from_dict(_scene(catheter_tip={"shape": "j", "radius": J_RADIUS, "angle": J_ANGLE}))
+    arc = J_RADIUS * J_ANGLE
+    L = 0.05
+    alone = sim.state
+    assert alone.converged and _turn(alone, L - arc, L) == pytest.approx(J_ANGLE, rel=1e-3)
+    # the wire advanced 10 mm past the catheter's tip: over the J the bundle's rest curvature is
+    # EI_c kappa / (EI_c + EI_w), and with no load the equilibrium takes it
+    st = sim.move_to(insertion=L + 0.01, instrument="wire")
+    assert st.converged and st.instruments["wire"].inserted_length == pytest.approx(L + 0.01)
+    EI_c, EI_w = E_CATHETER * _second_moment(R_OUT, R_IN), E_WIRE * _second_moment(R_WIRE)
+    closed_form = EI_c / (EI_c + EI_w) * J_ANGLE
+    assert EI_w > 2 * EI_c                                       # a real straightening, not a nudge
+    assert _turn(st, L - arc, L) == pytest.approx(closed_form, rel=0.01)
+    # beyond the catheter the wire continues straight, along the J's last tangent
+    assert _turn(st, L, L + 0.01) < 1e-6
+    # the wire pulled back behind the J: the catheter recovers its shape
+    st = sim.move_to(insertion=L - arc - 0.005, instrument="wire")
+    assert st.converged and _turn(st, L - arc, L) == pytest.approx(J_ANGLE, rel=1e-3)
+    assert np.allclose(st.instruments["catheter"].tip_position, alone.instruments["catheter"].tip_position,
+                       atol=1e-7)
+
+
+def test_rotating_only_the_wire_turns_its_tip_and_not_the_catheter_and_vice_versa():
+    # a straight catheter with a J wire 15 mm beyond it: the wire's J sits alone past the catheter's tip
+    sim = Simulation.from_dict(_scene(wire_tip={"shape": "j", "radius": J_RADIUS, "angle": J_ANGLE}, wire=0.065))
+    start = sim.state
+    axis = sim.scene.insertion.direction
+    catheter_tip, wire_tip = start.instruments["catheter"].tip_position, start.instruments["wire"].tip_position
+    assert np.linalg.norm(np.cross(wire_tip - sim.scene.insertion.point, axis)) > 5e-3   # the J bends off axis
+    st = sim.move_to(rotation=math.pi / 2, instrument="wire")
+    assert st.converged and st.instruments["wire"].base_rotation == pytest.approx(math.pi / 2)
+    assert st.instruments["catheter"].base_rotation == 0.0 and st.base_rotation == 0.0
+    assert np.allclose(st.instruments["catheter"].tip_position, catheter_tip, atol=1e-9)
+
+    def lateral(p):
+        d = p - sim.scene.insertion.point
+        return d - (d @ axis) * axis
+
+    before, after = lateral(wire_tip), lateral(st.instruments["wire"].tip_position)
+    assert np.linalg.norm(after) == pytest.approx(np.linalg.norm(before), rel=1e-6)
+    turned = math.atan2(np.cross(before, after) @ axis, before @ after)
+    assert turned == pytest.approx(math.pi / 2, abs=1e-6)
+    # now the catheter alone: its hub turns, the wire's hub and tip stay (no friction between them)
+    st = sim.move_to(rotation=1.0, instrument="catheter")
+    assert st.converged and st.base_rotation == pytest.approx(1.0)
+    assert st.instruments["wire"].base_rotation == pytest.approx(math.pi / 2)
+    assert np.allclose(lateral(st.instruments["wire"].tip_position), after, atol=1e-8)
+
+
+@pytest.mark.parametrize("wire_length, contacts", [(0.038, 2), (0.05, 10)])
+def test_jacobian_of_an_overlapping_bundle_in_contact_matches_central_differences(wire_length, contacts):
+    # a J-tipped microcatheter turned in the bend of the tube with a wire inside it: first up to its J (the
+    # catheter is the reach), then 10 mm past its tip (the wire is the reach), with surface contact and friction
+    data = scene_data("catheter_tube")
+    data["instruments"] = [
+        {"name": "catheter", "preset": "microcatheter_2_4fr", "length": 0.12, "initial_length": 0.015,
+         "tip": {"shape": "j", "radius": 0.006, "angle": 0.6}},
+        {"name": "wire", "preset": "guidewire_0014", "length": 0.2, "initial_length": 0.01,
+         "initial_rotation": 0.7}]
+    del data["catheter"]
+    data["contact"].update(surface="catheter", friction=0.2)
+    sim = Simulation.from_dict(data)
+    st = sim.move_to(insertion=0.04, rotation=0.4, max_time=10.0)
+    st = sim.move_to(insertion=wire_length, instrument="wire", max_time=10.0)
+    assert st.converged and st.instruments["catheter"].inserted_length == pytest.approx(0.04)
+    assert st.instruments["wire"].inserted_length == pytest.approx(wire_length)
+    solver = sim.stepper.rod
+    assert solver.rod.key == bundle_rod(sim.scene.instruments, [0.04, wire_length], [0.4, 0.7]).key
+    L, g0 = st.inserted_length, sim.pose(st.base_rotation)
+    anchors = sim.stepper._anchors_for(L)
+    rng = np.random.default_rng(3)
+    q = st.q * (1 + 0.05 * rng.normal(size=st.q.size))
+    ev = solver.evaluate(q, L, g0, anchors)
+    assert np.sum(ev.gap > 0) >= contacts, "configuration should be in contact"
+    Jfd = _fd_jacobian(solver, q, L, g0, anchors)
+    assert np.abs(ev.jacobian - Jfd).max() / np.abs(Jfd).max() <= 1e-6
+
+
+def test_the_base_wrench_splits_into_shares_that_sum_to_it():
+    # a curved catheter holding a straight wire and a tip load: the shares carry the load and the internal stress
+    data = _scene(catheter_tip={"shape": "j", "radius": J_RADIUS, "angle": J_ANGLE}, wire=0.045)
+    data["loads"] = {"tip_force": [0.0, 0.0, 0.02]}
+    sim = Simulation.from_dict(data)
+    st = sim.state
+    assert st.converged
+    shares = np.array([v.base_wrench for v in st.instruments.values()])
+    assert np.allclose(shares.sum(axis=0), st.base_wrench, rtol=0, atol=1e-12 * np.abs(st.base_wrench).max())
+    assert np.all(np.abs(shares).max(axis=1) > 1e-4 * np.abs(st.base_wrench).max())   # both carry some
+    # a wire parked behind the insertion point carries nothing
+    st = sim.move_to(insertion=-0.01, instrument="wire")
+    assert np.array_equal(st.instruments["wire"].base_wrench, np.zeros(6))
+    assert np.allclose(st.instruments["catheter"].base_wrench, st.base_wrench)
+
+
+def test_one_catheter_code_is_unchanged_and_names_are_checked():
+    sim = Simulation.from_dict(_scene())
+    assert sim.instrument_names == ("catheter", "wire")
+    with pytest.raises(ValueError, match=r"command.instrument: unknown instrument 'guide' \(instruments: "
+                                         r"catheter, wire\)"):
+        sim.command(insertion_rate=0.01, instrument="guide")
+    with pytest.raises(ValueError, match="command.insertion_rate: must be a finite number"):
+        sim.command(insertion_rate=float("nan"), instrument="wire")
+    # without a name the outermost moves, as in a one-catheter scene
+    sim.command(insertion_rate=0.01)
+    st = sim.step(0.1)
+    assert st.inserted_length == pytest.approx(0.051) and st.instruments["wire"].inserted_length == 0.0
+    one = Simulation.from_yaml("catheter_tube")
+    assert one.instrument_names == () and one.state.instruments == {}
+    with pytest.raises(ValueError, match="this scene has one catheter"):
+        one.command(insertion_rate=0.01, instrument="wire")
+
+
+def test_coaxial_constraints_clamp_and_report():
+    sim = Simulation.from_dict(_scene(wire=0.02))
+    # pulled back: the wire's tip stops at the catheter's hub (0.05 - 0.2 m), reported
+    st = sim.move_to(insertion=-0.5, instrument="wire", dt=0.5)
+    assert st.converged and st.instruments["wire"].inserted_length == pytest.approx(0.05 - 0.2)
+    assert "hub of catheter" in st.instruments["wire"].clamped
+    # pushed: its hub stops at the catheter's hub (the wire is 0.3 m: 0.1 m past the catheter's tip at most)
+    st = sim.move_to(insertion=0.25, instrument="wire", dt=0.5)
+    assert st.instruments["wire"].inserted_length == pytest.approx(0.05 + 0.1)
+    assert "hub against the hub of catheter" in st.instruments["wire"].clamped
+    # the catheter pulled back drags the wire whose hub is against its own
+    sim.command(insertion_rate=-0.05)
+    st = sim.step(0.1)
+    assert st.inserted_length == pytest.approx(0.045)
+    assert st.instruments["wire"].inserted_length == pytest.approx(0.145)
+    assert st.instruments["wire"].clamped == "carried back by catheter, hub against its hub"
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda d: d["instruments"][1]["sections"][0].update(outer_radius=3.5e-4),
+     r"instruments\[1\]: must fit inside catheter"),
+    (lambda d: d["instruments"][1]["sections"][0].update(length=0.15), r"instruments\[1\].length: must exceed"),
+    (lambda d: d["instruments"][1].update(name="catheter"), r"instruments\[1\].name: must be unique"),
+    (lambda d: d["instruments"][1].update(initial_length=0.2), r"instruments\[1\].initial_length: must be in"),
+    (lambda d: d["instruments"][1].update(colour="red"), r"instruments\[1\]"),
+    (lambda d: d.update(catheter={"preset": "thesis_catheter"}), "either catheter .* or instruments"),
+    (lambda d: d.update(solver={"name": "bdf"}), "coaxial instruments run on the newton solver only"),
+    (lambda d: d.update(instruments=[]), "instruments: must be a non-empty list"),
+])
+def test_bad_instrument_lists_are_refused_with_the_key(change, message):
+    data = _scene()
+    change(data)
+    with pytest.raises(ValueError, match=message):
+        Simulation.from_dict(data)
