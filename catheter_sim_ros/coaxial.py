@@ -93,8 +93,11 @@ class BundleRod:
         reach = float(self.inserted.max())
         self.offsets = np.array([r.length - self._length + (reach - L) for r, L in zip(self.rods, self.inserted)])
         # the constant H_ref of the strain modes' compliance weights: the same for every configuration, so a
-        # solver's unknowns (stress-like, H_ref P q) keep their meaning when the bundle changes
-        self._reference_hookean = np.sum([r.sections[0].hookean_diagonal() for r in self.rods], axis=0)
+        # solver's unknowns (stress-like, H_ref P q) keep their meaning when the bundle changes; the outermost's,
+        # so that with the inner instruments parked the unknowns are those of the outer instrument alone (a sum
+        # over instruments would scale them by the stiffness ratio, 17 for a 0.035 in wire in a 5 Fr catheter,
+        # which Newton's line search and tolerances feel)
+        self._reference_hookean = self.rods[0].reference_hookean()
         self.key = (tuple(self.offsets.round(15)), tuple((self.rotations - self.rotations[0]).round(15)))
 
     # -- what the solvers use -------------------------------------------------------------------------------
@@ -112,22 +115,22 @@ class BundleRod:
 
     def _present(self, X):
         """(n_instruments, n) masks of which instruments exist at X, and their own coordinates X_i."""
-        X = np.atleast_1d(np.asarray(X, dtype=float))
+        X = np.atleast_1d(np.asarray(X, dtype=float)).ravel()
         Xi = X[None, :] + self.offsets[:, None]
         ends = np.array([r.length for r in self.rods])[:, None]
-        return (Xi < ends) & (Xi >= 0.0), np.clip(Xi, 0.0, ends)
+        # a tip point belongs to what continues distally (RodModel's rule at a boundary), so an instrument is
+        # present up to but not at its own tip; the reach's tip, where nothing continues, is the reach's material
+        present = (Xi < ends) & (Xi >= 0.0)
+        present[int(np.argmax(self.inserted)), ~present.any(axis=0)] = True
+        return present, np.clip(Xi, 0.0, ends)
 
     def hookean(self, X) -> np.ndarray:
-        """Summed Hookean diagonals (n, 6) at X; where only the reach's material is (its tip, X = l_v), its own."""
+        """Summed Hookean diagonals (n, 6) of the instruments present at X."""
         X = np.asarray(X, dtype=float)
         present, Xi = self._present(X)
         H = np.zeros((X.size, 6))
         for i, rod in enumerate(self.rods):
             H += present[i][:, None] * rod.hookean(Xi[i])
-        empty = H[:, 0] == 0.0
-        if np.any(empty):
-            reach = int(np.argmax(self.inserted))
-            H[empty] = self.rods[reach].hookean(Xi[reach][empty])
         return H.reshape(X.shape + (6,))
 
     def reference_strain(self, X) -> np.ndarray:

@@ -110,10 +110,13 @@ class Session:
         self.sim.scene = dataclasses.replace(sc, insertion=ins)
 
     # -- commands ---------------------------------------------------------------------------------
-    def rate_command(self, insertion_rate: float, rotation_rate: float) -> tuple[float, float]:
+    def rate_command(self, insertion_rate: float, rotation_rate: float,
+                     instrument: str | None = None) -> tuple[float, float]:
         """Velocity mode (m/s, rad/s). Values within ``REJECT_FACTOR`` x the limit are clamped to the
         limit; non-finite or larger ones raise :class:`CommandError` and change nothing. Returns the
-        rates in force. Re-arms the watchdog."""
+        rates in force. Re-arms the watchdog. ``instrument``: which one of a coaxial scene (default: the
+        outermost; an unknown name raises :class:`CommandError`)."""
+        self._check_instrument(instrument)
         lim = self.limits
         checks = (("insertion speed (linear.x)", insertion_rate, lim.max_insertion_speed, "m/s"),
                   ("rotation speed (angular.x)", rotation_rate, lim.max_rotation_speed, "rad/s"))
@@ -126,12 +129,19 @@ class Session:
                                    f"(values up to that are clamped to the limit)")
         vL = max(-lim.max_insertion_speed, min(lim.max_insertion_speed, float(insertion_rate)))
         vth = max(-lim.max_rotation_speed, min(lim.max_rotation_speed, float(rotation_rate)))
-        self.sim.command(insertion_rate=vL, rotation_rate=vth)
+        self.sim.command(insertion_rate=vL, rotation_rate=vth, instrument=instrument)
         self._last_rate_command = self.time
         self._watchdog_armed = True
         return vL, vth
 
-    def position_command(self, insertion: float | None = None, rotation: float | None = None) -> None:
+    def _check_instrument(self, instrument) -> None:
+        try:
+            self.sim.device_pose(instrument)
+        except ValueError as exc:
+            raise CommandError(str(exc)) from None
+
+    def position_command(self, insertion: float | None = None, rotation: float | None = None,
+                         instrument: str | None = None) -> None:
         """Position mode: absolute targets, reached at the speed limits. ``insertion`` (m) is clamped to
         [minimum inserted length, catheter length]; ``rotation`` (rad) must satisfy |rotation| <=
         ``MAX_ROTATION_TARGET``. Invalid values raise :class:`CommandError` and change nothing."""
@@ -142,10 +152,11 @@ class Session:
         if rotation is not None and (not _finite_number(rotation) or abs(rotation) > MAX_ROTATION_TARGET):
             raise CommandError(f"rotation: must be a finite number of radians with |rotation| <= "
                                f"{MAX_ROTATION_TARGET:.1f} (got {rotation!r})")
+        self._check_instrument(instrument)
         # a target for one joint only keeps the other where the device is now
-        dev = self.sim._device
+        dev = self.sim.device_pose(instrument)
         self.sim.command(insertion=dev[0] if insertion is None else float(insertion),
-                         rotation=dev[1] if rotation is None else float(rotation))
+                         rotation=dev[1] if rotation is None else float(rotation), instrument=instrument)
         self._watchdog_armed = False
 
     def reset(self) -> State:
@@ -160,7 +171,7 @@ class Session:
     def step(self) -> State:
         """One tick: apply the watchdog, advance ``1/rate`` s, return the new state."""
         if self.watchdog_expired():
-            self.sim.command(insertion_rate=0.0, rotation_rate=0.0)
+            self.sim.zero_rates()       # every instrument's: the console that went silent may have driven any
             self._watchdog_armed = False
         state = self.sim.step(self.dt)
         self.tick += 1

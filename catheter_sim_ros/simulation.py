@@ -138,6 +138,14 @@ class Simulation:
         """The coaxial instruments' names, outermost first; () for one catheter."""
         return tuple(ins.name for ins in self.scene.instruments)
 
+    def device_pose(self, instrument: str | None = None) -> tuple[float, float]:
+        """Where the device (of a coaxial scene: ``instrument``, default the outermost) is commanded to be now:
+        (inserted length m, rotation rad), the start of the next tick's motion."""
+        index = self._instrument_index(instrument)
+        if self.scene.instruments:
+            return float(self._idevice[index, 0]), float(self._idevice[index, 1])
+        return float(self._device[0]), float(self._device[1])
+
     def _instrument_index(self, instrument) -> int:
         if instrument is None:
             return 0
@@ -180,6 +188,16 @@ class Simulation:
                 self._targets[0] = float(np.clip(insertion, ins.min_length, self.length))
             if rotation is not None:
                 self._targets[1] = float(rotation)
+
+    def zero_rates(self) -> None:
+        """Zero the rate commands of every device in velocity mode (a command watchdog's stop); position targets
+        stay."""
+        if self.scene.instruments:
+            for i, mode in enumerate(self._modes):
+                if mode == "velocity":
+                    self._irates[i] = 0.0
+        elif self._mode == "velocity":
+            self._rates = [0.0, 0.0]
 
     def _command_instrument(self, index, insertion_rate, rotation_rate, insertion, rotation) -> None:
         vel = insertion_rate is not None or rotation_rate is not None
@@ -399,13 +417,20 @@ class Simulation:
         if outcome.converged and not behind:
             config = new
         elif outcome.relaxing or outcome.converged:
-            # on the way to (or just at) the equilibrium of this bundle at a pose short of the command: the
-            # instruments keep their relative poses and stand where the reach and the outer rotation are
-            config = new.copy()
-            config[:, 0] -= target.inserted_length - outcome.pose.inserted_length
-            config[:, 1] -= target.rotation - outcome.pose.rotation
+            # on the way to (or just at) the equilibrium short of the command: each instrument that moved this
+            # tick stands at the fraction of its motion the solve reached (the reach's, else the outer rotation's);
+            # the others keep their poses, so a held tick never moves an instrument nobody commanded. The solve
+            # was of the commanded bundle; the next tick starts from it towards the bundle of these poses.
+            start_reach, start_rotation = float(old[:, 0].max()), float(old[0, 1])
+            if abs(target.inserted_length - start_reach) > _POSE_TOLERANCE:
+                f = (outcome.pose.inserted_length - start_reach) / (target.inserted_length - start_reach)
+            elif abs(target.rotation - start_rotation) > _POSE_TOLERANCE:
+                f = (outcome.pose.rotation - start_rotation) / (target.rotation - start_rotation)
+            else:
+                f = 1.0
+            config = old + min(max(f, 0.0), 1.0) * (new - old)
             speeds = np.zeros_like(speeds)
-            bundle = bundle_rod(self.scene.instruments, config[:, 0], config[:, 1])     # the same key
+            bundle = bundle_rod(self.scene.instruments, config[:, 0], config[:, 1])
         else:
             config, bundle, speeds = old, self._bundle, np.zeros_like(speeds)    # the last good equilibrium's
         self._idevice = config

@@ -49,6 +49,39 @@ def _advance(name: str, start_length: float, end_length: float | None, overrides
     return sim, np.array(times), np.array(its), np.array(conv), np.array(relaxing), n * dt, wall, tips
 
 
+#: The coaxial case's command sequence: (seconds, {instrument: (insertion m/s, rotation rad/s)}): the wire leads
+#: out of the catheter, the catheter follows over it, both advance, the wire is pulled back into the catheter
+#: (whose J recovers) and the catheter is turned.
+COAXIAL_SEQUENCE = ((2.0, {"guidewire": (0.01, 0.0)}),
+                    (1.0, {"guidewire": (0.0, 0.0), "catheter": (0.01, 0.0)}),
+                    (2.0, {"guidewire": (0.01, 0.0), "catheter": (0.01, 0.0)}),
+                    (1.5, {"guidewire": (-0.02, 0.0), "catheter": (0.0, 0.0)}),
+                    (1.0, {"guidewire": (0.0, 0.0), "catheter": (0.0, 1.0)}))
+
+
+def _coaxial(name: str = "carotid_wire_catheter"):
+    """Ticks of 10 ms through :data:`COAXIAL_SEQUENCE` on the coaxial scene ``name``; returns what
+    :func:`_advance` does."""
+    sim = Simulation.from_yaml(name)
+    dt = 0.01
+    times, its, conv, relaxing, tips = [], [], [], [], []
+    wall0 = time.perf_counter()
+    n = 0
+    for seconds, commands in COAXIAL_SEQUENCE:
+        for instrument, (v, w) in commands.items():
+            sim.command(insertion_rate=v, rotation_rate=w, instrument=instrument)
+        for _ in range(int(round(seconds / dt))):
+            st = sim.step(dt)
+            n += 1
+            times.append(st.wall_time)
+            its.append(st.iterations)
+            conv.append(st.converged)
+            relaxing.append(st.relaxing)
+            tips.append(st.tip_position.tolist())
+    wall = time.perf_counter() - wall0
+    return sim, np.array(times), np.array(its), np.array(conv), np.array(relaxing), n * dt, wall, tips
+
+
 def run(quick: bool = False) -> dict:
     """(a) rubber rod in the helical tube, (b) thesis catheter in a curved tube, both advanced at
     10 mm/s; (c) the default scene (J-tip catheter in the carotid bifurcation) driven by the README
@@ -57,19 +90,24 @@ def run(quick: bool = False) -> dict:
     (``contact.closest_point``, its cost). Per-tick wall time; ticks relaxing through a fold or carrying a solve on
     (the device held while the rod settles over a few ticks) are counted apart from converged and failed ones.
     The closest-point case is reported, not part of ``passed``: it is an option for accuracy, not the
-    real-time default."""
+    real-time default. (d) The coaxial scene (a 5 Fr J catheter over a 0.035 in wire) through
+    :data:`COAXIAL_SEQUENCE`, each instrument commanded on its own."""
     cases = {"helix_rubber_rod": ("helix_tube", 0.25, 0.45 if quick else 0.69, None),
              "catheter_curved_tube": ("catheter_tube", 0.005, 0.05 if quick else 0.095, None),
              "carotid_advance_twist": ("carotid", 0.005, None, None),
              "catheter_curved_tube_work24": ("catheter_tube", 0.005, 0.05 if quick else 0.095,
                                              {"solver": {"tick_work": 24}}),
              "carotid_advance_twist_work24": ("carotid", 0.005, None, {"solver": {"tick_work": 24}}),
-             "carotid_advance_twist_closest_point": ("carotid", 0.005, None, {"contact": {"closest_point": True}})}
+             "carotid_advance_twist_closest_point": ("carotid", 0.005, None, {"contact": {"closest_point": True}}),
+             "carotid_wire_catheter": ("carotid_wire_catheter", None, None, None)}
     metrics, samples, ok = {}, {}, True
     print(f"{'case':36} {'ticks':>6} {'conv':>6} {'relax':>6} {'median':>8} {'p90':>8} {'p99':>8} {'max':>8} "
           f"{'its':>5} {'RTF':>6}")
     for key, (scene, a, b, solver) in cases.items():
-        sim, t, its, conv, relaxing, sim_time, wall, tips = _advance(scene, a, b, solver)
+        if a is None:
+            sim, t, its, conv, relaxing, sim_time, wall, tips = _coaxial(scene)
+        else:
+            sim, t, its, conv, relaxing, sim_time, wall, tips = _advance(scene, a, b, solver)
         ms = t * 1e3
         med, p90, p99 = np.median(ms), np.percentile(ms, 90), np.percentile(ms, 99)
         rtf = sim_time / wall
