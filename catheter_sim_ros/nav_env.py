@@ -147,11 +147,10 @@ class CatheterNavEnv(gymnasium.Env):
             names.append(name)
         self._scene_names = names
         first, _ = self._scenes[names[0]]
-        limits_of = (lambda ins: (ins.max_speed, ins.max_rotation_speed))
         for n in names[1:]:
-            if limits_of(self._scenes[n][0].insertion) != limits_of(first.insertion):
-                raise ValueError("scene: scenes sampled in one environment must share their speed limits "
-                                 "(the action space)")
+            if self._device_limits(self._scenes[n][0]) != self._device_limits(first):
+                raise ValueError("scene: scenes sampled in one environment must share their instruments' number and "
+                                 "speed limits (the action space)")
         # the targets each scene offers, checked now so that a bad name fails here, not at a later reset
         self._targets = {n: self._scene_targets(n, target) for n in names}
         if fluoroscopy is None:
@@ -168,9 +167,10 @@ class CatheterNavEnv(gymnasium.Env):
         self._scopes: dict[str, Fluoroscope] = {}
         self._sims: dict[str, Simulation] = {}
 
-        self.n_instruments = 1
-        ins = first.insertion
-        self._limits = np.array([[ins.max_speed, ins.max_rotation_speed]] * self.n_instruments)
+        # one action row per device: a coaxial scene's instruments, outermost first, each at its own limits
+        self._instrument_names = tuple(i.name for i in first.instruments)
+        self.n_instruments = max(len(self._instrument_names), 1)
+        self._limits = np.array(self._device_limits(first))
         bound = np.ones_like(self._limits) if self.normalize_actions else self._limits
         self.action_space = spaces.Box(-bound.astype(np.float32), bound.astype(np.float32), dtype=np.float32)
         # bounded spaces (check_env warns on infinite ones): positions within the catheter's length of the
@@ -186,8 +186,9 @@ class CatheterNavEnv(gymnasium.Env):
             "tracking": spaces.Box(lo, hi, dtype=np.float32),
             "tracking_2d": spaces.Box(-self._pixel_bound, 2 * self._pixel_bound, (TRACKING_POINTS, 2), np.float32),
             "tip_direction": spaces.Box(-1.0, 1.0, (3,), np.float32),
-            "device": spaces.Box(np.array([[0.0, -math.pi]] * self.n_instruments, dtype=np.float32),
-                                 self._device_high, dtype=np.float32),
+            # an inner instrument may be parked behind the insertion point
+            "device": spaces.Box(np.array([[0.0 if i == 0 else -reach, -math.pi] for i in range(self.n_instruments)],
+                                          dtype=np.float32), self._device_high, dtype=np.float32),
             "base_wrench": spaces.Box(-WRENCH_BOUND, WRENCH_BOUND, (6,), np.float32),
             "target": spaces.Box(lo[0], hi[0], dtype=np.float32),
             "last_action": spaces.Box(act_lo, act_hi, dtype=np.float32),
@@ -195,6 +196,14 @@ class CatheterNavEnv(gymnasium.Env):
         })
         self._obs_low, self._obs_high = lo, hi
         self._scene_name = None
+
+    @staticmethod
+    def _device_limits(sc) -> list:
+        """Per device (a coaxial scene's instruments, else the one catheter): [max speed m/s, max rotation
+        speed rad/s]."""
+        if sc.instruments:
+            return [[i.max_speed, i.max_rotation_speed] for i in sc.instruments]
+        return [[sc.insertion.max_speed, sc.insertion.max_rotation_speed]]
 
     @staticmethod
     def _extent(sc, graph) -> np.ndarray:
@@ -284,7 +293,8 @@ class CatheterNavEnv(gymnasium.Env):
         a = np.clip(a, self.action_space.low, self.action_space.high)     # out-of-space actions are clipped
         rates = a * self._limits if self.normalize_actions else a
         self._last_action = a
-        self.sim.command(insertion_rate=float(rates[0, 0]), rotation_rate=float(rates[0, 1]))
+        for k, name in enumerate(self._instrument_names or (None,)):
+            self.sim.command(insertion_rate=float(rates[k, 0]), rotation_rate=float(rates[k, 1]), instrument=name)
         failure = ""
         force_excess = 0.0
         state = self.sim.state
@@ -339,8 +349,13 @@ class CatheterNavEnv(gymnasium.Env):
         return np.stack([np.interp(want, s, positions[:, i]) for i in range(3)], axis=1)
 
     def _observation(self, state) -> dict:
-        obs = self.observe(state.arc_length, state.positions, state.rotations[-1][:, 0], state.inserted_length,
-                           state.base_rotation, state.base_wrench, self._last_action)
+        if state.instruments:
+            inserted = [i.inserted_length for i in state.instruments.values()]
+            rotation = [i.base_rotation for i in state.instruments.values()]
+        else:
+            inserted, rotation = state.inserted_length, state.base_rotation
+        obs = self.observe(state.arc_length, state.positions, state.rotations[-1][:, 0], inserted, rotation,
+                           state.base_wrench, self._last_action)
         if self.observe_image:
             obs["image"] = self._fluoroscopy_image(state)[..., None]
         return obs
@@ -348,16 +363,19 @@ class CatheterNavEnv(gymnasium.Env):
     def observe(self, arc_length, positions, tip_direction, inserted_length, base_rotation, base_wrench,
                 last_action) -> dict:
         """The observation (without the image) of a catheter state given as arrays, in this episode (target,
-        C-arm): what :meth:`step` returns, and what ``catheter_log export --format dataset`` builds from a log."""
+        C-arm): what :meth:`step` returns, and what ``catheter_log export --format dataset`` builds from a log.
+        ``inserted_length`` and ``base_rotation``: one value per device (a coaxial scene's instruments)."""
         pts = self._tracking(np.asarray(arc_length, dtype=float), np.asarray(positions, dtype=float))
         f32 = (lambda v: np.asarray(v, dtype=np.float32))
         b = self._pixel_bound
-        rotation = math.remainder(float(base_rotation), 2.0 * math.pi)      # in [-pi, pi]
+        inserted = np.asarray(inserted_length, dtype=float).reshape(-1)
+        rotation = [math.remainder(float(r), 2.0 * math.pi) for r in np.asarray(base_rotation).reshape(-1)]
+        device = np.column_stack((inserted, rotation))                   # rotation in [-pi, pi]
         return {
             "tracking": np.clip(f32(pts), self._obs_low, self._obs_high),
             "tracking_2d": np.clip(f32(np.nan_to_num(self.camera.project(pts), nan=-b)), -b, 2 * b),
             "tip_direction": np.clip(f32(tip_direction), -1.0, 1.0),
-            "device": np.clip(f32([[inserted_length, rotation]]), -self._device_high, self._device_high),
+            "device": np.clip(f32(device), self.observation_space["device"].low, self._device_high),
             "base_wrench": np.clip(f32(base_wrench), -WRENCH_BOUND, WRENCH_BOUND),
             "target": np.clip(f32(self.target_point), self._obs_low[0], self._obs_high[0]),
             "last_action": np.clip(f32(last_action).reshape(self.n_instruments, 2), self.action_space.low,

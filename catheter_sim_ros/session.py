@@ -145,19 +145,33 @@ class Session:
         """Position mode: absolute targets, reached at the speed limits. ``insertion`` (m) is clamped to
         [minimum inserted length, catheter length]; ``rotation`` (rad) must satisfy |rotation| <=
         ``MAX_ROTATION_TARGET``. Invalid values raise :class:`CommandError` and change nothing."""
-        if insertion is None and rotation is None:
-            raise CommandError("position command: give at least one of insertion, rotation")
-        if insertion is not None and not _finite_number(insertion):
-            raise CommandError(f"insertion: must be a finite number of metres (got {insertion!r})")
-        if rotation is not None and (not _finite_number(rotation) or abs(rotation) > MAX_ROTATION_TARGET):
-            raise CommandError(f"rotation: must be a finite number of radians with |rotation| <= "
-                               f"{MAX_ROTATION_TARGET:.1f} (got {rotation!r})")
-        self._check_instrument(instrument)
-        # a target for one joint only keeps the other where the device is now
-        dev = self.sim.device_pose(instrument)
-        self.sim.command(insertion=dev[0] if insertion is None else float(insertion),
-                         rotation=dev[1] if rotation is None else float(rotation), instrument=instrument)
-        self._watchdog_armed = False
+        self.position_commands({instrument: {"insertion": insertion, "rotation": rotation}})
+
+    def position_commands(self, targets: dict) -> None:
+        """Targets of several instruments at once, ``{instrument (None: the outermost): {'insertion': m,
+        'rotation': rad}}`` (either joint may be absent or None), as :meth:`position_command`: every one is
+        checked before any applies, so a message with one bad joint moves nothing."""
+        checked = []
+        for instrument, joints in targets.items():
+            insertion, rotation = joints.get("insertion"), joints.get("rotation")
+            if insertion is None and rotation is None:
+                raise CommandError("position command: give at least one of insertion, rotation")
+            if insertion is not None and not _finite_number(insertion):
+                raise CommandError(f"insertion: must be a finite number of metres (got {insertion!r})")
+            if rotation is not None and (not _finite_number(rotation) or abs(rotation) > MAX_ROTATION_TARGET):
+                raise CommandError(f"rotation: must be a finite number of radians with |rotation| <= "
+                                   f"{MAX_ROTATION_TARGET:.1f} (got {rotation!r})")
+            self._check_instrument(instrument)
+            checked.append((instrument, insertion, rotation))
+        for instrument, insertion, rotation in checked:
+            # a target for one joint only keeps the other where the device is now
+            dev = self.sim.device_pose(instrument)
+            self.sim.command(insertion=dev[0] if insertion is None else float(insertion),
+                             rotation=dev[1] if rotation is None else float(rotation), instrument=instrument)
+        if not self.sim.instrument_names:
+            # one device: it has left velocity mode, nothing for the watchdog to stop (with coaxial instruments
+            # others may still run on rates)
+            self._watchdog_armed = False
 
     def reset(self) -> State:
         """Restore the scene's initial rod and device state and zero the commands; time goes on."""

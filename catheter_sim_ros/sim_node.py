@@ -186,6 +186,9 @@ class CatheterSimNode(Node):
         scene = sim.scene
         self._axis = scene.insertion.direction.copy()
         self._diameter = 2.0 * scene.rod.sections[-1].outer_radius
+        self._instruments = sim.instrument_names          # () for one catheter
+        self._instrument_diameters = {ins.name: 2.0 * float(ins.rod.contact_radius_at(np.array([ins.rod.length]))[0])
+                                      for ins in scene.instruments}
         self._realtime = bool(p["realtime"])
         # Stamps: simulation time. On the wall clock it starts at the wall time of start-up so that
         # tools without use_sim_time see current stamps; on its own clock it starts at 0 (/clock).
@@ -211,6 +214,9 @@ class CatheterSimNode(Node):
             self._pubs[key] = self.create_publisher(mtype, "~/" + key, qos)
         for key in STIFFNESS_TOPICS:
             self._pubs[key] = self.create_publisher(WrenchStamped, STIFFNESS_TOPICS[key], reliable)
+        for name in self._instruments:                   # each coaxial instrument's share of ~/base_wrench
+            self._pubs[f"{name}/base_wrench"] = self.create_publisher(WrenchStamped, f"~/{name}/base_wrench",
+                                                                      reliable)
         self._pubs["fluoroscopy"] = self.create_publisher(Image, "~/fluoroscopy", reliable)
         self._pubs["fluoroscopy_info"] = self.create_publisher(CameraInfo, "~/fluoroscopy/camera_info", reliable)
         self._pubs["fluoroscopy_pose"] = self.create_publisher(PoseStamped, "~/fluoroscopy/c_arm_pose", reliable)
@@ -237,6 +243,11 @@ class CatheterSimNode(Node):
         self._cmd_vel = self.create_subscription(Twist, "~/cmd_vel", self._on_cmd_vel, reliable)
         self._cmd_position = self.create_subscription(JointState, "~/cmd_position", self._on_cmd_position,
                                                       reliable)
+        # a coaxial scene's instruments each on their own ~/<name>/cmd_vel (~/cmd_vel drives the outermost)
+        self._instrument_cmd_vel = {
+            name: self.create_subscription(Twist, f"~/{name}/cmd_vel",
+                                           functools.partial(self._on_instrument_cmd_vel, name), reliable)
+            for name in self._instruments}
         if self._log is not None:
             self._start_log(scene_path, scene)
         self._publish("vessel_markers", vessel, self._stamp())
@@ -255,7 +266,7 @@ class CatheterSimNode(Node):
         for key, pub in self._pubs.items():
             log.add_topic(pub.topic_name, _type_name(pub.msg_type),
                           LATCHED if key in ("vessel_markers", "clock") else RELIABLE)
-        for sub in (self._cmd_vel, self._cmd_position):
+        for sub in (self._cmd_vel, self._cmd_position, *self._instrument_cmd_vel.values()):
             log.add_topic(sub.topic_name, _type_name(sub.msg_type), RELIABLE)
         log.add_topic(self._events_topic, "std_msgs/msg/String", RELIABLE)
         log.add_metadata("catheter_sim", {
@@ -270,7 +281,9 @@ class CatheterSimNode(Node):
             "topics": json.dumps({k: p.topic_name for k, p in self._pubs.items()}),
             "commands": json.dumps({"cmd_vel": self._cmd_vel.topic_name,
                                     "cmd_position": self._cmd_position.topic_name,
-                                    "events": self._events_topic}),
+                                    "events": self._events_topic,
+                                    "instrument_cmd_vel": {n: sub.topic_name
+                                                           for n, sub in self._instrument_cmd_vel.items()}}),
         })
         log.flush()
 
@@ -356,10 +369,18 @@ class CatheterSimNode(Node):
             self._reject("cmd_vel", str(exc))
 
     @_serialised
+    def _on_instrument_cmd_vel(self, name: str, msg: Twist) -> None:
+        self._log_write(self._instrument_cmd_vel[name].topic_name, serialize_message(msg), self._stamp())
+        try:
+            self.session.rate_command(msg.linear.x, msg.angular.x, instrument=name)
+        except CommandError as exc:
+            self._reject(f"{name}/cmd_vel", str(exc))
+
+    @_serialised
     def _on_cmd_position(self, msg: JointState) -> None:
         self._log_write(self._cmd_position.topic_name, serialize_message(msg), self._stamp())
         try:
-            self.session.position_command(**convert.targets_from_joint_state(msg))
+            self.session.position_commands(convert.instrument_targets_from_joint_state(msg, self._instruments))
         except (CommandError, ValueError) as exc:
             self._reject("cmd_position", str(exc))
 
@@ -432,6 +453,8 @@ class CatheterSimNode(Node):
         self._publish("joint_states", convert.joint_state(state, ns, self._axis), ns)
         self._publish("base_wrench", convert.wrench_stamped(state.base_wrench, frame, ns), ns)
         self._publish("tip_wrench", convert.wrench_stamped(state.tip_wrench, frame, ns), ns)
+        for name, ins in state.instruments.items():
+            self._publish(f"{name}/base_wrench", convert.wrench_stamped(ins.base_wrench, frame, ns), ns)
         if self._params["publish_stiffness"] and any(self._pubs[k].get_subscription_count()
                                                      for k in STIFFNESS_TOPICS):
             # zero where there is none (a relaxing state, a dynamic solver): the local model is then the held force
@@ -455,7 +478,8 @@ class CatheterSimNode(Node):
                 self._publish("fluoroscopy", convert.mono8_image(image, FLUOROSCOPY_FRAME, ns), ns)
         if self.session.tick % int(self._params["marker_decimation"]) == 0:
             self._publish("markers", convert.rod_markers(state, frame, ns, self._diameter,
-                                                         float(self._params["marker_force_scale"])), ns)
+                                                         float(self._params["marker_force_scale"]),
+                                                         self._instrument_diameters), ns)
         if not state.converged and not state.relaxing:
             self._failed_total += 1
             self.get_logger().warning(f"step at t={self.session.time:.3f} s did not converge: {state.message}",

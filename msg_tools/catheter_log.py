@@ -154,7 +154,8 @@ def log_tables(log: RunLog) -> dict[str, tuple[list[str], np.ndarray]]:
     rows_of = {}
     rows_of["tip"] = [(t, m.pose.position.x, m.pose.position.y, m.pose.position.z)
                       for t, m in log.decoded("tip_pose")]
-    rows_of["joints"] = [(t, *m.position, *m.velocity, *m.effort) for t, m in log.decoded("joint_states")]
+    # the first two joints: the one device's, or a coaxial scene's outermost instrument's
+    rows_of["joints"] = [(t, *m.position[:2], *m.velocity[:2], *m.effort[:2]) for t, m in log.decoded("joint_states")]
     rows_of["base_wrench"] = [(t, m.wrench.force.x, m.wrench.force.y, m.wrench.force.z, m.wrench.torque.x,
                                m.wrench.torque.y, m.wrench.torque.z) for t, m in log.decoded("base_wrench")]
     rows = []
@@ -336,7 +337,7 @@ def verify_log(path, tolerance: float = 1e-9) -> dict:
     Returns dict(ok, ticks, max_position_error (m), max_orientation_error, worst_time (s), message)."""
     from catheter_sim_ros.session import CommandError, Limits, Session, build_simulation
 
-    from .convert import positions_from_pose_array, resample, stamp_ns, targets_from_joint_state
+    from .convert import instrument_targets_from_joint_state, positions_from_pose_array, resample, stamp_ns
 
     log = RunLog(path)
     if not log.meta:
@@ -348,6 +349,9 @@ def verify_log(path, tolerance: float = 1e-9) -> dict:
     origin = int(log.meta.get("origin_ns", 0))
     points = int(p["output_points"])
     cv, cp, ev = log.commands["cmd_vel"], log.commands["cmd_position"], log.commands["events"]
+    # a coaxial scene's instruments: their own cmd_vel topics (topic -> name)
+    instrument_cv = {topic: name for name, topic in log.commands.get("instrument_cmd_vel", {}).items()}
+    instruments = sim.instrument_names
     poses, tip = log.topics["poses"], log.topics["tip_pose"]
     worst = dict(position=0.0, orientation=0.0, time=0.0, first=None)
     ticks = 0
@@ -361,16 +365,16 @@ def verify_log(path, tolerance: float = 1e-9) -> dict:
             worst.update(position=err_p, time=when)
         worst["orientation"] = max(worst["orientation"], err_q)
 
-    for m in log.reader.messages([cv, cp, ev, poses, tip]):
+    for m in log.reader.messages([cv, cp, ev, poses, tip, *instrument_cv]):
         msg = m.decode()
-        if m.topic == cv:
+        if m.topic == cv or m.topic in instrument_cv:
             try:
-                session.rate_command(msg.linear.x, msg.angular.x)
+                session.rate_command(msg.linear.x, msg.angular.x, instrument=instrument_cv.get(m.topic))
             except CommandError:
                 pass
         elif m.topic == cp:
             try:
-                session.position_command(**targets_from_joint_state(msg))
+                session.position_commands(instrument_targets_from_joint_state(msg, instruments))
             except (CommandError, ValueError):
                 pass
         elif m.topic == ev:
@@ -524,6 +528,9 @@ def dataset_from_log(path, target=None, control_period: float = 0.1, normalize_a
         raise ValueError("--target: a dataset needs the target the run aimed at (a branch name or x,y,z)")
     env = CatheterNavEnv(scene=scene, target=[float(v) for v in point], control_period=per / rate,
                          tick=1.0 / rate, normalize_actions=normalize_actions)
+    if env.n_instruments > 1:
+        raise ValueError("export --format dataset: runs of coaxial scenes are not supported yet (one action row "
+                         "per instrument needs each instrument's commands, which the dataset builder does not read)")
     env.reset(seed=0)
     topics = {log.topics[k]: k for k in ("poses", "tip_pose", "joint_states", "base_wrench")}
     topics[log.commands["events"]] = "events"

@@ -20,9 +20,11 @@ from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 __all__ = [
-    "JOINT_NAMES", "CONTACT_FIELDS", "stamp", "header", "quaternions_from_rotations", "resample",
+    "JOINT_NAMES", "instrument_joint_names", "instrument_targets_from_joint_state", "CONTACT_FIELDS", "stamp",
+    "header", "quaternions_from_rotations", "resample",
     "pose_array", "tip_pose", "joint_state", "wrench_stamped", "contacts_cloud", "rod_markers",
-    "vessel_markers", "diagnostic_status", "diagnostic_array", "clock", "positions_from_pose_array",
+    "vessel_markers", "INSTRUMENT_COLOURS", "diagnostic_status", "diagnostic_array", "clock",
+    "positions_from_pose_array",
     "contacts_from_cloud", "stamp_ns", "targets_from_joint_state", "mono8_image", "image_from_msg",
     "camera_info", "pose_stamped",
 ]
@@ -126,16 +128,28 @@ def pose_stamped(pose: np.ndarray, frame_id: str, ns: int) -> PoseStamped:
     return PoseStamped(header=header(frame_id, ns), pose=_pose(g[:3, 3], quaternions_from_rotations(g[:3, :3])))
 
 
+def instrument_joint_names(instruments) -> tuple[str, ...]:
+    """The joints of a coaxial scene's ``instruments`` (names, outermost first): ``<name>_insertion``,
+    ``<name>_rotation`` for each; :data:`JOINT_NAMES` for one catheter (``instruments`` empty)."""
+    return tuple(f"{n}_{j}" for n in instruments for j in JOINT_NAMES) if instruments else JOINT_NAMES
+
+
 def joint_state(state, ns: int, axis: np.ndarray) -> JointState:
     """``insertion`` (m) and ``rotation`` (rad): position, velocity and effort. The efforts are the
     axial force (N) and axial torque (N m) the catheter applies on the device at the insertion point,
-    i.e. the components of the base wrench along the insertion ``axis`` (unit vector)."""
-    w = np.asarray(state.base_wrench, dtype=float)
+    i.e. the components of the base wrench along the insertion ``axis`` (unit vector). A coaxial state
+    (``state.instruments``) gives each instrument's two joints (:func:`instrument_joint_names`, outermost
+    first), the efforts from its share of the base wrench."""
     axis = np.asarray(axis, dtype=float)
-    return JointState(header=header("", ns), name=list(JOINT_NAMES),
-                      position=[float(state.inserted_length), float(state.base_rotation)],
-                      velocity=[float(state.insertion_rate), float(state.rotation_rate)],
-                      effort=[float(w[:3] @ axis), float(w[3:] @ axis)])
+    devices = list(state.instruments.values()) if state.instruments else [state]
+    position, velocity, effort = [], [], []
+    for d in devices:
+        w = np.asarray(d.base_wrench, dtype=float)
+        position += [float(d.inserted_length), float(d.base_rotation)]
+        velocity += [float(d.insertion_rate), float(d.rotation_rate)]
+        effort += [float(w[:3] @ axis), float(w[3:] @ axis)]
+    return JointState(header=header("", ns), name=list(instrument_joint_names(tuple(state.instruments))),
+                      position=position, velocity=velocity, effort=effort)
 
 
 def wrench_stamped(wrench6: np.ndarray, frame_id: str, ns: int) -> WrenchStamped:
@@ -192,12 +206,48 @@ def _point(p) -> Point:
     return Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
 
 
-def rod_markers(state, frame_id: str, ns: int, diameter: float, force_scale: float) -> MarkerArray:
+#: Colours of the coaxial instruments' markers, outermost first (then repeating).
+INSTRUMENT_COLOURS = ((0.1, 0.4, 0.9), (0.2, 0.8, 0.3), (0.9, 0.5, 0.1), (0.7, 0.3, 0.8))
+
+
+def _instrument_markers(state, h, instrument_diameters: dict) -> list:
+    """Per coaxial instrument: its inserted stretch as a LINE_STRIP (namespace ``instrument/<name>``, its
+    diameter) and its tip as a SPHERE (``instrument_tip/<name>``); DELETE for one behind the insertion point."""
+    out = []
+    s = np.asarray(state.arc_length, dtype=float)
+    for k, (name, ins) in enumerate(state.instruments.items()):
+        colour = INSTRUMENT_COLOURS[k % len(INSTRUMENT_COLOURS)]
+        d = float(instrument_diameters.get(name, 0.0))
+        if ins.inserted_length <= 0.0 or s.size < 2:
+            out += [Marker(header=h, ns=f"instrument/{name}", id=0, action=Marker.DELETE),
+                    Marker(header=h, ns=f"instrument_tip/{name}", id=0, action=Marker.DELETE)]
+            continue
+        L = min(float(ins.inserted_length), float(s[-1]))
+        inside = state.positions[s < L]
+        pts = np.vstack((inside, np.asarray(ins.tip_position, dtype=float)[None, :]))
+        line = Marker(header=h, ns=f"instrument/{name}", id=0, type=Marker.LINE_STRIP, action=Marker.ADD,
+                      color=_color(*colour, 1.0), points=[_point(p) for p in pts])
+        line.pose.orientation.w = 1.0
+        line.scale.x = d
+        tip = Marker(header=h, ns=f"instrument_tip/{name}", id=0, type=Marker.SPHERE, action=Marker.ADD,
+                     color=_color(*colour, 1.0))
+        tip.pose.position = _point(ins.tip_position)
+        tip.pose.orientation.w = 1.0
+        tip.scale.x = tip.scale.y = tip.scale.z = 1.5 * d
+        out += [line, tip]
+    return out
+
+
+def rod_markers(state, frame_id: str, ns: int, diameter: float, force_scale: float,
+                instrument_diameters: dict | None = None) -> MarkerArray:
     """Catheter LINE_STRIP (``scale.x`` = catheter ``diameter``, m), a tip SPHERE, and one ARROW per
     contact force (length ``force_scale`` m per N, from the contact point along the force). A
-    DELETEALL of the ``contact_forces`` namespace comes first so arrows of released contacts vanish."""
+    DELETEALL of the ``contact_forces`` namespace comes first so arrows of released contacts vanish.
+    A coaxial state adds each instrument's stretch and tip (``instrument_diameters``: name -> m)."""
     h = header(frame_id, ns)
     out = [Marker(header=h, ns="contact_forces", id=0, action=Marker.DELETEALL)]
+    if state.instruments:
+        out += _instrument_markers(state, h, instrument_diameters or {})
     line = Marker(header=h, ns="catheter", id=0, type=Marker.LINE_STRIP, action=Marker.ADD,
                   color=_color(0.1, 0.4, 0.9, 1.0), points=[_point(p) for p in state.positions])
     line.pose.orientation.w = 1.0
@@ -255,13 +305,22 @@ def targets_from_joint_state(msg) -> dict:
     Raises ``ValueError`` naming the problem for unknown or repeated joint names, an empty message, or
     a ``position`` array whose length differs from ``name`` (``velocity`` and ``effort`` must be empty
     or match too; their values are ignored: targets are reached at the speed limits)."""
+    return instrument_targets_from_joint_state(msg, ())[None]
+
+
+def instrument_targets_from_joint_state(msg, instruments) -> dict:
+    """``{instrument: {'insertion': m, 'rotation': rad}}`` from a ``~/cmd_position`` JointState of a scene
+    with coaxial ``instruments`` (names, outermost first; ``()`` for one catheter, whose key is None). Joint
+    names: ``<instrument>_insertion`` / ``<instrument>_rotation``, or plain ``insertion`` / ``rotation`` for the
+    outermost (the one-catheter names keep working). Errors as :func:`targets_from_joint_state`."""
     names = list(msg.name)
     pos = list(msg.position)
+    allowed = JOINT_NAMES + (instrument_joint_names(tuple(instruments)) if instruments else ())
     if not names:
-        raise ValueError(f"name is empty; allowed joints: {', '.join(JOINT_NAMES)}")
-    unknown = [n for n in names if n not in JOINT_NAMES]
+        raise ValueError(f"name is empty; allowed joints: {', '.join(allowed)}")
+    unknown = [n for n in names if n not in allowed]
     if unknown:
-        raise ValueError(f"unknown joint name(s) {unknown}; allowed: {', '.join(JOINT_NAMES)}")
+        raise ValueError(f"unknown joint name(s) {unknown}; allowed: {', '.join(allowed)}")
     if len(set(names)) != len(names):
         raise ValueError(f"repeated joint names {names}")
     if len(pos) != len(names):
@@ -272,7 +331,18 @@ def targets_from_joint_state(msg) -> dict:
         if n not in (0, len(names)):
             raise ValueError(f"{field} has {n} values for {len(names)} names; "
                              f"it must be empty or match")
-    return {n: float(v) for n, v in zip(names, pos)}
+    out = {}
+    for n, v in zip(names, pos):
+        if n in JOINT_NAMES:
+            instrument, joint = (instruments[0] if instruments else None), n
+        else:
+            instrument, joint = n.rsplit("_", 1)
+        joints = out.setdefault(instrument, {})
+        if joint in joints:
+            raise ValueError(f"joint {joint!r} of {instrument} given twice (as '{joint}' and "
+                             f"'{instrument}_{joint}'); give one")
+        joints[joint] = float(v)
+    return out
 
 
 # -- logged messages -> arrays -------------------------------------------------------------------------

@@ -266,3 +266,30 @@ def test_params_file_matches_the_declared_defaults():
     for name, v in values.items():
         default = PARAMETERS[name][0]
         assert type(v) is type(default) and v == pytest.approx(default), name
+
+
+def test_coaxial_joint_names_targets_and_joint_states():
+    names = ("catheter", "wire")
+    msg = JointState(name=["insertion", "wire_rotation", "wire_insertion"], position=[0.02, 1.0, 0.03])
+    assert convert.instrument_targets_from_joint_state(msg, names) == {
+        "catheter": {"insertion": 0.02}, "wire": {"rotation": 1.0, "insertion": 0.03}}
+    with pytest.raises(ValueError, match="joint 'insertion' of catheter given twice"):
+        convert.instrument_targets_from_joint_state(
+            JointState(name=["insertion", "catheter_insertion"], position=[0.02, 0.03]), names)
+    with pytest.raises(ValueError, match=r"unknown joint name\(s\) \['wire_insertion'\]; allowed: insertion, "
+                                         r"rotation$"):
+        convert.targets_from_joint_state(JointState(name=["wire_insertion"], position=[0.02]))
+    # the joint states of a coaxial state: each instrument's joints, efforts from its share of the base wrench
+    data = {"instruments": [
+        {"name": "catheter", "preset": "microcatheter_2_4fr", "length": 0.12, "initial_length": 0.05,
+         "tip": {"shape": "j", "radius": 0.01, "angle": 1.0}},
+        {"name": "wire", "preset": "guidewire_0014", "length": 0.2, "initial_length": 0.045}],
+        "vessel": {"type": "none"}, "loads": {"tip_force": [0.01, 0.0, 0.02]}}
+    st = Simulation.from_dict(data).state
+    axis = np.array([1.0, 0.0, 0.0])
+    js = convert.joint_state(st, 0, axis)
+    assert list(js.name) == list(convert.instrument_joint_names(names))
+    assert list(js.position) == [0.05, 0.0, 0.045, 0.0]
+    assert js.effort[0] + js.effort[2] == pytest.approx(st.base_wrench[:3] @ axis, rel=1e-12)
+    assert js.effort[1] + js.effort[3] == pytest.approx(st.base_wrench[3:] @ axis, rel=1e-12, abs=1e-15)
+    assert abs(js.effort[2]) > 1e-6                    # the wire carries some of the push

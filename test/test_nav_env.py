@@ -302,3 +302,20 @@ def test_carm_frames_the_vessel_and_magnifies_as_a_cone_beam():
         CArm.looking_at(points, primary_angle=float("nan"))
     with pytest.raises(ValueError, match="image_size"):
         CArm.looking_at(points, image_size=(4, 4))
+
+
+def test_a_coaxial_scene_has_one_action_row_per_instrument():
+    env = make(scene="carotid_wire_catheter", target="ICA")
+    assert env.action_space.shape == (2, 2) and env.observation_space["device"].shape == (2, 2)
+    check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=1)
+    assert obs["device"] == pytest.approx(np.array([[0.015, 0.0], [0.005, 0.0]]), abs=1e-8)   # float32
+    for _ in range(3):                                  # only the wire: 3 x 0.1 s at 20 mm/s
+        obs, _, terminated, truncated, _ = env.step(np.array([[0.0, 0.0], [0.02, 0.5]], dtype=np.float32))
+    assert not (terminated or truncated)
+    assert obs["device"][0] == pytest.approx([0.015, 0.0], abs=1e-8)
+    assert obs["device"][1] == pytest.approx([0.011, 0.15], abs=1e-6)
+    with pytest.raises(ValueError, match=r"action: must have shape \(2, 2\)"):
+        env.step(np.zeros((1, 2), dtype=np.float32))
+    with pytest.raises(ValueError, match="share their instruments' number"):
+        make(scene=["carotid_wire_catheter", "carotid"])

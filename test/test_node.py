@@ -702,3 +702,65 @@ def test_a_fold_is_reported_as_relaxing_not_as_failed(tmp_path):
         stop_node(proc)
         obs.close()
     assert "did not converge" not in proc.output_path.read_text()
+
+
+def test_coaxial_instruments_are_commanded_and_published_each_on_their_own_and_verified(tmp_path):
+    """A microcatheter over a wire in the curved tube: the wire's own ~/wire/cmd_vel advances it and not the
+    catheter, a cmd_position joint ``wire_rotation`` turns it alone, ~/joint_states carries both instruments'
+    joints, ~/wire/base_wrench and per-instrument markers arrive, bad names and NaN are rejected while the node
+    serves on, and the log re-simulates exactly."""
+    from geometry_msgs.msg import Twist, Vector3, WrenchStamped
+    from visualization_msgs.msg import MarkerArray
+
+    from ros_harness import RELIABLE
+
+    scene = scene_data("catheter_tube")
+    del scene["catheter"]
+    scene["instruments"] = [
+        {"name": "catheter", "preset": "microcatheter_2_4fr", "length": 0.12, "initial_length": 0.01},
+        {"name": "wire", "preset": "guidewire_0014", "length": 0.2, "initial_length": 0.005}]
+    path = tmp_path / "coaxial.yaml"
+    path.write_text(yaml.safe_dump(scene))
+    log_path = tmp_path / "coaxial_run"
+    obs = Observer("catheter_test_coaxial")
+    wrenches, markers = [], []
+    obs.create("subscription", WrenchStamped, f"{NODE}/wire/base_wrench", wrenches.append, RELIABLE)
+    obs.create("subscription", MarkerArray, f"{NODE}/markers", markers.append, RELIABLE)
+    wire_cmd = obs.create("publisher", Twist, f"{NODE}/wire/cmd_vel", 10)
+    proc = start_node(tmp_path, FAST_MESH, f"scene:={path}", log_path=log_path)
+    try:
+        obs.wait_for(lambda: wire_cmd.get_subscription_count() > 0 and len(obs.joints) > 5, 60.0, "sim_node")
+        first = obs.latest_joint()[2]
+        assert list(first.name) == ["catheter_insertion", "catheter_rotation", "wire_insertion", "wire_rotation"]
+        assert first.position[0] == pytest.approx(0.01) and first.position[2] == pytest.approx(0.005)
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            wire_cmd.publish(Twist(linear=Vector3(x=0.01)))
+            time.sleep(0.05)
+        time.sleep(0.8)                               # past cmd_timeout: the wire stops
+        j = obs.wait_joint_after(time.monotonic())[2]
+        assert j.position[0] == pytest.approx(0.01) and j.velocity[2] == 0.0
+        assert 0.005 + 0.007 < j.position[2] < 0.005 + 0.0125      # ~1 s at 10 mm/s
+        obs.cmd_position.publish(JointState(name=["wire_rotation"], position=[0.5]))
+        obs.wait_for(lambda: abs(obs.latest_joint()[2].position[3] - 0.5) < 1e-9, 10.0, "the wire turned")
+        j = obs.latest_joint()[2]
+        assert j.position[1] == 0.0 and j.position[0] == pytest.approx(0.01)
+        # bad input: unknown instrument joint, NaN on an instrument's cmd_vel; the node serves on
+        obs.cmd_position.publish(JointState(name=["guide_insertion"], position=[0.05]))
+        time.sleep(1.1)                              # rejections are logged at most once a second
+        bad = Twist()
+        bad.linear.x = math.nan
+        wire_cmd.publish(bad)
+        time.sleep(0.5)
+        assert proc.poll() is None
+        text = proc.output_path.read_text()
+        assert "unknown joint name(s) ['guide_insertion']" in text and "wire_insertion" in text, text[-2000:]
+        assert "rejected wire/cmd_vel: insertion speed (linear.x): must be a finite number" in text
+        assert wrenches and markers
+        namespaces = {m.ns for m in markers[-1].markers}
+        assert {"instrument/catheter", "instrument/wire", "instrument_tip/wire"} <= namespaces
+    finally:
+        stop_node(proc)
+        obs.close()
+    result = verify_log(log_path)
+    assert result["ok"] and result["ticks"] > 100, result["message"]

@@ -101,3 +101,35 @@ def test_teleop_script_rejects_a_negative_timeout_and_unknown_profiles(tmp_path)
     res = subprocess.run([sys.executable, "-m", "catheter_sim_ros.teleop_script", "no_such_profile"],
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "not a built-in profile (available: advance_twist" in res.stderr
+
+
+def test_teleop_keyboard_switches_between_coaxial_instruments():
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from catheter_sim_ros.teleop_keyboard import TeleopKeyboard, instrument_for_key
+
+    names = ("catheter", "guidewire")
+    assert instrument_for_key("n", names, 0) == 1 and instrument_for_key("n", names, 1) == 0
+    assert instrument_for_key("2", names, 0) == 1 and instrument_for_key("3", names, 0) is None
+    assert instrument_for_key("i", names, 0) is None and instrument_for_key("n", (), 0) is None
+    if not rclpy.ok():
+        rclpy.init()
+    one = TeleopKeyboard()
+    try:
+        assert [p.topic_name for p in one.pubs] == ["/catheter_sim/cmd_vel"]
+        one.key("n")                                  # one device: n is an unknown key, a stop
+        assert one.active == 0
+    finally:
+        one.destroy_node()
+    coaxial = TeleopKeyboard(parameter_overrides=[Parameter("instruments", value=list(names))])
+    try:
+        topics = [p.topic_name for p in coaxial.pubs]
+        assert topics == ["/catheter_sim/catheter/cmd_vel", "/catheter_sim/guidewire/cmd_vel"]
+        assert coaxial.pub is coaxial.pubs[0]
+        coaxial.key("n")
+        assert coaxial.pub is coaxial.pubs[1]
+        coaxial.key("1")
+        assert coaxial.active == 0
+    finally:
+        coaxial.destroy_node()
