@@ -27,6 +27,11 @@ of the instrument inserted furthest (the reach, ``L = max L_i``): its material c
 ``X = l_v - L + s``, and instrument i's own is ``X_i = X + c_i`` with the offset
 ``c_i = l_i - l_v + (L - L_i)``, which does not change while the instruments move together. The solver sees a
 :class:`BundleRod` like a :class:`~catheter_sim_ros.rod.RodModel` (the same methods), one per configuration.
+
+Contact. The wall meets the outermost instrument present. Where an outer instrument ends with a thinner one
+continuing (a catheter's tip with the wire out of it), the outside steps down; :meth:`BundleRod.radius_steps`
+gives those points and the fixed contact grid keeps a node there with a tip's weight, so when a wire emerges the
+catheter's tip goes on pressing where it pressed as the rod's tip (the rod's true tip ramps in over a spacing).
 """
 from __future__ import annotations
 
@@ -99,6 +104,9 @@ class BundleRod:
         # which Newton's line search and tolerances feel)
         self._reference_hookean = self.rods[0].reference_hookean()
         self.key = (tuple(self.offsets.round(15)), tuple((self.rotations - self.rotations[0]).round(15)))
+        # what the solver asks for again and again (every grid build, every stiffness lookup): fixed per bundle
+        self._changes_cache = None
+        self._steps_cache = None
 
     # -- what the solvers use -------------------------------------------------------------------------------
     @property
@@ -170,10 +178,32 @@ class BundleRod:
             out += present[i][:, None] * rod.inertia(Xi[i])
         return out.reshape(X.shape + (6,))
 
+    def radius_steps(self) -> np.ndarray:
+        """Material coordinates (0, l_v) where the bundle's outside steps down distally: the tips of instruments
+        short of the reach with a thinner one continuing. The fixed contact grid puts a node with a tip's weight
+        there (:func:`~catheter_sim_ros.kinematics.build_grid`)."""
+        if self._steps_cache is None:
+            self._steps_cache = self._radius_steps()
+        return self._steps_cache
+
+    def _radius_steps(self) -> np.ndarray:
+        reach = float(self.inserted.max())
+        out = []
+        for i, (rod, L) in enumerate(zip(self.rods, self.inserted)):
+            if L < reach - 1e-12 and L > reach - self._length:
+                X = self._length - reach + L
+                if self.contact_radius_at(np.array([X]))[0] > self.contact_radius_at(np.array([X + 1e-9]))[0]:
+                    out.append(X)
+        return np.array(sorted(out))
+
     def contact_radius_at(self, X) -> np.ndarray:
-        """The outermost present instrument's outer radius at X: the wall meets the bundle's outside."""
+        """The outermost present instrument's outer radius at X: the wall meets the bundle's outside. An
+        instrument's tip point has its radius (its end face meets the wall: the radius step's contact node)."""
         X = np.asarray(X, dtype=float)
         present, Xi = self._present(X)
+        ends = np.array([r.length for r in self.rods])[:, None]
+        at_tip = np.abs(np.atleast_1d(X).ravel()[None, :] + self.offsets[:, None] - ends) <= 1e-12 * self._length
+        present = present | at_tip
         out = np.zeros(X.size)
         for i, rod in enumerate(self.rods):
             out = np.maximum(out, np.where(present[i], rod.contact_radius_at(Xi[i]), 0.0))
@@ -182,12 +212,15 @@ class BundleRod:
     def _changes(self) -> np.ndarray:
         """Material coordinates in (0, l_v) where H or xi* jump: every instrument's own breakpoints and section
         ends, and the tips of the instruments short of the reach."""
+        if self._changes_cache is not None:
+            return self._changes_cache
         pts = []
         for rod, c in zip(self.rods, self.offsets):
             own = np.concatenate((rod.breakpoints(), rod.section_ends[:-1], [rod.length]))
             pts.append(own - c)
         pts = np.unique(np.concatenate(pts))
-        return pts[(pts > 0.0) & (pts < self._length * (1.0 - 1e-12))]
+        self._changes_cache = pts[(pts > 0.0) & (pts < self._length * (1.0 - 1e-12))]
+        return self._changes_cache
 
     def breakpoints(self) -> np.ndarray:
         return self._changes()

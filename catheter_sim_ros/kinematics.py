@@ -139,6 +139,20 @@ def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_cont
             weight[0] = weight[-1] = 0.5
             weight[-2] = (L - d[-2]) / spacing
             blend[-2] = min(weight[-2], 1.0)
+        # a coaxial bundle's radius steps (an outer instrument's tip with an inner one continuing): a contact node
+        # there with a tip's weight, so that the outer tip keeps pressing where it did when it was the rod's tip; the
+        # true tip's weight ramps in over a spacing as the inner one emerges (and out as it is covered again)
+        steps = np.asarray(rod.radius_steps() if hasattr(rod, "radius_steps") else (), dtype=float) - s
+        for p in steps[(steps > 0.0) & (steps < L * (1 - 1e-12))]:
+            weight[-1] *= min((L - p) / spacing, 1.0)
+            near = np.flatnonzero(np.abs(d - p) <= 1e-9 * l)
+            if near.size:
+                weight[near[0]] += 0.5
+            else:
+                k = int(np.searchsorted(d, p))
+                d = np.insert(d, k, p)
+                weight = np.insert(weight, k, 0.5)
+                blend = np.insert(blend, k, 1.0)
         uniform = s + d
     else:
         uniform = s + np.linspace(0.0, 1.0, n_contact) * L
@@ -210,15 +224,16 @@ def stiffness_matrix(rod: RodModel, basis: StrainBasis, inserted_length: float) 
     xg, wg = _gauss_legendre(basis.n_modes)
     K = np.zeros((basis.size, basis.size))
     n = basis.n_modes
-    for a0, a1 in zip(ends[:-1], ends[1:]):
-        Xq = 0.5 * (a0 + a1) + 0.5 * (a1 - a0) * xg
-        wq = 0.5 * (a1 - a0) * wg
-        P = basis.legendre_values((Xq - s) / L)            # (nq, n_modes)
-        xm = np.array([0.5 * (a0 + a1)])
-        H = rod.hookean(xm)[0] * compliance_weights(rod, xm)[0] ** 2   # H_ref^2 / H, constant here
-        M = (P * wq[:, None]).T @ P
-        for j, a in enumerate(basis.active):
-            K[j * n:(j + 1) * n, j * n:(j + 1) * n] += H[a] * M
+    # all pieces at once (a coaxial bundle has a dozen; its Hookean lookups are the cost)
+    mid, half = 0.5 * (ends[:-1] + ends[1:]), 0.5 * (ends[1:] - ends[:-1])
+    Xq = mid[:, None] + half[:, None] * xg[None, :]                       # (pieces, nq)
+    wq = half[:, None] * wg[None, :]
+    P = basis.legendre_values(((Xq - s) / L).ravel()).reshape(Xq.shape + (n,))
+    M = np.einsum("pq,pqi,pqj->pij", wq, P, P)                            # (pieces, n_modes, n_modes)
+    H = rod.hookean(mid)
+    H = H * (rod.reference_hookean()[None, :] / H) ** 2                  # H_ref^2 / H, constant on each piece
+    for j, a in enumerate(basis.active):
+        K[j * n:(j + 1) * n, j * n:(j + 1) * n] = np.tensordot(H[:, a], M, axes=(0, 0))
     return K
 
 

@@ -468,6 +468,9 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
     if raw_instruments is not None:
         if solver.name != "newton":
             _fail("solver.name", f"coaxial instruments run on the newton solver only (got {solver.name!r})")
+        if contact.closest_point:
+            _fail("contact.closest_point", "not with coaxial instruments yet (their radius steps add contact nodes "
+                                           "the peak search does not know)")
         instruments = _parse_instruments(raw_instruments, rods, insertion)
         from .coaxial import bundle_rod
         rod = bundle_rod(instruments, [i.initial_length for i in instruments],

@@ -109,7 +109,8 @@ def test_jacobian_of_an_overlapping_bundle_in_contact_matches_central_difference
     sim = Simulation.from_dict(data)
     if wire_length > 0.04:
         # the wire leads: it emerges in the straight lead-in, then the catheter follows over it into the bend (a
-        # wire emerging from a catheter tip pressed on the wall is a fold we do not solve yet: see coaxial.py)
+        # wire emerging from a catheter tip pressed on the wall is a fold: it relaxes through it over a few 10 ms
+        # ticks, but not always in move_to's 50 ms steps)
         sim.move_to(insertion=wire_length, instrument="wire", max_time=10.0)
     st = sim.move_to(insertion=0.04, rotation=0.4, max_time=10.0)
     st = sim.move_to(insertion=wire_length, instrument="wire", max_time=10.0)
@@ -236,3 +237,50 @@ def test_a_session_commands_each_instrument_and_its_watchdog_stops_them_all():
         session.rate_command(0.01, 0.0, instrument="guide")
     with pytest.raises(CommandError, match="unknown instrument 'guide'"):
         session.position_command(insertion=0.01, instrument="guide")
+
+
+def test_in_the_arch_the_wire_leads_the_catheter_into_a_branch_it_does_not_enter_alone():
+    from catheter_sim_ros.vessel_graph import VesselGraph
+
+    sim = Simulation.from_yaml("aortic_arch_wire_catheter")
+    graph = VesselGraph(sim.scene.centerlines)
+
+    def branch(st, instrument):
+        return graph.branch_at(st.instruments[instrument].tip_position)
+
+    # the straight catheter alone slides along the roof of the arch past the LSA ostium, into the LCCA
+    st = sim.move_to(insertion=0.15, dt=0.02)
+    assert st.converged and st.inserted_length == pytest.approx(0.15)
+    assert branch(st, "catheter") == "left_common_carotid"
+    # the wire first, its angled tip turned to the LSA ostium, then the catheter over it
+    sim.reset()
+    st = sim.move_to(rotation=-0.8, instrument="guidewire", dt=0.02)
+    st = sim.move_to(insertion=0.15, instrument="guidewire", dt=0.02)
+    assert st.converged and branch(st, "guidewire") == "left_subclavian"
+    st = sim.move_to(insertion=0.145, dt=0.02)
+    assert st.converged and st.inserted_length == pytest.approx(0.145)
+    assert branch(st, "catheter") == "left_subclavian" and branch(st, "guidewire") == "left_subclavian"
+
+
+def test_the_catheter_tip_stays_a_contact_node_with_its_radius_as_the_wire_emerges():
+    sim = Simulation.from_yaml("carotid_wire_catheter")               # fixed 2 mm grid, catheter at 15 mm
+    catheter = sim.scene.instruments[0].rod
+    r_catheter = float(catheter.contact_radius_at(np.array([catheter.length]))[0])
+    weights = {}
+    for wire in (0.015, 0.015 + 1e-6, 0.0155, 0.02):
+        st = sim.move_to(insertion=wire, instrument="guidewire")
+        assert st.converged and st.inserted_length == pytest.approx(0.015)
+        grid = sim.stepper.rod.prepare(wire)[0]
+        s = grid.X[grid.contact] - grid.s                           # contact nodes from the insertion point (m)
+        radii = sim.stepper.rod.rod.contact_radius_at(grid.X[grid.contact])
+        weights[wire] = grid.contact_weight
+        if wire > 0.015:
+            at = int(np.argmin(np.abs(s - 0.015)))
+            assert s[at] == pytest.approx(0.015, abs=1e-12) and radii[at] == r_catheter
+            assert grid.contact_weight[at] == pytest.approx(0.5)
+            assert grid.contact_weight[-1] == pytest.approx(0.5 * min((wire - 0.015) / 2e-3, 1.0))
+            assert radii[-1] < 0.6 * r_catheter                      # the wire's own
+    # no jump in the contact weights as the wire leaves the catheter: the catheter's tip node keeps its weight
+    before, after = weights[0.015], weights[0.015 + 1e-6]
+    assert after.size == before.size + 1
+    assert np.allclose(after[:-1], before, atol=1e-3) and after[-1] < 1e-3

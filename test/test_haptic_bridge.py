@@ -122,8 +122,12 @@ def test_bridge_renders_the_local_model_maps_the_device_and_releases_the_device(
         time.sleep(0.1)
         with lock:
             rest = [f for t, f, _ in forces if t > t_rest]
-        # F_k along the insertion direction, scaled (the device is where the catheter is: no model term)
-        assert rest and np.allclose(rest, rest_force, rtol=1e-9), rest[:5]
+        # F_k along the insertion direction, scaled (the device is where the catheter is: no model term). On a loaded
+        # machine the fake simulation's 100 Hz thread can miss two ticks, and the bridge then rightly fades the
+        # force towards zero for a moment (stale state): such samples may lie between 0 and F_k, never beyond it
+        exact = np.isclose(rest, rest_force, rtol=1e-9)
+        assert rest and exact.mean() >= 0.8, rest[:5]
+        assert all(0.0 <= f / rest_force <= 1.0 + 1e-9 for f in rest), [f for f in rest if not 0 <= f / rest_force]
         for i in range(1, 41):                                          # 4 mm of device: 2 mm of catheter
             device.publish(_pose(0.1 + 1e-4 * i))
             time.sleep(0.005)

@@ -1,5 +1,6 @@
 """Registry of benchmark scenarios: name -> function(quick: bool) -> result dict."""
-from . import (ch3_bent_release, ch3_cantilever, ch3_circle, ch3_follower, ch3_helix, ch3_rubber_gravity, ch3_sections,
+from . import (arch_navigation, ch3_bent_release, ch3_cantilever, ch3_circle, ch3_follower, ch3_helix,
+               ch3_rubber_gravity, ch3_sections,
                circle_bending, contact_query, convergence, evaluation_cost, friction, friction_twist, haptic_loop,
                helix_insertion, lumen, nav_env, node_latency, realtime_step, sawtooth, siphon, sphere_push_pull)
 
@@ -18,6 +19,7 @@ SCENARIOS = {
     "nav_env": nav_env.run,
     "lumen": lumen.run,
     "siphon": siphon.run,
+    "arch_navigation": arch_navigation.run,
     "sawtooth": sawtooth.run,
     "ch3_circle": ch3_circle.run,
     "ch3_follower": ch3_follower.run,
