@@ -17,10 +17,12 @@ which makes ``R_i H_i R_i^T = H_i``. So where a stiff wire is inside a J-tipped 
 curvature is the stiffness-weighted mean of the two, and pulling the wire back restores the J.
 
 Our approximation, beyond the thesis: the relative twist of an inner instrument is uniform along its length (its
-hub's), i.e. the instruments slide and turn inside each other without friction but their torsion is shared; an
-inner instrument's own torsion field (a wire twisting inside a catheter against the rest-curvature coupling, its
-whip) is not modelled. Rotating only the wire turns the wire's tip and not the catheter; rotating only the
-catheter leaves the wire's tip where it was.
+hub's), i.e. the instruments slide and turn inside each other without friction, and torsion is carried by the
+outermost instrument present (an inner one turns freely inside it: it adds no torsional stiffness and carries no
+axial torque there); an inner instrument's own torsion field (a wire twisting inside a catheter against the
+rest-curvature coupling, its whip) is not modelled. So in H_i above an inner instrument's torsional stiffness is
+zero where an outer one surrounds it. Rotating only the wire turns the wire's tip and not the catheter; rotating
+only the catheter leaves the wire's tip where it was.
 
 Material coordinate. The bundle is a rod of length ``l_v`` (the longest instrument's length) whose tip is the tip
 of the instrument inserted furthest (the reach, ``L = max L_i``): its material coordinate is
@@ -132,28 +134,36 @@ class BundleRod:
         present[int(np.argmax(self.inserted)), ~present.any(axis=0)] = True
         return present, np.clip(Xi, 0.0, ends)
 
-    def hookean(self, X) -> np.ndarray:
-        """Summed Hookean diagonals (n, 6) of the instruments present at X."""
-        X = np.asarray(X, dtype=float)
+    def instrument_hookeans(self, X) -> tuple[np.ndarray, np.ndarray]:
+        """Each instrument's share of the bundle's stiffness at X, (n_instruments, n, 6), and its own coordinates
+        X_i: its Hookean diagonal where present, except torsion (component 0), which only the outermost present
+        instrument carries: an inner one turns inside it freely, at its hub's twist (the module's approximation),
+        so it neither stiffens nor loads the bundle in torsion."""
         present, Xi = self._present(X)
-        H = np.zeros((X.size, 6))
-        for i, rod in enumerate(self.rods):
-            H += present[i][:, None] * rod.hookean(Xi[i])
-        return H.reshape(X.shape + (6,))
+        H = np.stack([present[i][:, None] * rod.hookean(Xi[i]) for i, rod in enumerate(self.rods)])
+        outermost = np.argmax(present, axis=0)                     # the first present instrument
+        inner = np.arange(len(self.rods))[:, None] != outermost[None, :]
+        H[..., 0] = np.where(inner, 0.0, H[..., 0])
+        return H, Xi
+
+    def hookean(self, X) -> np.ndarray:
+        """The bundle's Hookean diagonal (n, 6): the instruments' summed, torsion the outermost's
+        (:meth:`instrument_hookeans`)."""
+        X = np.asarray(X, dtype=float)
+        return self.instrument_hookeans(X)[0].sum(axis=0).reshape(X.shape + (6,))
 
     def reference_strain(self, X) -> np.ndarray:
         """The stiffness-weighted mean (n, 6) of the present instruments' reference strains, each instrument's
         rest curvature turned by its twist relative to the bundle's frame."""
         X = np.asarray(X, dtype=float)
-        present, Xi = self._present(X)
+        Hs, Xi = self.instrument_hookeans(X)
         num = np.zeros((X.size, 6))
         den = np.zeros((X.size, 6))
         for i, rod in enumerate(self.rods):
-            H = present[i][:, None] * rod.hookean(Xi[i])
             xi = _rotate_rest_curvature(rod.reference_strain(Xi[i]).reshape(-1, 6),
                                         float(self.rotations[i] - self.rotations[0]))
-            num += H * xi
-            den += H
+            num += Hs[i] * xi
+            den += Hs[i]
         out = np.zeros((X.size, 6))
         out[:, 3] = 1.0
         np.divide(num, den, out=out, where=den > 0)
@@ -265,14 +275,15 @@ def instrument_wrenches(bundle: BundleRod, base_wrench: np.ndarray, base_rotatio
     w = np.asarray(base_wrench, dtype=float)
     lam = np.concatenate((R0.T @ w[3:], R0.T @ w[:3]))     # body frame, torque first (the rod's ordering)
     X0 = np.array([bundle.length - float(bundle.inserted.max())])
-    present, Xi = bundle._present(X0)
-    H = bundle.hookean(X0)[0]
+    present, _ = bundle._present(X0)
+    Hs, Xi = bundle.instrument_hookeans(X0)
+    H = Hs.sum(axis=0)[0]
     xi_star = bundle.reference_strain(X0)[0]
     out = np.zeros((len(bundle.rods), 6))
     for i, rod in enumerate(bundle.rods):
         if not present[i, 0] or bundle.inserted[i] <= 0.0:
             continue
-        Hi = rod.hookean(Xi[i])[0]
+        Hi = Hs[i, 0]
         xi_i = _rotate_rest_curvature(rod.reference_strain(Xi[i]).reshape(-1, 6),
                                       float(bundle.rotations[i] - bundle.rotations[0]))[0]
         li = Hi / H * lam + Hi * (xi_star - xi_i)

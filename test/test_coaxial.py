@@ -112,8 +112,8 @@ def test_jacobian_of_an_overlapping_bundle_in_contact_matches_central_difference
         # wire emerging from a catheter tip pressed on the wall is a fold: it relaxes through it over a few 10 ms
         # ticks, but not always in move_to's 50 ms steps)
         sim.move_to(insertion=wire_length, instrument="wire", max_time=10.0)
-    st = sim.move_to(insertion=0.04, rotation=0.4, max_time=10.0)
-    st = sim.move_to(insertion=wire_length, instrument="wire", max_time=10.0)
+    st = sim.move_to(insertion=0.04, rotation=0.4, dt=0.01, max_time=10.0)
+    st = sim.move_to(insertion=wire_length, instrument="wire", dt=0.01, max_time=10.0)
     assert st.converged and st.instruments["catheter"].inserted_length == pytest.approx(0.04)
     assert st.instruments["wire"].inserted_length == pytest.approx(wire_length)
     solver = sim.stepper.rod
@@ -284,3 +284,26 @@ def test_the_catheter_tip_stays_a_contact_node_with_its_radius_as_the_wire_emerg
     before, after = weights[0.015], weights[0.015 + 1e-6]
     assert after.size == before.size + 1
     assert np.allclose(after[:-1], before, atol=1e-3) and after[-1] < 1e-3
+
+
+def test_torsion_is_carried_by_the_outermost_instrument_present():
+    # the wire 10 mm past the catheter: inside the catheter bending adds and torsion is the catheter's alone (the
+    # wire turns freely inside it); beyond it the wire's own; a twist load on the tip is all the catheter's at the
+    # base, the bending load shared
+    data = _scene(wire=0.06)
+    data["loads"] = {"tip_moment": [0.0, 0.0, 0.0]}
+    sim = Simulation.from_dict(data)
+    bundle = sim.stepper.rod.rod
+    catheter, wire = (ins.rod for ins in sim.scene.instruments)
+    inside, beyond = bundle.length - 0.06 + 0.02, bundle.length - 0.005
+    H_in, H_out = bundle.hookean(np.array([inside, beyond]))
+    Hc, Hw = catheter.hookean(np.array([catheter.length - 0.03]))[0], wire.hookean(np.array([wire.length]))[0]
+    assert H_in[0] == Hc[0] and np.allclose(H_in[1:], Hc[1:] + Hw[1:], rtol=1e-14)
+    assert np.allclose(H_out, Hw, rtol=1e-14)
+    data["loads"] = {"tip_moment": [1e-4, 0.0, 0.0], "tip_force": [0.0, 0.0, 0.01]}
+    st = Simulation.from_dict(data).state
+    axis = np.array([1.0, 0.0, 0.0])
+    wire_share, catheter_share = st.instruments["wire"].base_wrench, st.instruments["catheter"].base_wrench
+    assert abs(wire_share[3:] @ axis) <= 1e-12 * abs(st.base_wrench[3:] @ axis)
+    assert catheter_share[3:] @ axis == pytest.approx(st.base_wrench[3:] @ axis, rel=1e-12)
+    assert abs(wire_share[4:]).max() > 0.1 * abs(st.base_wrench[4:]).max()       # bending is shared
