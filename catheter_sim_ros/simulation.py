@@ -104,6 +104,20 @@ class InstrumentState:
     clamped: str = ""               # why its command was limited this tick (coaxial constraints), or ""
 
 
+def _command_kind(insertion_rate, rotation_rate, insertion, rotation) -> tuple[bool, bool]:
+    """(velocity mode, position mode) of a command, checked: one mode only, every given value finite."""
+    vel = insertion_rate is not None or rotation_rate is not None
+    pos = insertion is not None or rotation is not None
+    if vel and pos:
+        raise ValueError("command: give either rates (insertion_rate, rotation_rate) or targets "
+                         "(insertion, rotation), not both")
+    for key, v in (("insertion_rate", insertion_rate), ("rotation_rate", rotation_rate),
+                   ("insertion", insertion), ("rotation", rotation)):
+        if v is not None and not _finite_number(v):
+            raise ValueError(f"command.{key}: must be a finite number (got {v!r})")
+    return vel, pos
+
+
 class Simulation:
     """Catheter simulation of one scene: the device, its commands and the state; the solver is
     ``self.stepper`` (:func:`~catheter_sim_ros.steppers.make_stepper`)."""
@@ -166,15 +180,7 @@ class Simulation:
         if self.scene.instruments:
             self._command_instrument(index, insertion_rate, rotation_rate, insertion, rotation)
             return
-        vel = insertion_rate is not None or rotation_rate is not None
-        pos = insertion is not None or rotation is not None
-        if vel and pos:
-            raise ValueError("command: give either rates (insertion_rate, rotation_rate) or targets "
-                             "(insertion, rotation), not both")
-        for key, v in (("insertion_rate", insertion_rate), ("rotation_rate", rotation_rate),
-                       ("insertion", insertion), ("rotation", rotation)):
-            if v is not None and not _finite_number(v):
-                raise ValueError(f"command.{key}: must be a finite number (got {v!r})")
+        vel, pos = _command_kind(insertion_rate, rotation_rate, insertion, rotation)
         ins = self.scene.insertion
         if vel:
             self._mode = "velocity"
@@ -200,15 +206,7 @@ class Simulation:
             self._rates = [0.0, 0.0]
 
     def _command_instrument(self, index, insertion_rate, rotation_rate, insertion, rotation) -> None:
-        vel = insertion_rate is not None or rotation_rate is not None
-        pos = insertion is not None or rotation is not None
-        if vel and pos:
-            raise ValueError("command: give either rates (insertion_rate, rotation_rate) or targets "
-                             "(insertion, rotation), not both")
-        for key, v in (("insertion_rate", insertion_rate), ("rotation_rate", rotation_rate),
-                       ("insertion", insertion), ("rotation", rotation)):
-            if v is not None and not _finite_number(v):
-                raise ValueError(f"command.{key}: must be a finite number (got {v!r})")
+        vel, pos = _command_kind(insertion_rate, rotation_rate, insertion, rotation)
         ins = self.scene.instruments[index]
         if vel:
             self._modes[index] = "velocity"

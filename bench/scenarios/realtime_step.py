@@ -35,18 +35,29 @@ def _advance(name: str, start_length: float, end_length: float | None, overrides
         sim.move_to(insertion=start_length)                      # untimed approach to the start
         n = int(round((end_length - start_length) / 0.01 / dt))
         rates = [(0.01, 0.0)] * n
-    times, its, conv, relaxing, tips = [], [], [], [], []
+    ticks = _Ticks()
     wall0 = time.perf_counter()
     for v, w in rates:
         sim.command(insertion_rate=v, rotation_rate=w)
-        st = sim.step(dt)
-        times.append(st.wall_time)
-        its.append(st.iterations)
-        conv.append(st.converged)
-        relaxing.append(st.relaxing)
-        tips.append(st.tip_position.tolist())
-    wall = time.perf_counter() - wall0
-    return sim, np.array(times), np.array(its), np.array(conv), np.array(relaxing), n * dt, wall, tips
+        ticks.add(sim.step(dt))
+    return (sim, *ticks.arrays(), n * dt, time.perf_counter() - wall0, ticks.tips)
+
+
+class _Ticks:
+    """Per-tick wall time, iterations, converged / relaxing flags and tip positions of a run."""
+
+    def __init__(self):
+        self.times, self.its, self.conv, self.relaxing, self.tips = [], [], [], [], []
+
+    def add(self, st) -> None:
+        self.times.append(st.wall_time)
+        self.its.append(st.iterations)
+        self.conv.append(st.converged)
+        self.relaxing.append(st.relaxing)
+        self.tips.append(st.tip_position.tolist())
+
+    def arrays(self):
+        return np.array(self.times), np.array(self.its), np.array(self.conv), np.array(self.relaxing)
 
 
 #: The coaxial case's command sequence: (seconds, {instrument: (insertion m/s, rotation rad/s)}): the wire leads
@@ -64,22 +75,16 @@ def _coaxial(name: str = "carotid_wire_catheter"):
     :func:`_advance` does."""
     sim = Simulation.from_yaml(name)
     dt = 0.01
-    times, its, conv, relaxing, tips = [], [], [], [], []
+    ticks = _Ticks()
     wall0 = time.perf_counter()
     n = 0
     for seconds, commands in COAXIAL_SEQUENCE:
         for instrument, (v, w) in commands.items():
             sim.command(insertion_rate=v, rotation_rate=w, instrument=instrument)
         for _ in range(int(round(seconds / dt))):
-            st = sim.step(dt)
+            ticks.add(sim.step(dt))
             n += 1
-            times.append(st.wall_time)
-            its.append(st.iterations)
-            conv.append(st.converged)
-            relaxing.append(st.relaxing)
-            tips.append(st.tip_position.tolist())
-    wall = time.perf_counter() - wall0
-    return sim, np.array(times), np.array(its), np.array(conv), np.array(relaxing), n * dt, wall, tips
+    return (sim, *ticks.arrays(), n * dt, time.perf_counter() - wall0, ticks.tips)
 
 
 def run(quick: bool = False) -> dict:
