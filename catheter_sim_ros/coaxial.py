@@ -97,6 +97,7 @@ class BundleRod:
         if self.inserted.shape != (n,) or self.rotations.shape != (n,):
             raise ValueError("BundleRod: one inserted length and one rotation per instrument")
         self._length = max(r.length for r in self.rods)
+        self._ends = np.array([r.length for r in self.rods])[:, None]     # each instrument's tip, its own X_i
         reach = float(self.inserted.max())
         self.offsets = np.array([r.length - self._length + (reach - L) for r, L in zip(self.rods, self.inserted)])
         # the constant H_ref of the strain modes' compliance weights: the same for every configuration, so a
@@ -127,7 +128,7 @@ class BundleRod:
         """(n_instruments, n) masks of which instruments exist at X, and their own coordinates X_i."""
         X = np.atleast_1d(np.asarray(X, dtype=float)).ravel()
         Xi = X[None, :] + self.offsets[:, None]
-        ends = np.array([r.length for r in self.rods])[:, None]
+        ends = self._ends
         # a tip point belongs to what continues distally (RodModel's rule at a boundary), so an instrument is
         # present up to but not at its own tip; the reach's tip, where nothing continues, is the reach's material
         present = (Xi < ends) & (Xi >= 0.0)
@@ -157,36 +158,35 @@ class BundleRod:
         rest curvature turned by its twist relative to the bundle's frame."""
         X = np.asarray(X, dtype=float)
         Hs, Xi = self.instrument_hookeans(X)
-        num = np.zeros((X.size, 6))
-        den = np.zeros((X.size, 6))
-        for i, rod in enumerate(self.rods):
-            xi = _rotate_rest_curvature(rod.reference_strain(Xi[i]).reshape(-1, 6),
-                                        float(self.rotations[i] - self.rotations[0]))
-            num += Hs[i] * xi
-            den += Hs[i]
+        num = (Hs * self.instrument_rest_strains(Xi)).sum(axis=0)
+        den = Hs.sum(axis=0)
         out = np.zeros((X.size, 6))
         out[:, 3] = 1.0
         np.divide(num, den, out=out, where=den > 0)
         return out.reshape(X.shape + (6,))
 
-    def _sum(self, X, prop: str) -> np.ndarray:
+    def instrument_rest_strains(self, Xi) -> np.ndarray:
+        """Each instrument's reference strains (n_instruments, n, 6) at its own coordinates ``Xi`` (n_instruments,
+        n), its rest curvature turned by its twist relative to the bundle's frame."""
+        return np.stack([_rotate_rest_curvature(rod.reference_strain(Xi[i]).reshape(-1, 6),
+                                                float(self.rotations[i] - self.rotations[0]))
+                         for i, rod in enumerate(self.rods)])
+
+    def _sum(self, X, prop: str, width: int | None = None) -> np.ndarray:
+        """The present instruments' ``prop`` summed at X: (n,) or, with ``width``, (n, width)."""
         X = np.asarray(X, dtype=float)
         present, Xi = self._present(X)
-        total = 0.0
+        total = np.zeros((X.size,) if width is None else (X.size, width))
         for i, rod in enumerate(self.rods):
-            total = total + present[i] * getattr(rod, prop)(Xi[i])
-        return np.asarray(total, dtype=float).reshape(X.shape)
+            mask = present[i] if width is None else present[i][:, None]
+            total += mask * getattr(rod, prop)(Xi[i]).reshape(total.shape)
+        return total.reshape(X.shape + total.shape[1:])
 
     def linear_density(self, X) -> np.ndarray:
         return self._sum(X, "linear_density")
 
     def inertia(self, X) -> np.ndarray:
-        X = np.asarray(X, dtype=float)
-        present, Xi = self._present(X)
-        out = np.zeros((X.size, 6))
-        for i, rod in enumerate(self.rods):
-            out += present[i][:, None] * rod.inertia(Xi[i])
-        return out.reshape(X.shape + (6,))
+        return self._sum(X, "inertia", width=6)
 
     def radius_steps(self) -> np.ndarray:
         """Material coordinates (0, l_v) where the bundle's outside steps down distally: the tips of instruments
@@ -211,8 +211,7 @@ class BundleRod:
         instrument's tip point has its radius (its end face meets the wall: the radius step's contact node)."""
         X = np.asarray(X, dtype=float)
         present, Xi = self._present(X)
-        ends = np.array([r.length for r in self.rods])[:, None]
-        at_tip = np.abs(np.atleast_1d(X).ravel()[None, :] + self.offsets[:, None] - ends) <= 1e-12 * self._length
+        at_tip = np.abs(np.atleast_1d(X).ravel()[None, :] + self.offsets[:, None] - self._ends) <= 1e-12 * self._length
         present = present | at_tip
         out = np.zeros(X.size)
         for i, rod in enumerate(self.rods):
@@ -275,17 +274,9 @@ def instrument_wrenches(bundle: BundleRod, base_wrench: np.ndarray, base_rotatio
     w = np.asarray(base_wrench, dtype=float)
     lam = np.concatenate((R0.T @ w[3:], R0.T @ w[:3]))     # body frame, torque first (the rod's ordering)
     X0 = np.array([bundle.length - float(bundle.inserted.max())])
-    present, _ = bundle._present(X0)
-    Hs, Xi = bundle.instrument_hookeans(X0)
-    H = Hs.sum(axis=0)[0]
+    Hs, Xi = bundle.instrument_hookeans(X0)                 # zero for an instrument not present there
+    Hs = Hs[:, 0]
     xi_star = bundle.reference_strain(X0)[0]
-    out = np.zeros((len(bundle.rods), 6))
-    for i, rod in enumerate(bundle.rods):
-        if not present[i, 0] or bundle.inserted[i] <= 0.0:
-            continue
-        Hi = Hs[i, 0]
-        xi_i = _rotate_rest_curvature(rod.reference_strain(Xi[i]).reshape(-1, 6),
-                                      float(bundle.rotations[i] - bundle.rotations[0]))[0]
-        li = Hi / H * lam + Hi * (xi_star - xi_i)
-        out[i] = np.concatenate((R0 @ li[3:], R0 @ li[:3]))
-    return out
+    shares = Hs / Hs.sum(axis=0) * lam + Hs * (xi_star - bundle.instrument_rest_strains(Xi)[:, 0])
+    shares[bundle.inserted <= 0.0] = 0.0
+    return np.concatenate((shares[:, 3:] @ R0.T, shares[:, :3] @ R0.T), axis=1)

@@ -142,7 +142,7 @@ def build_grid(rod: RodModel, basis: StrainBasis, inserted_length: float, n_cont
         # a coaxial bundle's radius steps (an outer instrument's tip with an inner one continuing): a contact node
         # there with a tip's weight, so that the outer tip keeps pressing where it did when it was the rod's tip; the
         # true tip's weight ramps in over a spacing as the inner one emerges (and out as it is covered again)
-        steps = np.asarray(rod.radius_steps() if hasattr(rod, "radius_steps") else (), dtype=float) - s
+        steps = rod.radius_steps() - s
         for p in steps[(steps > 0.0) & (steps < L * (1 - 1e-12))]:
             weight[-1] *= min((L - p) / spacing, 1.0)
             near = np.flatnonzero(np.abs(d - p) <= 1e-9 * l)

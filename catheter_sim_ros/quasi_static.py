@@ -221,6 +221,13 @@ class QuasiStaticRod:
     def size(self) -> int:
         return self.basis.size
 
+    def set_rod(self, rod) -> None:
+        """Solve for ``rod`` from now on (a coaxial scene's bundle after its instruments moved): the grids, K_eps
+        and contact radii cached for the old one are dropped."""
+        self.rod = rod
+        self._grid_cache.clear()
+        self._radii = None
+
     # -- discretisation per insertion depth -----------------------------------------------------
     def prepare(self, inserted_length: float, keep: bool = True):
         """Grid, K_eps and its Cholesky factor for one inserted length (cached, small LRU; ``keep=False`` does

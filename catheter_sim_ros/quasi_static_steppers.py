@@ -177,9 +177,7 @@ class _QuasiStaticStepper:
         friction anchors are in the bundle's material coordinate (the reach instrument's)."""
         if rod.length != self.rod.rod.length:
             raise ValueError(f"set_rod: the material length must stay {self.rod.rod.length} m (got {rod.length})")
-        self.rod.rod = rod
-        self.rod._grid_cache.clear()
-        self.rod._radii = None
+        self.rod.set_rod(rod)
         self._stiffness = None
 
     # -- the Stepper interface ----------------------------------------------------------------------------------

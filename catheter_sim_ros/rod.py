@@ -257,6 +257,11 @@ class RodModel:
         pts = np.unique(np.asarray(pts, dtype=float))
         return pts[(pts > 0) & (pts < self.length)]
 
+    def radius_steps(self) -> np.ndarray:
+        """Material coordinates where another instrument's tip ends the rod's outside (a coaxial bundle's, see
+        :meth:`~catheter_sim_ros.coaxial.BundleRod.radius_steps`): none for one device."""
+        return np.empty(0)
+
     def reference_hookean(self) -> np.ndarray:
         """H_ref (6,) of the strain modes' compliance weights (:func:`~catheter_sim_ros.kinematics.
         compliance_weights`): the proximal section's Hookean diagonal."""

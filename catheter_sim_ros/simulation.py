@@ -118,6 +118,16 @@ def _command_kind(insertion_rate, rotation_rate, insertion, rotation) -> tuple[b
     return vel, pos
 
 
+def _device_rates(mode: str, rates, targets, pose, dt: float, max_speed: float,
+                  max_rotation_speed: float) -> tuple[float, float]:
+    """(insertion m/s, rotation rad/s) a device moves at over the next ``dt``: its rate command in velocity mode,
+    else towards its position ``targets`` from ``pose`` at no more than its speed limits."""
+    if mode == "velocity":
+        return float(rates[0]), float(rates[1])
+    return (float(np.clip((targets[0] - pose[0]) / dt, -max_speed, max_speed)),
+            float(np.clip((targets[1] - pose[1]) / dt, -max_rotation_speed, max_rotation_speed)))
+
+
 class Simulation:
     """Catheter simulation of one scene: the device, its commands and the state; the solver is
     ``self.stepper`` (:func:`~catheter_sim_ros.steppers.make_stepper`)."""
@@ -248,13 +258,8 @@ class Simulation:
     def _advance_device(self, dt: float) -> tuple[float, float, float, float]:
         ins = self.scene.insertion
         L, th = self._device
-        if self._mode == "velocity":
-            vL, vth = self._rates
-        else:
-            dL = self._targets[0] - L
-            dth = self._targets[1] - th
-            vL = float(np.clip(dL / dt, -ins.max_speed, ins.max_speed))
-            vth = float(np.clip(dth / dt, -ins.max_rotation_speed, ins.max_rotation_speed))
+        vL, vth = _device_rates(self._mode, self._rates, self._targets, self._device, dt, ins.max_speed,
+                                ins.max_rotation_speed)
         L_new = float(np.clip(L + vL * dt, ins.min_length, self.length))
         vL = (L_new - L) / dt
         return L_new, th + vth * dt, vL, vth
@@ -370,12 +375,8 @@ class Simulation:
         min_length = self.scene.insertion.min_length
         for i, ins in enumerate(insts):
             L, th = old[i]
-            if self._modes[i] == "velocity":
-                vL, vth = self._irates[i]
-            else:
-                vL = float(np.clip((self._itargets[i, 0] - L) / dt, -ins.max_speed, ins.max_speed))
-                vth = float(np.clip((self._itargets[i, 1] - th) / dt, -ins.max_rotation_speed,
-                                    ins.max_rotation_speed))
+            vL, vth = _device_rates(self._modes[i], self._irates[i], self._itargets[i], old[i], dt, ins.max_speed,
+                                    ins.max_rotation_speed)
             lo, hi = coaxial_limits(insts, new[:, 0], i, min_length)
             wanted = L + vL * dt
             L_new = float(np.clip(wanted, lo, hi))
