@@ -3,7 +3,12 @@
 A reliable publisher destroyed right after ``publish`` can take the message with it (in about one demo run
 in eleven the zero never arrived and the catheter advanced until the node's watchdog fired). So the zero is
 re-sent until every subscriber has acknowledged it (``wait_for_all_acked``) and, where the caller can see the
-node's ``joint_states``, until the node reports zero speed; both are bounded in time.
+node's ``joint_states``, until the node also reports zero speed; both are bounded in time.
+
+Zero speed alone does not prove delivery: when the node's subscription matches a new publisher late, the profile's
+rate commands and the zero are still in flight while the node, never having moved, reports zero speed; a client
+that then destroyed its publisher could leave the node with the last rate command and no zero (one CI run in 50).
+The acknowledgement of the zero covers every earlier command too (reliable delivery is in order).
 """
 from __future__ import annotations
 
@@ -28,8 +33,8 @@ def send_final_stop(publisher, spin_once, stopped=None, timeout: float = STOP_TI
         spin_once: callable(timeout_s) that runs the caller's callbacks for up to ``timeout_s`` (so that
             ``stopped`` can see new joint states).
         stopped: optional callable(sent_at) -> bool: True once the node has reported zero speed in a state
-            received after wall time ``sent_at`` (``time.monotonic()``). Without it, delivery means every
-            matched subscriber acknowledged the message.
+            received after wall time ``sent_at`` (``time.monotonic()``). Delivery means every matched
+            subscriber acknowledged the zero and, with ``stopped``, that the node reported zero speed after that.
         timeout: wall-clock bound (s).
     """
     end = time.monotonic() + timeout
@@ -40,10 +45,11 @@ def send_final_stop(publisher, spin_once, stopped=None, timeout: float = STOP_TI
         if stopped is None:
             if acked:
                 return True
-        else:
+        elif acked:
+            acked_at = time.monotonic()
             while time.monotonic() < min(end, sent_at + _RESEND_PERIOD):
                 spin_once(0.01)
-                if stopped(sent_at):
+                if stopped(acked_at):
                     return True
         if time.monotonic() >= end:
             return False

@@ -47,6 +47,7 @@ def test_final_stop_arrives_in_every_run_when_the_last_segment_is_sent_as_the_sc
     profiles = [_profile(tmp_path / "fwd.yaml", [{"duration": 0.1, "insertion_rate": 0.01}]),
                 _profile(tmp_path / "back.yaml", [{"duration": 0.1, "insertion_rate": -0.01}])]
     delivered = 0
+    missed = []
     for i in range(RUNS):
         assert teleop_script.main([str(profiles[i % 2]), "--wait", "30"]) == 0, f"run {i}"
         done = time.monotonic()
@@ -57,7 +58,10 @@ def test_final_stop_arrives_in_every_run_when_the_last_segment_is_sent_as_the_sc
         _, _, later = obs.wait_joint_after(0.0, 10.0, stamp_ns=stamp_done + 400_000_000)
         if first.velocity[0] == 0.0 and later.velocity[0] == 0.0 and later.position[0] == first.position[0]:
             delivered += 1
-    assert delivered == RUNS, f"final stop delivered in {delivered} of {RUNS} runs"
+        else:
+            missed.append((i, list(first.velocity), list(later.velocity), later.position[0] - first.position[0]))
+    assert delivered == RUNS, f"final stop delivered in {delivered} of {RUNS} runs; missed (run, speeds 0.2 s " \
+        f"and 0.4 s after, insertion change): {missed}"
     assert proc.poll() is None
 
 
