@@ -200,8 +200,11 @@ class StaticCollocation:
         object.__setattr__(self, "_node_compliance", 1.0 / self.rod.hookean(mids))
         object.__setattr__(self, "_node_reference", self.rod.reference_strain(mids))
         object.__setattr__(self, "_node_density", self.rod.linear_density(mids))
-        # kinematic nodes: the collocation nodes (and so the breakpoints), split to the segment length
-        X = split_to_length(np.unique(nodes), self.max_segment_length)
+        # kinematic nodes: the collocation nodes (and so the breakpoints) and any point a subclass samples (the
+        # contact points of ch. 4), split to the segment length
+        extra = np.asarray(self._kinematic_points(), dtype=float)
+        X = split_to_length(np.unique(np.concatenate((nodes, extra[(extra > s0) & (extra < l)]))),
+                            self.max_segment_length)
         h = np.diff(X)
         Xg = X[:-1, None] + h[:, None] * GAUSS_FRACTIONS[None, :]
         mid = 0.5 * (X[:-1] + X[1:])
@@ -232,6 +235,10 @@ class StaticCollocation:
         per_node[self._balance] = np.repeat([cheb.length for _, cheb in pieces], m)[self._balance]
         units = np.array([1.0 / (l - s0)] * 3 + [1.0] * 3)
         object.__setattr__(self, "_row_scale", (per_node[:, None] * units[None, :]).ravel())
+
+    def _kinematic_points(self) -> np.ndarray:
+        """Material coordinates (m) beyond the collocation nodes where the kinematic grid needs a node: none."""
+        return np.zeros(0)
 
     @property
     def size(self) -> int:

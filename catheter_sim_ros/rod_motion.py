@@ -10,7 +10,9 @@ the spatial (world) frame, where it is a quadrature. With ``eta_s = Ad_g eta`` t
     eta_s' = Ad_g xi_dot                                   ((2.11) times Ad_g)
     a_s'   = ad_{eta_s} Ad_g xi_dot + Ad_g xi_ddot         ((2.12) times Ad_g)
 
-from ``eta_s(0) = a_s(0) = 0`` at a clamped base. Both integrands are smooth within a segment of the kinematic grid
+from ``eta_s(0) = a_s(0) = 0`` at a clamped base, or from the spatial velocity and acceleration of a moving base
+(the free-free rod of ch. 4, where they come from the Newmark scheme on the base pose, (4.2)-(4.8)). Both
+integrands are smooth within a segment of the kinematic grid
 (the grid has a node at every breakpoint), and their X-derivatives are known in closed form,
 
     (Ad_g u)' = Ad_g (ad_xi u + u'),    (ad_{eta_s} Ad_g u)' = ad_{eta_s} (Ad_g u)'   (ad_f f = 0),
@@ -124,8 +126,10 @@ def _corrected_trapezoid(h: np.ndarray, f: np.ndarray, df: np.ndarray) -> np.nda
 
 
 def rod_motion(g: np.ndarray, J: np.ndarray | None, basis: EndBasis, x: np.ndarray, x_dot: np.ndarray,
-               x_ddot: np.ndarray, c_v: float = 0.0, c_a: float = 0.0, derivatives: bool = True) -> Motion:
-    """Spatial velocity and acceleration along a rod clamped at node 0 (at rest there).
+               x_ddot: np.ndarray, c_v: float = 0.0, c_a: float = 0.0, derivatives: bool = True,
+               base: tuple | None = None) -> Motion:
+    """Spatial velocity and acceleration along a rod from node 0, clamped there (at rest) unless ``base`` says
+    how node 0 moves.
 
     Args:
         g: node poses (n+1, 4, 4) for x (from :func:`catheter_sim_ros.kinematics.forward`).
@@ -137,6 +141,9 @@ def rod_motion(g: np.ndarray, J: np.ndarray | None, basis: EndBasis, x: np.ndarr
         c_v: d x_dot / dx (Newmark: b/a, 1/s).
         c_a: d x_ddot / dx (Newmark: 1/a, 1/s^2).
         derivatives: also return d/dx of both fields.
+        base: ``(velocity, acceleration, d_velocity, d_acceleration)`` of node 0: its spatial velocity
+            ``Ad_g0 eta_0`` and acceleration ``Ad_g0 eta_dot_0`` (6,) and their derivatives (6, N) with respect to
+            the unknowns (None without ``derivatives``); every node's velocity and acceleration start from them.
     """
     h = basis.h
     ends = np.stack((np.arange(h.size), np.arange(1, h.size + 1)), axis=1)     # node index of each segment end
@@ -147,6 +154,8 @@ def rod_motion(g: np.ndarray, J: np.ndarray | None, basis: EndBasis, x: np.ndarr
     f = (A @ xi_d[..., None])[..., 0]                                          # Ad_g xi_dot
     df = (A @ ((ad_xi @ xi_d[..., None])[..., 0] + basis.apply(x_dot, slope=True))[..., None])[..., 0]
     v = _corrected_trapezoid(h, f, df)
+    if base is not None:
+        v += base[0]
     ve = v[ends]
     ad_v = ad(ve)
     u = (A @ xi_dd[..., None])[..., 0]                                         # Ad_g xi_ddot
@@ -154,6 +163,8 @@ def rod_motion(g: np.ndarray, J: np.ndarray | None, basis: EndBasis, x: np.ndarr
     a_int = (ad_v @ f[..., None])[..., 0] + u
     da_int = (ad_v @ df[..., None])[..., 0] + du
     acc = _corrected_trapezoid(h, a_int, da_int)
+    if base is not None:
+        acc += base[1]
     if not derivatives:
         return Motion(v, acc)
     Z = J[ends]                                                                # (n, 2, 6, N)
@@ -171,12 +182,16 @@ def rod_motion(g: np.ndarray, J: np.ndarray | None, basis: EndBasis, x: np.ndarr
     d_f = -LZ[:, :, 0:6] + basis.times(c_v * A)
     d_df = -LZ[:, :, 6:12] + basis.times(Bv) + basis.times(c_v * A, slope=True)
     d_v = _corrected_trapezoid(h, d_f, d_df)
+    if base is not None:
+        d_v += base[2]
     FV = np.concatenate((ad_f, ad_df), axis=2) @ d_v[ends]                     # (n, 2, 12, N)
     VA = c_v * (ad_v @ A) + c_a * A
     d_a = -LZ[:, :, 12:18] - FV[:, :, 0:6] + basis.times(VA)
     d_da = -LZ[:, :, 18:24] - FV[:, :, 6:12] + basis.times(ad_v @ Bv + A @ (c_a * ad_xi - ad(xi_dd))) + \
         basis.times(VA, slope=True)
     d_acc = _corrected_trapezoid(h, d_a, d_da)
+    if base is not None:
+        d_acc += base[3]
     return Motion(v, acc, d_v, d_acc)
 
 

@@ -1,0 +1,663 @@
+"""Free-free dynamic Cosserat rod by Chebyshev stress collocation, with penalty contact (thesis ch. 4).
+
+A catheter is pushed and twisted by a hand at its proximal end, not clamped: the rod is free at both ends (2.19),
+with ``Lambda(0) = -F_-`` and ``Lambda(l) = F_+``. The proximal pose, velocity and acceleration are then unknown;
+§4.1 takes them from the Newmark scheme on the base position r_0 (4.4) and on a rotation vector Theta_0 relative to
+the previous step's frame, ``R_0 = R_{0,j} exp(Theta_0^)`` (4.5)-(4.8). §4.2 replaces the first collocation
+unknown Lambda(tau_1), now given by the proximal wrench (4.9)-(4.10), by ``nu_0 = (Theta_0, r_0)`` (4.11):
+
+    Sigma = (nu_0, Lambda(tau_2), ..., Lambda(tau_m))                                             (4.12)
+
+and the residual (3.20) is that of the clamped rod of :class:`catheter_sim_ros.collocation.DynamicCollocation`
+with the base moving. Its Jacobian differs in the first six columns only (4.13)-(4.19). Here they are not six
+extra integrations: the poses depend on nu_0 through the base, whose spatial perturbation ``zeta_0 = S dnu_0`` is
+the same at every node (``S`` maps (4.17) to the world frame), and the velocity and acceleration through their
+start values (:func:`catheter_sim_ros.rod_motion.rod_motion`'s ``base``), so one pass over the grid serves every
+column. ``T(Theta)`` of (4.17) is the right Jacobian of exp on SO(3).
+
+Contact (§4.4-4.6). The wall is an implicit surface; its signed distance phi (positive in the wall) comes from the
+iterative projection of (4.32)-(4.34) or, where a derivative is needed, from the Taubin estimate (5.14). The
+normal force is the ReLU penalty ``lambda max(0, phi) w`` (4.35), friction is Coulomb sliding against the
+tangential velocity (4.37)-(4.38). Forces are sampled at ``m_c`` equidistant nodes (4.44): the two ends' go into
+the boundary conditions (4.41), each segment's centre force becomes a distributed force over the segment (4.43),
+(4.45). Two ways to take them into a time step:
+
+* ``"thesis"``: Algorithm 2. Solve the step without contact, compute the forces from that state, solve again with
+  them held fixed. Each stage starts from the previous step's solution of the same stage.
+* ``"implicit"``: the forces are functions of the unknowns inside the residual, with their exact derivatives (the
+  friction direction regularised below :data:`FRICTION_SLIP_SPEED`): one Newton solve per step, and the penalty
+  needs no relation between its stiffness and the time step.
+
+Everything is in SI units; wrenches are (moment, force), twists (angular, linear).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .collocation import CollocationEvaluation, CollocationLoads, CollocationResult, DynamicCollocation
+from .kinematics import forward
+from .lie import Ad, Ad_inv, ad, coad_matrix, cross, exp_so3, hat3
+from .newmark import NewmarkState
+from .newton import JacobianReuse, newton, simplified_newton
+from .rod_motion import EndBasis, inertial_wrench, rod_motion
+
+__all__ = ["BaseMotion", "FreeFreeState", "ProximalWrench", "PlaneWall", "BlobWall", "PenaltyContact",
+           "FreeFreeCollocation", "FreeFreeStep", "right_jacobian_so3", "FRICTION_SLIP_SPEED"]
+
+#: Slip speed (m/s) below which the implicit friction force falls linearly to zero instead of jumping between
+#: +-mu |n|: the exact Coulomb law (4.37) has no derivative at zero slip. 0.1 mm/s is a hundredth of the slowest
+#: insertion speed the node commands, so sliding contact is Coulomb to 0.5 % and a held rod creeps at most at it.
+FRICTION_SLIP_SPEED = 1e-4
+#: Newton iterations of the iterative signed distance (4.33): quadratic from the Taubin start, three reach
+#: rounding for a point within a blob width of the wall.
+DISTANCE_ITERATIONS = 4
+
+
+def right_jacobian_so3(theta: np.ndarray) -> np.ndarray:
+    """T(Theta) of (4.17): ``exp(Theta^)^-1 d exp(Theta^) = (T(Theta) dTheta)^``, (3,) -> (3, 3)."""
+    theta = np.asarray(theta, dtype=float)
+    t = float(np.linalg.norm(theta))
+    W = hat3(theta)
+    if t < 1e-4:
+        return np.eye(3) - 0.5 * W + (W @ W) / 6.0
+    return np.eye(3) - (1.0 - math.cos(t)) / t ** 2 * W + (t - math.sin(t)) / t ** 3 * (W @ W)
+
+
+def _vector(value, n: int, key: str) -> np.ndarray:
+    v = np.asarray(value, dtype=float).reshape(-1)
+    if v.shape != (n,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"{key}: must be {n} finite numbers (got {value!r})")
+    return v
+
+
+@dataclass(frozen=True)
+class BaseMotion:
+    """The proximal section at one step: frame ``R`` (3, 3) and position ``r`` (3,) (m) in the world, body
+    angular velocity ``omega`` (rad/s) and acceleration ``omega_dot`` (rad/s^2) (Omega_0 of (4.1)), world linear
+    velocity ``r_dot`` (m/s) and acceleration ``r_ddot`` (m/s^2)."""
+
+    R: np.ndarray
+    r: np.ndarray
+    omega: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    omega_dot: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    r_dot: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    r_ddot: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    @classmethod
+    def at(cls, pose: np.ndarray, velocity=(0.0, 0.0, 0.0), angular_velocity=(0.0, 0.0, 0.0)) -> "BaseMotion":
+        """At pose (4, 4), moving at world ``velocity`` (m/s) and body ``angular_velocity`` (rad/s)."""
+        pose = np.asarray(pose, dtype=float)
+        return cls(pose[:3, :3].copy(), pose[:3, 3].copy(), _vector(angular_velocity, 3, "angular_velocity"),
+                   np.zeros(3), _vector(velocity, 3, "velocity"), np.zeros(3))
+
+    @property
+    def pose(self) -> np.ndarray:
+        g = np.eye(4)
+        g[:3, :3], g[:3, 3] = self.R, self.r
+        return g
+
+    def twist(self) -> np.ndarray:
+        """eta_0 = (Omega_0, R_0^T r_dot_0) (4.2)."""
+        return np.concatenate((self.omega, self.R.T @ self.r_dot))
+
+
+@dataclass(frozen=True)
+class FreeFreeState:
+    """A time step's state: the stress unknowns with their Newmark rates (``stress.x = vec(Lambda_m)``, with
+    Lambda(tau_1) too), the proximal section's motion and the time (s)."""
+
+    stress: NewmarkState
+    base: BaseMotion
+    time: float = 0.0
+
+
+@dataclass(frozen=True)
+class ProximalWrench:
+    """The wrench applied to the rod at X = 0 (moment in N m, force in N): ``follower`` F_- in the section's
+    frame (it turns with the base, (4.9)) plus ``world`` f_- in the inertial frame (4.10)."""
+
+    follower: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    world: np.ndarray = field(default_factory=lambda: np.zeros(6))
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "follower", _vector(self.follower, 6, "proximal follower wrench"))
+        object.__setattr__(self, "world", _vector(self.world, 6, "proximal world wrench"))
+
+    def stress(self, R0: np.ndarray, extra_force=None) -> np.ndarray:
+        """Lambda(tau_1) = -F_- - diag(R_0^T, R_0^T) f_- (4.9)-(4.10); ``extra_force`` (3,) adds to f_-'s force
+        (a contact at the base, (4.41))."""
+        f = self.world if extra_force is None else self.world + np.concatenate((np.zeros(3), extra_force))
+        return -self.follower - np.concatenate((R0.T @ f[:3], R0.T @ f[3:]))
+
+
+# -- walls ------------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PlaneWall:
+    """The half-space ``(r - point) . normal > 0`` is wall (``normal`` points into it): phi = that distance, w =
+    -normal."""
+
+    point: np.ndarray
+    normal: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = _vector(self.normal, 3, "plane normal")
+        if not np.linalg.norm(n) > 0:
+            raise ValueError("plane normal: must not be zero")
+        object.__setattr__(self, "point", _vector(self.point, 3, "plane point"))
+        object.__setattr__(self, "normal", n / np.linalg.norm(n))
+
+    def distance(self, points: np.ndarray, derivatives: bool = False):
+        """``(phi (k,), w (k, 3), dphi/dr (k, 3), dw/dr (k, 3, 3))``, the last two None without derivatives."""
+        points = np.asarray(points, dtype=float)
+        phi = (points - self.point) @ self.normal
+        w = np.broadcast_to(-self.normal, points.shape).copy()
+        if not derivatives:
+            return phi, w, None, None
+        return phi, w, np.broadcast_to(self.normal, points.shape).copy(), np.zeros(points.shape + (3,))
+
+
+@dataclass(frozen=True)
+class BlobWall:
+    """A blobby vessel (:class:`catheter_sim_ros.surfaces.BlobSurface`; wall where zeta > 0).
+
+    ``distance="iterative"``: (4.32)-(4.34), the point moved along its fixed normal w(r) (4.31) until zeta
+    vanishes, Newton on the offset from the Taubin estimate; no derivatives. ``"taubin"``: ``phi = zeta / |grad
+    zeta|`` (5.14), with the exact derivatives of phi and w from the Hessian (for the implicit contact)."""
+
+    surface: object
+    distance_estimate: str = "iterative"
+
+    def __post_init__(self) -> None:
+        if self.distance_estimate not in ("iterative", "taubin"):
+            raise ValueError(f"contact distance: must be 'iterative' or 'taubin' (got {self.distance_estimate!r})")
+
+    def distance(self, points: np.ndarray, derivatives: bool = False):
+        points = np.asarray(points, dtype=float)
+        sample = self.surface.evaluate(points, hessian=derivatives)
+        grad, zeta = sample.gradient, sample.zeta
+        norm = np.maximum(np.sqrt(np.einsum("ki,ki->k", grad, grad)), 1e-300)
+        w = -grad / norm[:, None]
+        phi = zeta / norm
+        if derivatives:
+            H = sample.hessian
+            Hg = (H @ grad[..., None])[..., 0]
+            dphi = grad / norm[:, None] - zeta[:, None] * Hg / norm[:, None] ** 3
+            dw = -H / norm[:, None, None] + grad[:, :, None] * Hg[:, None, :] / norm[:, None, None] ** 3
+            return phi, w, dphi, dw
+        if self.distance_estimate == "iterative":
+            o = phi.copy()
+            for _ in range(DISTANCE_ITERATIONS):              # R_phi(o) = zeta(r + o w) (4.33)
+                moved = self.surface.evaluate(points + o[:, None] * w, hessian=False)
+                slope = np.einsum("ki,ki->k", moved.gradient, w)                         # (4.34)
+                ok = np.abs(slope) > 1e-300
+                o = np.where(ok, o - moved.zeta / np.where(ok, slope, 1.0), o)
+            phi = o
+        return phi, w, None, None
+
+
+@dataclass(frozen=True)
+class PenaltyContact:
+    """Penalty contact with Coulomb sliding friction (4.35)-(4.39) on ``nodes`` equidistant contact nodes (4.44).
+
+    Args:
+        wall: a :class:`PlaneWall` or :class:`BlobWall` (anything with ``distance(points, derivatives)``).
+        stiffness: penalty lambda (N/m), > 0.
+        friction: Coulomb coefficient mu, >= 0.
+        nodes: m_c >= 2: the ends carry concentrated forces, the m_c - 1 segments one force each at their centre.
+        mode: ``"thesis"`` (Algorithm 2) or ``"implicit"`` (see the module docstring).
+    """
+
+    wall: object
+    stiffness: float
+    friction: float = 0.0
+    nodes: int = 100
+    mode: str = "thesis"
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.stiffness) and self.stiffness > 0):
+            raise ValueError(f"contact.stiffness: must be a finite number > 0 N/m (got {self.stiffness!r})")
+        if not (math.isfinite(self.friction) and self.friction >= 0):
+            raise ValueError(f"contact.friction: must be a finite number >= 0 (got {self.friction!r})")
+        if not (isinstance(self.nodes, (int, np.integer)) and self.nodes >= 2):
+            raise ValueError(f"contact.nodes: must be an integer >= 2 (got {self.nodes!r})")
+        if self.mode not in ("thesis", "implicit"):
+            raise ValueError(f"contact.mode: must be 'thesis' or 'implicit' (got {self.mode!r})")
+
+    def forces(self, points: np.ndarray, velocities: np.ndarray, derivatives: bool = False):
+        """The world contact force on each of the points (k, 3) moving at the velocities (k, 3): (k, 3) in N; with
+        ``derivatives`` also d f / d r and d f / d r_dot (k, 3, 3). The thesis mode uses the exact Coulomb
+        direction (zero force along a zero slip), the implicit one the regularised one."""
+        phi, w, dphi, dw = self.wall.distance(points, derivatives)
+        lam, mu = self.stiffness, self.friction
+        depth = np.maximum(phi, 0.0)
+        normal = lam * depth[:, None] * w                                                   # (4.35)
+        rd = np.asarray(velocities, dtype=float)
+        wr = np.einsum("ki,ki->k", w, rd)
+        slip = rd - wr[:, None] * w                                                         # (4.38)
+        speed = np.sqrt(np.einsum("ki,ki->k", slip, slip))
+        if self.mode == "implicit" or derivatives:
+            s = np.sqrt(speed * speed + FRICTION_SLIP_SPEED ** 2)
+        else:
+            s = np.where(speed > 0, speed, 1.0)
+        u = slip / s[:, None]
+        force = normal - mu * lam * depth[:, None] * u                                      # (4.37), (4.39)
+        if not derivatives:
+            return force, None, None
+        on = (phi > 0).astype(float)
+        d_depth = on[:, None] * dphi                                                        # (k, 3)
+        d_normal = lam * (w[:, :, None] * d_depth[:, None, :] + depth[:, None, None] * dw)
+        I3 = np.eye(3)
+        P = I3 - w[:, :, None] * w[:, None, :]
+        # d slip = P d r_dot - (w r_dot^T + (w . r_dot) I) dw dr
+        d_slip_dr = -(w[:, :, None] * rd[:, None, :] + wr[:, None, None] * I3) @ dw
+        du = I3 / s[:, None, None] - slip[:, :, None] * slip[:, None, :] / s[:, None, None] ** 3
+        d_force_dr = d_normal - mu * lam * (u[:, :, None] * d_depth[:, None, :]
+                                            + depth[:, None, None] * (du @ d_slip_dr))
+        d_force_drdot = -mu * lam * depth[:, None, None] * (du @ P)
+        return force, d_force_dr, d_force_drdot
+
+
+# -- the solver -------------------------------------------------------------------------------------------------
+
+@dataclass
+class FreeFreeEvaluation(CollocationEvaluation):
+    """A free-free residual: also the stress unknowns x (with Lambda(tau_1)), the base motion of the trial and the
+    spatial velocities at the kinematic nodes (n+1, 6)."""
+
+    stress_x: np.ndarray = None
+    base: BaseMotion = None
+    velocities: np.ndarray = None
+    contact_forces: np.ndarray | None = None
+
+
+@dataclass
+class FreeFreeStep:
+    """One time step: the new state (the old one if it failed), the Newton outcome of the (last) solve, the world
+    contact forces at the contact points (k, 3) (N) and where they are (k, 3), and the iterations of both stages."""
+
+    state: FreeFreeState
+    result: CollocationResult
+    contact_forces: np.ndarray
+    contact_points: np.ndarray
+    iterations: int
+
+    @property
+    def converged(self) -> bool:
+        return self.result.converged
+
+    @property
+    def tip_force(self) -> np.ndarray:
+        """The contact force on the tip (N, world)."""
+        return self.contact_forces[-1]
+
+
+@dataclass(frozen=True)
+class FreeFreeCollocation(DynamicCollocation):
+    """The dynamic free-free rod of thesis §4.1-4.2 (see the module docstring), optionally in contact (§4.4-4.6).
+
+    Args (beyond :class:`DynamicCollocation`'s; ``base`` is only the pose of :meth:`rest_state`):
+        proximal: the wrench applied at X = 0 (the hand), constant within a step.
+        contact: a :class:`PenaltyContact` or None.
+    """
+
+    proximal: ProximalWrench = field(default_factory=ProximalWrench)
+    contact: PenaltyContact | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        # the same strain basis with six leading zero columns: the base unknowns drive no strain
+        eb = self._end_basis
+        pad = np.zeros(eb.value.shape[:2] + (6,))
+        object.__setattr__(self, "_end_basis_ext", EndBasis(eb.h, np.concatenate((np.arange(6), eb.component)),
+                                                            np.concatenate((pad, eb.value), axis=2),
+                                                            np.concatenate((pad, eb.slope), axis=2), eb.xi_o))
+        s0, l = self.grid.s, self.rod.length
+        pts = self._kinematic_points()
+        object.__setattr__(self, "_contact_X", pts)
+        object.__setattr__(self, "_contact_index", np.searchsorted(self.grid.X, pts))
+        if self.contact is not None:
+            m_c = int(self.contact.nodes)
+            dX = (l - s0) / (m_c - 1)
+            seg = np.clip(np.floor((self.nodes - s0) / dX).astype(int), 0, m_c - 2)
+            # (4.45): the distributed force at a collocation node is its segment's centre force over dX (point
+            # 1 + segment: the points are the base, the m_c - 1 centres, the tip); none at the rod's ends
+            weight = np.full(self.nodes.size, 1.0 / dX)
+            weight[0] = weight[-1] = 0.0
+            object.__setattr__(self, "_node_segment", 1 + seg)
+            object.__setattr__(self, "_node_weight", weight)
+
+    def _kinematic_points(self) -> np.ndarray:
+        if self.contact is None:
+            return np.zeros(0)
+        s0, l = float(self.start), self.rod.length
+        m_c = int(self.contact.nodes)
+        X = s0 + (l - s0) * np.arange(m_c) / (m_c - 1)                                     # (4.44)
+        return np.concatenate(([s0], 0.5 * (X[:-1] + X[1:]), [l]))
+
+    # -- states ---------------------------------------------------------------------------------------------------
+
+    def rest_state(self, x: np.ndarray | None = None, velocity=(0.0, 0.0, 0.0),
+                   angular_velocity=(0.0, 0.0, 0.0)) -> FreeFreeState:
+        """A state with stress x (default none; Lambda(tau_1) is set from the proximal wrench) at ``self.base``,
+        moving as a rigid body at world ``velocity`` (m/s) about the base with body ``angular_velocity`` (rad/s):
+        the strain rates are zero, so every section moves with the base (the impact's initial condition)."""
+        x = np.zeros(self.size) if x is None else np.array(x, dtype=float)
+        x[:6] = self.proximal.stress(self.base[:3, :3])
+        return FreeFreeState(NewmarkState(x, np.zeros_like(x), np.zeros_like(x)),
+                             BaseMotion.at(self.base, velocity, angular_velocity))
+
+    def unknowns(self, state: FreeFreeState) -> np.ndarray:
+        """Sigma (4.12) of a state as a step's start: Theta_0 = 0 (no rotation from its own frame)."""
+        return np.concatenate((np.zeros(3), state.base.r, state.stress.x[6:]))
+
+    # -- the residual ---------------------------------------------------------------------------------------------
+
+    def _base_trial(self, y: np.ndarray, state: FreeFreeState):
+        """Base pose and motion of the trial nu_0 = y[:6] ((4.4)-(4.8)) and, for the Jacobian, T(Theta)."""
+        nm = self.newmark
+        theta, r0 = y[:3], y[3:6]
+        b = state.base
+        R0 = b.R @ exp_so3(theta)                                                           # (4.5)
+        p, v = nm.history(NewmarkState(b.r, b.r_dot, b.r_ddot))
+        r_dot, r_ddot = nm.rates(r0, p, v)                                                  # (4.4)
+        k, lj = nm.history(NewmarkState(np.zeros(3), b.omega, b.omega_dot))                # (4.8)
+        omega, omega_dot = nm.rates(theta, k, lj)                                           # (4.7)
+        return BaseMotion(R0, r0.copy(), omega, omega_dot, r_dot, r_ddot), right_jacobian_so3(theta)
+
+    def evaluate_free(self, y: np.ndarray, state: FreeFreeState, loads: CollocationLoads | None = None,
+                      fixed_forces: np.ndarray | None = None, implicit_contact: bool = False,
+                      jacobian: bool = True, proximal: ProximalWrench | None = None) -> FreeFreeEvaluation:
+        """The residual R(Sigma) (3.20) of the step from ``state`` and, if asked, its Jacobian dR/dSigma ((3.21)
+        with (4.13)-(4.19)).
+
+        Args:
+            y: Sigma = (Theta_0, r_0, Lambda(tau_2), ..., Lambda(tau_m)) (6 m,).
+            state: the state at the step's start (step j).
+            loads: distributed and tip loads (default ``self.loads``).
+            fixed_forces: world contact forces (k, 3) at the contact points, held (the thesis' constrained stage).
+            implicit_contact: the contact forces as functions of y instead.
+            jacobian: also compute dR/dSigma.
+            proximal: the wrench at X = 0 for this step (default ``self.proximal``): a hand that sets it per step.
+        """
+        loads = loads or self.loads
+        prox = proximal or self.proximal
+        y = np.asarray(y, dtype=float)
+        n = self.nodes.size
+        N = 6 * n
+        nm = self.newmark
+        base, T = self._base_trial(y, state)
+        R0, r0 = base.R, base.r
+        use_contact = self.contact is not None and (implicit_contact or fixed_forces is not None)
+        base_force = fixed_forces[0] if fixed_forces is not None else None
+        # the base contact (4.41) depends on r_0 and its rate only: known before the kinematics
+        d_base_force = None
+        if implicit_contact and self.contact is not None:
+            f0, dfr, dfv = self.contact.forces(r0[None], base.r_dot[None], derivatives=jacobian)
+            base_force = f0[0]
+            if jacobian:
+                d_base_force = np.zeros((3, 6))
+                d_base_force[:, 3:] = dfr[0] + (nm.b / nm.a) * dfv[0]
+        lam1 = prox.stress(R0, base_force)
+        x = np.concatenate((lam1, y[6:]))
+        lam = x.reshape(n, 6)
+        f_hist, h_hist = nm.history(state.stress)
+        x_dot, x_ddot = nm.rates(x, f_hist, h_hist)
+        g0 = base.pose
+        world = loads.world or use_contact or np.any(prox.world != 0) or base_force is not None
+        kin = forward(x, self.grid, g0, derivatives=jacobian)
+        eta0 = base.twist()
+        V, om = eta0[3:], base.omega
+        eta0_dot = np.concatenate((base.omega_dot, R0.T @ base.r_ddot + cross(V, om)))    # (4.3)
+        A0 = Ad(g0)
+        v0, a0 = A0 @ eta0, A0 @ eta0_dot
+        c_v, c_a = nm.b / nm.a, 1.0 / nm.a
+        ext = np.zeros(6)
+        x_ext, xd_ext, xdd_ext = (np.concatenate((ext, u)) for u in (x, x_dot, x_ddot))
+        Jext = S = None
+        motion_base = (v0, a0, None, None)
+        if jacobian:
+            Rt = R0 @ T
+            S = np.zeros((6, 6))                                # d nu_0 -> spatial twist of the base
+            S[:3, :3] = Rt
+            S[3:, :3] = hat3(r0) @ Rt
+            S[3:, 3:] = np.eye(3)
+            d_eta0 = np.zeros((6, 6))                                                       # (4.18)
+            d_eta0[:3, :3] = c_v * np.eye(3)
+            d_eta0[3:, :3] = hat3(V) @ T
+            d_eta0[3:, 3:] = c_v * R0.T
+            d_eta0_dot = np.zeros((6, 6))                                                   # (4.19)
+            d_eta0_dot[:3, :3] = c_a * np.eye(3)
+            d_eta0_dot[3:, :3] = (hat3(R0.T @ base.r_ddot) - hat3(om) @ hat3(V)) @ T + c_v * hat3(V)
+            d_eta0_dot[3:, 3:] = (c_a * np.eye(3) - c_v * hat3(om)) @ R0.T
+            dv0 = np.zeros((6, 6 + N))
+            da0 = np.zeros((6, 6 + N))
+            dv0[:, :6] = -ad(v0) @ S + A0 @ d_eta0
+            da0[:, :6] = -ad(a0) @ S + A0 @ d_eta0_dot
+            motion_base = (v0, a0, dv0, da0)
+            Jext = np.concatenate((np.broadcast_to(S, (kin.J.shape[0], 6, 6)), kin.J), axis=2)
+        mo = rod_motion(kin.g, Jext, self._end_basis_ext, x_ext, xd_ext, xdd_ext, c_v, c_a,
+                        derivatives=jacobian, base=motion_base)
+        idx = self.grid.contact
+        R = kin.g[idx, :3, :3]
+        Hinv = self._node_compliance
+        xi = lam * Hinv + self._node_reference
+        dist = np.asarray(loads.distributed_wrench, dtype=float)
+        world_force = self._node_density[:, None] * np.asarray(loads.gravity, dtype=float)[None, :] + dist[3:]
+        world_force = np.broadcast_to(world_force, (n, 3)).copy()
+        tip_world = np.concatenate((np.asarray(loads.tip_moment, dtype=float), np.asarray(loads.tip_force, float)))
+        forces = d_forces = None
+        if use_contact:
+            ci = self._contact_index
+            pts = kin.g[ci, :3, 3]
+            vel = mo.velocity[ci]
+            if implicit_contact:
+                rdot = vel[:, 3:] + cross(vel[:, :3], pts)
+                forces, dfr, dfv = self.contact.forces(pts, rdot, derivatives=jacobian)
+                if jacobian:
+                    Jc = Jext[ci]
+                    dr = Jc[:, 3:] - hat3(pts) @ Jc[:, :3]                     # delta r = zeta_v + zeta_w x r
+                    dV = mo.d_velocity[ci]
+                    drdot = dV[:, 3:] - hat3(pts) @ dV[:, :3] + hat3(vel[:, :3]) @ dr
+                    d_forces = dfr @ dr + dfv @ drdot                                      # (k, 3, 6 + N)
+                forces[0] = base_force
+            else:
+                forces = np.asarray(fixed_forces, dtype=float)
+            world_force += self._node_weight[:, None] * forces[self._node_segment]         # (4.45)
+            tip_world[3:] += forces[-1]                                                    # (4.41)
+        Fbar = np.tile(np.asarray(loads.follower_distributed_wrench, dtype=float), (n, 1))
+        Fbar[:, 3:] += np.einsum("kji,kj->ki", R, world_force)
+        Fbar[:, :3] += np.einsum("kji,j->ki", R, dist[:3])
+        res = np.einsum("kji,kj->ki", ad(xi), lam) - Fbar - (lam.T @ self._differentiation).T
+        eta, eta_dot, d_eta, d_eta_dot = mo.body(kin.g[idx], None if Jext is None else Jext[idx], idx)
+        inertial, d_inertial = inertial_wrench(self._node_inertia, eta, eta_dot, d_eta, d_eta_dot)
+        res += inertial
+        Rl = R[-1]
+        F_plus = np.asarray(loads.follower_tip_wrench, dtype=float) + np.concatenate(
+            (Rl.T @ tip_world[:3], Rl.T @ tip_world[3:]))
+        i = self._interface
+        res[i] = lam[i] - lam[i + 1]
+        res[-1] = lam[-1] - F_plus
+        jac = None
+        if jacobian:
+            cols = 6 + N
+            jac = np.zeros((n, 6, cols))
+            local = np.swapaxes(ad(xi), 1, 2) + coad_matrix(lam) * Hinv[:, None, :]
+            block = jac[:, :, 6:].reshape(n, 6, n, 6)
+            k = np.arange(n)
+            block[k, :, k, :] = local
+            block -= np.einsum("jk,ab->kajb", self._differentiation, np.eye(6))
+            if world:
+                Jw = Jext[idx, :3, :]
+                jac[:, 3:, :] -= np.swapaxes(R, 1, 2) @ hat3(world_force) @ Jw
+                if np.any(dist[:3] != 0):
+                    jac[:, :3, :] -= np.swapaxes(R, 1, 2) @ hat3(dist[:3]) @ Jw
+            if d_forces is not None:
+                jac[:, 3:, :] -= np.swapaxes(R, 1, 2) @ (self._node_weight[:, None, None]
+                                                         * d_forces[self._node_segment])
+            jac += d_inertial
+            jac[i] = 0.0
+            blk = jac[:, :, 6:].reshape(n, 6, n, 6)
+            blk[i, :, i, :] = np.eye(6)
+            blk[i, :, i + 1, :] = -np.eye(6)
+            jac[-1] = 0.0
+            jac[-1, :, 6 + N - 6:] = np.eye(6)
+            Jl = Jext[idx[-1], :3, :]
+            jac[-1, :3] -= Rl.T @ hat3(tip_world[:3]) @ Jl
+            jac[-1, 3:] -= Rl.T @ hat3(tip_world[3:]) @ Jl
+            if d_forces is not None:
+                jac[-1, 3:] -= Rl.T @ d_forces[-1]
+            jac = jac.reshape(N, cols)
+            # back to Sigma: the nu_0 columns collect the base's own and those through Lambda(tau_1) (4.13)-(4.14)
+            f = prox.world.copy()
+            if base_force is not None:
+                f[3:] += base_force
+            d_lam1 = np.zeros((6, 6))
+            d_lam1[:3, :3] = -hat3(R0.T @ f[:3]) @ T
+            d_lam1[3:, :3] = -hat3(R0.T @ f[3:]) @ T
+            if d_base_force is not None:
+                d_lam1[3:] -= R0.T @ d_base_force
+            out = jac[:, 6:].copy()
+            out[:, :6] = jac[:, :6] + jac[:, 6:12] @ d_lam1
+            jac = out
+        ev = FreeFreeEvaluation(y, res.ravel(), jac, lam.T.copy(), kin.g, idx)
+        ev.stress_x, ev.base, ev.velocities = x, base, mo.velocity
+        ev.contact_forces = forces
+        return ev
+
+    # -- time stepping --------------------------------------------------------------------------------------------
+
+    def _force_scale(self, state: FreeFreeState, loads: CollocationLoads, forces, prox: ProximalWrench) -> float:
+        """Force scale (N) of the convergence test: the loads, the proximal wrench, the contact forces, the stress
+        of the state, or the momentum the rod would lose in one step, whichever is largest."""
+        l = self.rod.length - self.grid.s
+        mass = float(np.sum(self._node_density) * l / self.nodes.size)
+        speed = float(np.linalg.norm(state.base.r_dot) + np.linalg.norm(state.base.omega) * l)
+        scales = [self._scale(loads), self._stress_scale(state.stress.x), mass * speed / self.time_step,
+                  float(np.abs(prox.follower[3:]).max()), float(np.abs(prox.world[3:]).max()),
+                  float(np.abs(prox.follower[:3]).max()) / l, float(np.abs(prox.world[:3]).max()) / l]
+        if forces is not None:
+            scales.append(float(np.abs(forces).max(initial=0.0)))
+        return max(scales)
+
+    def _solve_stage(self, state, y0, loads, fixed_forces, implicit, tolerance, max_iterations, reuse, prox):
+        """Newton on one stage; with ``reuse`` first the simplified Newton on the kept factorisation (as
+        :meth:`DynamicCollocation.step`), then the full one if that fails."""
+        row_scale = self._row_scale / self._force_scale(state, loads, fixed_forces, prox)
+
+        def evaluate(y, jacobian=True):
+            return self.evaluate_free(y, state, loads, fixed_forces, implicit, jacobian, prox)
+        result = None
+        if reuse is not None:
+            result = simplified_newton(evaluate, y0.copy(), row_scale, tolerance, max_iterations, reuse,
+                                       CollocationResult)
+        if result is None or not result.converged:
+            result = newton(evaluate, y0.copy(), row_scale, tolerance, max_iterations, CollocationResult)
+            if reuse is not None:
+                reuse.lu = None
+        return result
+
+    def contact_state(self, ev: FreeFreeEvaluation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Points (k, 3), velocities (k, 3) and contact forces (k, 3) (world; N) at the contact points of an
+        evaluated state (forces zero without contact)."""
+        ci = self._contact_index
+        pts = ev.poses[ci, :3, 3]
+        vel = ev.velocities[ci]
+        rdot = vel[:, 3:] + cross(vel[:, :3], pts)
+        if self.contact is None:
+            return pts, rdot, np.zeros_like(pts)
+        return pts, rdot, self.contact.forces(pts, rdot)[0]
+
+    def advance(self, state: FreeFreeState, loads: CollocationLoads | None = None, tolerance: float = 1e-10,
+                max_iterations: int = 50, guesses: dict | None = None, reuse: bool = False,
+                proximal: ProximalWrench | None = None) -> FreeFreeStep:
+        """One time step of Algorithm 2 (or one implicit solve). ``guesses`` (a dict the caller keeps between
+        steps) holds each stage's last solution, the thesis' warm starts, and with ``reuse`` each stage's kept
+        Jacobian factorisation (a simplified Newton, refreshed when it stops contracting: at m = 300 a Jacobian
+        costs about twenty residuals); without it every stage starts from the state with a fresh Jacobian. Never
+        raises: a failed solve returns the old state and ``converged = False``. ``proximal``: the wrench at X = 0
+        during this step (default ``self.proximal``)."""
+        loads = loads or self.loads
+        prox = proximal or self.proximal
+        guesses = {} if guesses is None else guesses
+
+        def kept(stage):
+            return guesses.setdefault(f"{stage}_jacobian", JacobianReuse()) if reuse else None
+        start = self.unknowns(state)
+        mode = None if self.contact is None else self.contact.mode
+        iterations = 0
+        forces = None
+        if mode == "implicit":
+            result = self._solve_stage(state, guesses.get("implicit", start), loads, None, True, tolerance,
+                                       max_iterations, kept("implicit"), prox)
+            iterations = result.iterations
+            if result.converged:
+                guesses["implicit"] = result.x
+                forces = result.evaluation.contact_forces
+        else:
+            result = self._solve_stage(state, guesses.get("free", start), loads, None, False, tolerance,
+                                       max_iterations, kept("free"), prox)
+            iterations = result.iterations
+            if result.converged:
+                guesses["free"] = result.x
+                if mode == "thesis":
+                    _, _, forces = self.contact_state(result.evaluation)
+                    if np.any(forces != 0):
+                        result = self._solve_stage(state, guesses.get("constrained", result.x), loads, forces,
+                                                   False, tolerance, max_iterations, kept("constrained"), prox)
+                        iterations += result.iterations
+                        if result.converged:
+                            guesses["constrained"] = result.x
+        pts = result.evaluation.poses[self._contact_index, :3, 3]
+        if forces is None:
+            forces = np.zeros_like(pts)
+        if not result.converged:
+            return FreeFreeStep(state, result, forces, pts, iterations)
+        ev = result.evaluation
+        new = FreeFreeState(self.newmark.advance(state.stress, ev.stress_x), ev.base, state.time + self.time_step)
+        return FreeFreeStep(new, result, forces, pts, iterations)
+
+    # -- observables ----------------------------------------------------------------------------------------------
+
+    def _motion(self, state: FreeFreeState):
+        x = state.stress.x
+        kin = forward(x, self.grid, state.base.pose, derivatives=False)
+        b = state.base
+        eta0 = b.twist()
+        eta0_dot = np.concatenate((b.omega_dot, b.R.T @ b.r_ddot + cross(eta0[3:], b.omega)))
+        A0 = Ad(b.pose)
+        ext = np.zeros(6)
+        mo = rod_motion(kin.g, None, self._end_basis_ext, np.concatenate((ext, x)),
+                        np.concatenate((ext, state.stress.xdot)), np.concatenate((ext, state.stress.xddot)),
+                        derivatives=False, base=(A0 @ eta0, A0 @ eta0_dot, None, None))
+        return kin, mo
+
+    def poses(self, state: FreeFreeState) -> np.ndarray:
+        """Poses (n+1, 4, 4) at the kinematic nodes (material coordinates ``self.grid.X``)."""
+        return self._motion(state)[0].g
+
+    def momentum(self, state: FreeFreeState) -> np.ndarray:
+        """Spatial momentum of a state, (6,): angular about the world origin (kg m^2/s), linear (kg m/s),
+        ``int Ad_g^-T M eta dX`` (trapezoid rule on the kinematic grid, each segment with its own inertia)."""
+        kin, mo = self._motion(state)
+        Ai = Ad_inv(kin.g)
+        eta = (Ai @ mo.velocity[..., None])[..., 0]
+        X, h = self.grid.X, self.grid.h
+        inertia = self.rod.inertia(0.5 * (X[:-1] + X[1:]))
+        q = np.swapaxes(Ai[1:], 1, 2) @ (inertia * eta[1:])[..., None]
+        p = np.swapaxes(Ai[:-1], 1, 2) @ (inertia * eta[:-1])[..., None]
+        return 0.5 * np.sum(h[:, None] * (p[..., 0] + q[..., 0]), axis=0)
+
+    def energy(self, state: FreeFreeState) -> tuple[float, float]:
+        """Kinetic and elastic energies (J), as :meth:`DynamicCollocation.energy` with the base moving."""
+        kin, mo = self._motion(state)
+        eta = (Ad_inv(kin.g) @ mo.velocity[..., None])[..., 0]
+        X, h = self.grid.X, self.grid.h
+        inertia = self.rod.inertia(0.5 * (X[:-1] + X[1:]))
+        kinetic = 0.25 * float(np.sum(h[:, None] * inertia * (eta[:-1] ** 2 + eta[1:] ** 2)))
+        _, elastic = super().energy(replace(state.stress, xdot=np.zeros_like(state.stress.x),
+                                            xddot=np.zeros_like(state.stress.x)))
+        return kinetic, elastic

@@ -1,0 +1,130 @@
+"""The validation cases of thesis §4.7 for the free-free rod (:mod:`catheter_sim_ros.free_free`), shared by the
+tests and the ``ch4_*`` benchmarks.
+
+Elastic longitudinal impact (§4.7.1, after [71], [109]): a rod of length l moving along its axis at V_0 hits a
+rigid plane with its tip. A compression wave runs to the far end and back at ``c = sqrt(E / rho)``: the contact
+lasts ``2 l / c``, the tip force is ``E A V_0 / c`` throughout, the rod is compressed by ``V_0 / c`` of its length
+when the wave reaches the far end (l/4 for the thesis' rod) and leaves at -V_0.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .free_free import FreeFreeCollocation, PenaltyContact, PlaneWall
+from .rod import RodModel
+
+__all__ = ["ImpactSolution", "ImpactRun", "impact_solution", "impact_rod", "run_impact", "impact_stiffness"]
+
+#: The thesis' impact (§4.7.1): l = 1 m, E = 4e5 Pa, A = 0.1 m^2, rho = 1000 kg/m^3, V_0 = 5 m/s, the plane 1 m
+#: ahead of the tip.
+IMPACT = {"length": 1.0, "youngs_modulus": 4e5, "area": 0.1, "density": 1000.0, "speed": 5.0, "gap": 1.0}
+
+
+@dataclass(frozen=True)
+class ImpactSolution:
+    """The analytic impact: ``first_contact_s``, ``duration_s``, ``rebound_velocity_mps`` (along the approach),
+    ``max_compression_m`` and ``tip_force_N`` (its magnitude while in contact, (4.46))."""
+
+    first_contact_s: float
+    duration_s: float
+    rebound_velocity_mps: float
+    max_compression_m: float
+    tip_force_N: float
+
+
+def impact_solution(length: float, youngs_modulus: float, area: float, density: float, speed: float,
+                    gap: float) -> ImpactSolution:
+    """The rigid-wall solution for a uniform rod (SI units; ``gap``: tip to plane at t = 0, m)."""
+    c = math.sqrt(youngs_modulus / density)
+    return ImpactSolution(gap / speed, 2.0 * length / c, -speed, length * speed / c,
+                          youngs_modulus * area * speed / c)
+
+
+def impact_rod(length: float, youngs_modulus: float, area: float, density: float) -> RodModel:
+    """A square rod of cross-section ``area`` (the axial wave sees only E, A and rho)."""
+    return RodModel.uniform(length, shape="square", side=math.sqrt(area), youngs_modulus=youngs_modulus,
+                            poissons_ratio=0.5, density=density)
+
+
+def impact_stiffness(area: float, youngs_modulus: float, density: float, dt: float) -> float:
+    """The penalty of the thesis' two-stage contact for a time step dt: the rod's wave impedance over the step,
+    ``rho A c / dt`` (N/m). With the force taken from the unconstrained step, a stiffer penalty overshoots
+    (it is unstable beyond twice this) and a softer one lets the tip sink in by ``E A V_0 / c / lambda``."""
+    return density * area * math.sqrt(youngs_modulus / density) / dt
+
+
+@dataclass
+class ImpactRun:
+    """A simulated impact: samples per step (``t``, ``tip_x``, ``base_x``, ``tip_force`` along the approach,
+    ``velocity`` of the centre of mass) and the metrics of :class:`ImpactSolution` measured on them, plus
+    ``per_step_s`` (median wall time of a step), ``iterations`` (mean Newton iterations per step) and
+    ``failed`` (the step that did not converge, or None)."""
+
+    t: np.ndarray
+    tip_x: np.ndarray
+    base_x: np.ndarray
+    tip_force: np.ndarray
+    velocity: np.ndarray
+    measured: ImpactSolution | None
+    per_step_s: float
+    iterations: float
+    failed: int | None = None
+    message: str = ""
+
+
+def _crossings(t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Times where y goes from <= 0 to > 0 or back, by linear interpolation (a sample exactly at 0 is the
+    crossing)."""
+    inside = y > 0
+    k = np.nonzero(inside[:-1] != inside[1:])[0]
+    return t[k] - y[k] * (t[k + 1] - t[k]) / (y[k + 1] - y[k])
+
+
+def run_impact(points: int, dt: float, duration: float = 0.45, mode: str = "thesis", stiffness: float | None = None,
+               reuse: bool = True, case: dict | None = None) -> ImpactRun:
+    """Simulate the impact with ``points`` Chebyshev nodes and time step ``dt`` (s) for ``duration`` (s).
+
+    The kinematic grid keeps the thesis' largest arc-length step l / (2 m). ``stiffness`` defaults to
+    :func:`impact_stiffness` in the thesis mode and to 100 times it in the implicit one. Contact times are where
+    the tip crosses the plane (interpolated between steps); the rebound velocity is the linear momentum over the
+    mass at the end."""
+    case = dict(IMPACT, **(case or {}))
+    l, E, A, rho, V0, gap = (case[k] for k in ("length", "youngs_modulus", "area", "density", "speed", "gap"))
+    lam = stiffness or impact_stiffness(A, E, rho, dt) * (100.0 if mode == "implicit" else 1.0)
+    wall = PlaneWall(point=(l + gap, 0.0, 0.0), normal=(1.0, 0.0, 0.0))
+    solver = FreeFreeCollocation(impact_rod(l, E, A, rho), points=points, time_step=dt,
+                                 contact=PenaltyContact(wall, lam, 0.0, nodes=2, mode=mode),
+                                 max_segment_length=l / (2 * points))
+    state = solver.rest_state(velocity=(V0, 0.0, 0.0))
+    mass = rho * A * l
+    guesses: dict = {}
+    rows, walls, its = [], [], []
+    failed, message = None, ""
+    for k in range(int(round(duration / dt))):
+        t0 = time.perf_counter()
+        step = solver.advance(state, guesses=guesses, reuse=reuse)
+        walls.append(time.perf_counter() - t0)
+        if not step.converged:
+            failed, message = k, step.result.message
+            break
+        state = step.state
+        its.append(step.iterations)
+        poses = step.result.evaluation.poses
+        rows.append((state.time, poses[-1, 0, 3], poses[0, 0, 3], -step.tip_force[0],
+                     solver.momentum(state)[3] / mass))
+    r = np.array(rows).reshape(-1, 5)
+    measured = None
+    if failed is None and r.shape[0] > 2:
+        t = np.concatenate(([0.0], r[:, 0]))
+        gap_now = np.concatenate(([-gap], r[:, 1] - (l + gap)))
+        cross = _crossings(t, gap_now)
+        if cross.size >= 2:
+            measured = ImpactSolution(float(cross[0]), float(cross[-1] - cross[0]), float(r[-1, 4]),
+                                      float(np.max(l - (r[:, 1] - r[:, 2]))), float(np.max(r[:, 3])))
+    return ImpactRun(r[:, 0], r[:, 1], r[:, 2], r[:, 3], r[:, 4], measured,
+                     float(np.median(walls)) if walls else 0.0, float(np.mean(its)) if its else 0.0,
+                     failed, message)

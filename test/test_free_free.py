@@ -1,0 +1,246 @@
+"""Free-free dynamic collocation with contact (thesis ch. 4): the analytic Jacobian against central differences
+(with the proximal wrench, gravity, contact and friction), momentum, the elastic impact against its analytic
+solution, the contact law and bad input."""
+
+import numpy as np
+import pytest
+
+from catheter_sim_ros.collocation import CollocationLoads
+from catheter_sim_ros.free_free import (BaseMotion, BlobWall, FreeFreeCollocation, FreeFreeState, PenaltyContact,
+                                        PlaneWall, ProximalWrench, right_jacobian_so3)
+from catheter_sim_ros.free_free_cases import IMPACT, impact_solution, run_impact
+from catheter_sim_ros.lie import exp_so3, hat3, vee3
+from catheter_sim_ros.newmark import NewmarkState
+from catheter_sim_ros.rod import RodModel, Section, TipShape
+from catheter_sim_ros.surfaces import straight_tube
+
+RUBBER = dict(shape="square", side=0.005, youngs_modulus=5e6, poissons_ratio=0.5, density=1100.0)
+
+
+def _three_pieces():
+    return RodModel((Section(length=0.2, outer_radius=1e-3, youngs_modulus=1e8, density=1500.0),
+                     Section(length=0.1, outer_radius=0.7e-3, youngs_modulus=3e7, density=1200.0)),
+                    TipShape("j", radius=0.03, angle=1.0))
+
+
+def _central_differences(f, y, rel=1e-5, floor=1e-3):
+    cols = []
+    for j in range(y.size):
+        h = rel * max(floor, abs(y[j]))
+        e = np.zeros(y.size)
+        e[j] = h
+        cols.append((f(y + e) - f(y - e)) / (2.0 * h))
+    return np.stack(cols, axis=1)
+
+
+def test_right_jacobian_of_exp_matches_finite_differences():
+    theta = np.array([0.3, -0.7, 0.5])
+    T = right_jacobian_so3(theta)
+    R = exp_so3(theta)
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = 1e-6
+        dR = (exp_so3(theta + e) - exp_so3(theta - e)) / 2e-6
+        np.testing.assert_allclose(vee3(R.T @ dR), T[:, k], atol=1e-8)
+    np.testing.assert_allclose(right_jacobian_so3(np.array([1e-6, 0, 0])), np.eye(3) - 0.5 * hat3([1e-6, 0, 0]),
+                               atol=1e-12)
+
+
+def test_proximal_wrench_sets_the_first_stress_in_the_mobile_or_the_inertial_frame():
+    R0 = exp_so3(np.array([0.4, -0.2, 0.9]))
+    follower = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    world = np.array([-1.0, 0.5, 2.0, 0.3, -0.7, 1.1])
+    np.testing.assert_allclose(ProximalWrench(follower=follower).stress(R0), -follower)              # (4.9)
+    np.testing.assert_allclose(ProximalWrench(world=world).stress(R0),
+                               -np.concatenate((R0.T @ world[:3], R0.T @ world[3:])))                # (4.10)
+    with pytest.raises(ValueError, match="proximal world wrench: must be 6 finite numbers"):
+        ProximalWrench(world=[0.0, np.nan, 0, 0, 0, 0])
+
+
+def _moving_state(solver, rng, turn=(0.2, -0.4, 0.3), size=2e-4):
+    """A step's start with every rate non-zero (stress rates, base velocities and accelerations) and a trial
+    Sigma near it; the Jacobian holds at any point, not only at solutions."""
+    n = solver.size
+    stress = NewmarkState(rng.normal(size=n) * size, rng.normal(size=n) * 50 * size, rng.normal(size=n) * 5e3 * size)
+    base = BaseMotion(exp_so3(np.array(turn)), np.array([0.01, -0.02, 0.005]),
+                      np.array([0.5, -1.0, 2.0]), np.array([3.0, 1.0, -2.0]), np.array([0.3, 0.1, -0.2]),
+                      np.array([-1.0, 2.0, 0.5]))
+    state = FreeFreeState(stress, base)
+    y = solver.unknowns(state)
+    y[:3] += rng.normal(size=3) * 1e-3
+    y[6:] += rng.normal(size=y.size - 6) * 0.05 * size
+    return state, y
+
+
+@pytest.mark.parametrize("case", ["free", "fixed_forces", "implicit_plane", "implicit_tube"])
+def test_free_free_jacobian_matches_central_differences(case, rng):
+    """(3.21) with the first six columns (4.13)-(4.19): to 1e-6 of the largest entry, on a rod of three pieces with
+    a follower and a world proximal wrench, gravity, world tip loads and, by case, contact forces held (Algorithm 2's
+    constrained stage) or as functions of the unknowns with Coulomb friction (a plane and a blobby tube)."""
+    loads = CollocationLoads(gravity=(0.0, 0.0, -9.81), tip_force=(0.0, 2e-3, -1e-3), tip_moment=(0.0, 1e-4, 0.0),
+                             follower_tip_wrench=(1e-5, 0.0, 2e-5, 0.0, 1e-4, 0.0))
+    prox = ProximalWrench(follower=(1e-4, 2e-4, -1e-4, 0.03, 0.005, 0.002), world=(0.0, 1e-4, 0.0, 0.0, 0.01, -0.005))
+    contact = None
+    if case in ("fixed_forces", "implicit_plane"):
+        contact = PenaltyContact(PlaneWall((0.0, 0.0, -1e-3), (0.0, 0.0, -1.0)), 6000.0, 0.2, nodes=7,
+                                 mode="thesis" if case == "fixed_forces" else "implicit")
+    elif case == "implicit_tube":
+        wall = BlobWall(straight_tube((-0.05, 0.0, 0.0), (1.0, 0.0, 0.0), 0.45, radius=3e-3), "taubin")
+        contact = PenaltyContact(wall, 300.0, 0.1, nodes=9, mode="implicit")
+    solver = FreeFreeCollocation(_three_pieces(), 5, loads, time_step=1e-3, proximal=prox, contact=contact)
+    assert len(solver.pieces) == 3
+    # in the tube the rod lies along its axis, nearly straight (a rod leaving the blobs' reach has no distance)
+    tube = case == "implicit_tube"
+    state, y = _moving_state(solver, rng, (0.0, 0.0, 0.05) if tube else (0.2, -0.4, 0.3), 2e-6 if tube else 2e-4)
+    fixed = None
+    if case == "fixed_forces":
+        fixed = rng.normal(size=(len(solver._contact_X), 3)) * 0.01
+    if contact is not None and case != "fixed_forces":
+        y[3:6] = (0.0, 2.2e-3, -2.2e-3)                   # the base and the rod near it pressed into the wall
+    implicit = case.startswith("implicit")
+
+    def residual(z):
+        return solver.evaluate_free(z, state, fixed_forces=fixed, implicit_contact=implicit,
+                                    jacobian=False).residual
+    ev = solver.evaluate_free(y, state, fixed_forces=fixed, implicit_contact=implicit)
+    if implicit:
+        assert np.any(ev.contact_forces != 0), "the case must be in contact"
+    numeric = _central_differences(residual, y)
+    err = np.abs(ev.jacobian - numeric).max() / np.abs(numeric).max()
+    assert err < 1e-6, err
+    # the base columns alone (they are the free-free part) at the same precision
+    assert np.abs(ev.jacobian[:, :6] - numeric[:, :6]).max() / np.abs(numeric[:, :6]).max() < 1e-6
+
+
+def test_contact_force_law_penalty_and_sliding_friction():
+    """(4.35)-(4.39): lambda max(0, phi) w, and mu |n| against the tangential velocity; no force outside the wall,
+    none along a zero slip in the thesis' exact law, derivatives against differences in the implicit one."""
+    wall = PlaneWall((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+    c = PenaltyContact(wall, 1000.0, 0.3, nodes=2)
+    pts = np.array([[0.0, 0.0, 2e-3], [0.0, 0.0, -1e-3], [0.0, 0.0, 1e-3]])
+    vel = np.array([[0.1, 0.0, 0.5], [1.0, 0.0, 0.0], [0.0, 0.0, 0.2]])
+    f, _, _ = c.forces(pts, vel)
+    np.testing.assert_allclose(f[0], [-0.3 * 2.0, 0.0, -2.0])          # pushed out, friction against +x slip
+    np.testing.assert_allclose(f[1], 0.0)                               # outside the wall
+    np.testing.assert_allclose(f[2], [0.0, 0.0, -1.0])                  # no slip, no friction
+    ci = PenaltyContact(wall, 1000.0, 0.3, nodes=2, mode="implicit")
+    p0, v0 = np.array([[0.01, 0.0, 2e-3]]), np.array([[0.02, -0.01, 0.3]])
+    _, dfr, dfv = ci.forces(p0, v0, derivatives=True)
+    for k in range(3):
+        e = np.zeros((1, 3))
+        e[0, k] = 1e-7
+        np.testing.assert_allclose((ci.forces(p0 + e, v0)[0] - ci.forces(p0 - e, v0)[0])[0] / 2e-7, dfr[0, :, k],
+                                   rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose((ci.forces(p0, v0 + e)[0] - ci.forces(p0, v0 - e)[0])[0] / 2e-7, dfv[0, :, k],
+                                   rtol=1e-6, atol=1e-6)
+
+
+def test_iterative_distance_of_the_thesis_lands_on_the_wall():
+    """(4.32)-(4.34): the point moved by phi along its normal has zeta = 0; the Taubin estimate does not."""
+    tube = straight_tube((-0.05, 0.0, 0.0), (1.0, 0.0, 0.0), 0.1, radius=2e-3)
+    pts = np.array([[0.0, 0.0, 2.4e-3], [0.0, 1.5e-3, 0.0], [0.01, -1.0e-3, -1.9e-3]])
+    phi, w, _, _ = BlobWall(tube).distance(pts)
+    np.testing.assert_allclose(tube.evaluate(pts + phi[:, None] * w, hessian=False).zeta, 0.0,
+                               atol=1e-9 * tube.threshold)
+    taubin, _, _, _ = BlobWall(tube, "taubin").distance(pts)
+    assert np.abs(tube.evaluate(pts + taubin[:, None] * w, hessian=False).zeta).max() > 1e-4 * tube.threshold
+    assert np.all(np.sign(phi) == np.sign(tube.evaluate(pts, hessian=False).zeta))
+
+
+def test_rigid_motion_of_an_unloaded_rod_is_exact():
+    """An unstressed rod translating and spinning about its own axis is a solution: the stress stays zero, the base
+    moves at its velocity, the momentum stays what it was."""
+    solver = FreeFreeCollocation(RodModel.uniform(0.3, **RUBBER), 8, time_step=2e-3)
+    state = solver.rest_state(velocity=(0.2, -0.1, 0.3), angular_velocity=(4.0, 0.0, 0.0))
+    p0 = solver.momentum(state)
+    for _ in range(10):
+        step = solver.advance(state)
+        assert step.converged
+        state = step.state
+    np.testing.assert_allclose(state.base.r, np.array([0.2, -0.1, 0.3]) * 10 * 2e-3, atol=1e-12)
+    np.testing.assert_allclose(state.base.omega, [4.0, 0.0, 0.0], atol=1e-9)
+    assert np.abs(state.stress.x).max() < 1e-9
+    np.testing.assert_allclose(solver.momentum(state), p0, atol=1e-12)
+
+
+def test_free_floating_rod_keeps_its_momentum_after_a_push():
+    """A world wrench at the base ramped on and off smoothly (so the start is consistent) gives the rod exactly its
+    impulse, linear and angular about the origin; released, the rod keeps both while it bends and swings."""
+    solver = FreeFreeCollocation(RodModel.uniform(0.3, **RUBBER), 12, time_step=1e-3, max_segment_length=2e-3)
+    fmax = np.array([0.0, 2e-4, 1e-4, 0.01, 0.02, 0.0])
+    T = 0.05
+    state = solver.rest_state()
+    guesses: dict = {}
+    impulse, prev = np.zeros(6), np.zeros(6)
+    for k in range(50):
+        f = fmax * np.sin(np.pi * (k + 1) * 1e-3 / T) ** 2
+        step = solver.advance(state, guesses=guesses, reuse=True, proximal=ProximalWrench(world=f))
+        assert step.converged, step.result.message
+        state = step.state
+        wrench = np.concatenate((f[:3] + np.cross(state.base.r, f[3:]), f[3:]))    # about the origin
+        impulse += 0.5e-3 * (prev + wrench)
+        prev = wrench
+    pushed = solver.momentum(state)
+    scale = np.linalg.norm(pushed[:3]) + 0.3 * np.linalg.norm(pushed[3:])          # angular: l |P| beside |L|
+    assert np.linalg.norm(pushed[3:] - impulse[3:]) < 1e-3 * np.linalg.norm(impulse[3:])
+    assert np.linalg.norm(pushed[:3] - impulse[:3]) < 3e-3 * scale
+    moved = solver.poses(state)[:, :3, 3]
+    drift = np.zeros(6)
+    for _ in range(50):
+        step = solver.advance(state, guesses=guesses, reuse=True)
+        assert step.converged, step.result.message
+        state = step.state
+        drift = np.maximum(drift, np.abs(solver.momentum(state) - pushed))
+    assert np.linalg.norm(drift[3:]) < 5e-3 * np.linalg.norm(pushed[3:])
+    assert np.linalg.norm(drift[:3]) < 1e-2 * scale
+    # it did move and deform: not a trivially conserved rest state
+    assert np.linalg.norm(solver.poses(state)[:, :3, 3] - moved, axis=1).max() > 5e-3
+
+
+def test_elastic_impact_against_the_analytic_solution():
+    """§4.7.1 at m = 48 (the bench runs the thesis' m = 300): every quantity within the issue's tolerance at
+    Delta t = 2 ms, and the errors that the time step sets shrink from 2.5 ms to 1 ms."""
+    exact = impact_solution(**IMPACT)
+    assert exact.duration_s == pytest.approx(0.1) and exact.max_compression_m == pytest.approx(0.25)
+    assert exact.tip_force_N == pytest.approx(1e4) and exact.first_contact_s == pytest.approx(0.2)
+    runs = {dt: run_impact(48, dt) for dt in (2.5e-3, 2e-3, 1e-3)}
+    for dt, r in runs.items():
+        assert r.failed is None and r.measured is not None, (dt, r.message)
+    m = runs[2e-3].measured
+    assert m.first_contact_s == pytest.approx(0.2, abs=1e-9)
+    assert m.duration_s == pytest.approx(0.1, rel=0.05)
+    assert m.rebound_velocity_mps == pytest.approx(-5.0, rel=0.05)
+    assert m.max_compression_m == pytest.approx(0.25, rel=0.05)
+    assert m.tip_force_N == pytest.approx(1e4, rel=0.10)
+    for key, ref in (("duration_s", 0.1), ("rebound_velocity_mps", -5.0), ("max_compression_m", 0.25)):
+        errs = [abs(getattr(runs[dt].measured, key) - ref) for dt in (2.5e-3, 2e-3, 1e-3)]
+        assert errs[0] > errs[1] > errs[2], (key, errs)
+    # the tip never sinks into the plane by more than the penalty allows: E A V0 / c / lambda (2 mm at 1 ms)
+    r = runs[1e-3]
+    assert (r.tip_x - 2.0).max() < 1.5 * 1e4 / (2000.0 / 1e-3)
+
+
+def test_bad_input_is_rejected_with_the_parameter_named():
+    wall = PlaneWall((0, 0, 0), (0, 0, 1))
+    with pytest.raises(ValueError, match="contact.stiffness: must be a finite number > 0"):
+        PenaltyContact(wall, -1.0)
+    with pytest.raises(ValueError, match="contact.friction: must be a finite number >= 0"):
+        PenaltyContact(wall, 1.0, friction=float("nan"))
+    with pytest.raises(ValueError, match="contact.nodes: must be an integer >= 2"):
+        PenaltyContact(wall, 1.0, nodes=1)
+    with pytest.raises(ValueError, match="contact.mode: must be 'thesis' or 'implicit'"):
+        PenaltyContact(wall, 1.0, mode="explicit")
+    with pytest.raises(ValueError, match="plane normal: must not be zero"):
+        PlaneWall((0, 0, 0), (0, 0, 0))
+    with pytest.raises(ValueError, match="contact distance: must be 'iterative' or 'taubin'"):
+        BlobWall(None, "exact")
+
+
+def test_a_failed_step_returns_the_old_state():
+    """A step that cannot converge (here: one iteration allowed, far from the solution) is reported, not raised,
+    and keeps the state."""
+    solver = FreeFreeCollocation(RodModel.uniform(0.3, **RUBBER), 8, time_step=2e-3,
+                                 proximal=ProximalWrench(follower=(0.0, 0.0, 0.0, 5.0, 0.0, 0.0)))
+    state = solver.rest_state()
+    step = solver.advance(state, max_iterations=1, tolerance=1e-14)
+    assert not step.converged and step.state is state and step.result.message
