@@ -34,26 +34,36 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .collocation import CollocationEvaluation, CollocationLoads, CollocationResult, DynamicCollocation
 from .kinematics import forward
-from .lie import Ad, Ad_inv, ad, coad_matrix, cross, exp_so3, hat3
+from .lie import Ad, Ad_inv, ad, coad_matrix, cross, exp_so3, hat3, vee3
 from .newmark import NewmarkState
 from .newton import JacobianReuse, newton, simplified_newton
 from .rod_motion import EndBasis, inertial_wrench, rod_motion
 
-__all__ = ["BaseMotion", "FreeFreeState", "ProximalWrench", "PlaneWall", "BlobWall", "PenaltyContact",
+if TYPE_CHECKING:
+    from .steppers import StepOutcome
+
+__all__ = ["BaseMotion", "FreeFreeState", "ProximalWrench", "ProximalHand", "PlaneWall", "BlobWall", "SheathedWall",
+           "PenaltyContact",
            "FreeFreeCollocation", "FreeFreeStep", "right_jacobian_so3", "FRICTION_SLIP_SPEED"]
 
 #: Slip speed (m/s) below which the implicit friction force falls linearly to zero instead of jumping between
 #: +-mu |n|: the exact Coulomb law (4.37) has no derivative at zero slip. 0.1 mm/s is a hundredth of the slowest
 #: insertion speed the node commands, so sliding contact is Coulomb to 0.5 % and a held rod creeps at most at it.
 FRICTION_SLIP_SPEED = 1e-4
+#: Smallest force scale of a step's convergence test, relative to EI / l^2 (what bends the rod by a radian): a step
+#: with no load, no stress and no motion would otherwise be judged against rounding.
+FORCE_FLOOR = 1e-9
 #: Newton iterations of the iterative signed distance (4.33): quadratic from the Taubin start, three reach
 #: rounding for a point within a blob width of the wall.
 DISTANCE_ITERATIONS = 4
+#: The projection counts as on the wall where |zeta| there is below this fraction of the iso-level S.
+DISTANCE_LANDED = 1e-6
 
 
 def right_jacobian_so3(theta: np.ndarray) -> np.ndarray:
@@ -195,7 +205,11 @@ class BlobWall:
                 slope = np.einsum("ki,ki->k", moved.gradient, w)                         # (4.34)
                 ok = np.abs(slope) > 1e-300
                 o = np.where(ok, o - moved.zeta / np.where(ok, slope, 1.0), o)
-            phi = o
+            # along a fixed normal there need not be a root (between two blobs deep in the lumen the normal runs
+            # along the axis): keep the Taubin estimate where the projection did not land on the wall
+            landed = np.abs(self.surface.evaluate(points + o[:, None] * w, hessian=False).zeta) <= \
+                DISTANCE_LANDED * self.surface.threshold
+            phi = np.where(landed & np.isfinite(o) & (np.sign(o) == np.sign(zeta)), o, phi)
         return phi, w, None, None
 
 
@@ -261,6 +275,105 @@ class PenaltyContact:
         return force, d_force_dr, d_force_drdot
 
 
+@dataclass(frozen=True)
+class SheathedWall:
+    """An introducer sheath joined to a vessel at the insertion point: a point behind the insertion plane
+    (``(r - point) . axis < 0``) is in a straight sheath of radius ``radius`` about the insertion axis, one ahead of
+    it is against ``vessel`` (a :class:`BlobWall` or :class:`PlaneWall`, or None: no wall ahead). The free-free
+    catheter is whole, hub to tip, and the part not yet inserted lies in the sheath."""
+
+    vessel: object
+    point: np.ndarray
+    axis: np.ndarray
+    radius: float
+
+    def __post_init__(self) -> None:
+        a = _vector(self.axis, 3, "sheath axis")
+        object.__setattr__(self, "axis", a / np.linalg.norm(a))
+        object.__setattr__(self, "point", _vector(self.point, 3, "sheath point"))
+        if not (math.isfinite(self.radius) and self.radius > 0):
+            raise ValueError(f"sheath radius: must be a finite number > 0 m (got {self.radius!r})")
+
+    def distance(self, points: np.ndarray, derivatives: bool = False):
+        points = np.asarray(points, dtype=float)
+        rel = points - self.point
+        along = rel @ self.axis
+        radial = rel - along[:, None] * self.axis
+        rho = np.sqrt(np.einsum("ki,ki->k", radial, radial))
+        safe = np.where(rho > 1e-300, rho, 1.0)
+        u = np.where((rho > 1e-300)[:, None], radial / safe[:, None], 0.0)
+        phi = rho - self.radius
+        w = -u
+        dphi = u.copy() if derivatives else None
+        dw = None
+        if derivatives:
+            P = np.eye(3) - self.axis[:, None] * self.axis[None, :]
+            dw = -(P - u[:, :, None] * u[:, None, :]) / safe[:, None, None]
+        ahead = along >= 0.0
+        if self.vessel is None:
+            phi[ahead] = -1.0                                   # nothing to touch ahead of the sheath
+        elif np.any(ahead):
+            vp, vw, vdp, vdw = self.vessel.distance(points[ahead], derivatives)
+            phi[ahead], w[ahead] = vp, vw
+            if derivatives:
+                dphi[ahead], dw[ahead] = vdp, vdw
+        return phi, w, dphi, dw
+
+
+@dataclass(frozen=True)
+class ProximalHand:
+    """A hand holding the catheter's hub: a spring-damper between the base section and a commanded pose, whose
+    wrench on the rod (world frame, about the base point) is
+
+        n = K (p - r_0) + D (v - r_dot_0),   c = K_r e + D_r (w - R_0 Omega_0),   e = vee(A - A^T) / 2,
+        A = R_cmd R_0^T
+
+    (e is the rotation from the base to the command, sin(angle) times its axis). It is a function of the step's
+    base unknowns, with its derivative, so a stiff hand needs no small time step.
+
+    Args:
+        pose: the commanded hub pose (4, 4).
+        velocity: its world linear velocity (m/s); angular_velocity: its world angular velocity (rad/s).
+        stiffness / damping: K (N/m) and D (N s/m), >= 0.
+        rotational_stiffness / rotational_damping: K_r (N m/rad) and D_r (N m s/rad), >= 0.
+    """
+
+    pose: np.ndarray
+    stiffness: float
+    damping: float
+    rotational_stiffness: float
+    rotational_damping: float
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    angular_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self) -> None:
+        for key in ("stiffness", "damping", "rotational_stiffness", "rotational_damping"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"hand {key}: must be a finite number >= 0 (got {value!r})")
+
+    def wrench(self, base: BaseMotion, T: np.ndarray, c_v: float, derivatives: bool = True):
+        """The world wrench (moment, force) (6,) on the base in the trial ``base`` and, with ``derivatives``, its
+        derivative (6, 6) with respect to nu_0 = (Theta_0, r_0) (``T`` = T(Theta_0), ``c_v`` = d r_dot / d r)."""
+        g = np.asarray(self.pose, dtype=float)
+        R0, Rc = base.R, g[:3, :3]
+        A = Rc @ R0.T
+        e = 0.5 * vee3(A - A.T)
+        omega_s = R0 @ base.omega
+        force = self.stiffness * (g[:3, 3] - base.r) + self.damping * (np.asarray(self.velocity) - base.r_dot)
+        moment = self.rotational_stiffness * e + self.rotational_damping * (np.asarray(self.angular_velocity)
+                                                                            - omega_s)
+        if not derivatives:
+            return np.concatenate((moment, force)), None
+        # delta A = -A hat(R_0 T dTheta): e's derivative column by column in the spatial rotation
+        E = np.stack([0.5 * vee3(-A @ hat3(col) + (A @ hat3(col)).T) for col in np.eye(3)], axis=1)
+        d = np.zeros((6, 6))
+        d[:3, :3] = self.rotational_stiffness * E @ R0 @ T - \
+            self.rotational_damping * R0 @ (c_v * np.eye(3) - hat3(base.omega) @ T)
+        d[3:, 3:] = -(self.stiffness + self.damping * c_v) * np.eye(3)
+        return np.concatenate((moment, force)), d
+
+
 # -- the solver -------------------------------------------------------------------------------------------------
 
 @dataclass
@@ -272,6 +385,7 @@ class FreeFreeEvaluation(CollocationEvaluation):
     base: BaseMotion = None
     velocities: np.ndarray = None
     contact_forces: np.ndarray | None = None
+    hand_wrench: np.ndarray | None = None
 
 
 @dataclass
@@ -370,7 +484,8 @@ class FreeFreeCollocation(DynamicCollocation):
 
     def evaluate_free(self, y: np.ndarray, state: FreeFreeState, loads: CollocationLoads | None = None,
                       fixed_forces: np.ndarray | None = None, implicit_contact: bool = False,
-                      jacobian: bool = True, proximal: ProximalWrench | None = None) -> FreeFreeEvaluation:
+                      jacobian: bool = True, proximal: ProximalWrench | None = None,
+                      hand: "ProximalHand | None" = None) -> FreeFreeEvaluation:
         """The residual R(Sigma) (3.20) of the step from ``state`` and, if asked, its Jacobian dR/dSigma ((3.21)
         with (4.13)-(4.19)).
 
@@ -382,6 +497,7 @@ class FreeFreeCollocation(DynamicCollocation):
             implicit_contact: the contact forces as functions of y instead.
             jacobian: also compute dR/dSigma.
             proximal: the wrench at X = 0 for this step (default ``self.proximal``): a hand that sets it per step.
+            hand: a :class:`ProximalHand` whose spring-damper wrench on the base (a function of nu_0) adds to it.
         """
         loads = loads or self.loads
         prox = proximal or self.proximal
@@ -401,6 +517,10 @@ class FreeFreeCollocation(DynamicCollocation):
             if jacobian:
                 d_base_force = np.zeros((3, 6))
                 d_base_force[:, 3:] = dfr[0] + (nm.b / nm.a) * dfv[0]
+        hand_wrench = d_hand = None
+        if hand is not None:
+            hand_wrench, d_hand = hand.wrench(base, T, nm.b / nm.a, jacobian)
+            prox = ProximalWrench(prox.follower, prox.world + hand_wrench)
         lam1 = prox.stress(R0, base_force)
         x = np.concatenate((lam1, y[6:]))
         lam = x.reshape(n, 6)
@@ -520,19 +640,25 @@ class FreeFreeCollocation(DynamicCollocation):
             d_lam1[3:, :3] = -hat3(R0.T @ f[3:]) @ T
             if d_base_force is not None:
                 d_lam1[3:] -= R0.T @ d_base_force
+            if d_hand is not None:
+                d_lam1[:3] -= R0.T @ d_hand[:3]
+                d_lam1[3:] -= R0.T @ d_hand[3:]
             out = jac[:, 6:].copy()
             out[:, :6] = jac[:, :6] + jac[:, 6:12] @ d_lam1
             jac = out
         ev = FreeFreeEvaluation(y, res.ravel(), jac, lam.T.copy(), kin.g, idx)
         ev.stress_x, ev.base, ev.velocities = x, base, mo.velocity
         ev.contact_forces = forces
+        ev.hand_wrench = hand_wrench
         return ev
 
     # -- time stepping --------------------------------------------------------------------------------------------
 
-    def _force_scale(self, state: FreeFreeState, loads: CollocationLoads, forces, prox: ProximalWrench) -> float:
-        """Force scale (N) of the convergence test: the loads, the proximal wrench, the contact forces, the stress
-        of the state, or the momentum the rod would lose in one step, whichever is largest."""
+    def _force_scale(self, state: FreeFreeState, loads: CollocationLoads, forces, prox: ProximalWrench,
+                     hand=None) -> float:
+        """Force scale (N) of the convergence test: the loads, the proximal wrench, the hand's pull towards its
+        command, the contact forces, the stress of the state, or the momentum the rod would lose in one step,
+        whichever is largest, and at least :data:`FORCE_FLOOR` of the force that bends the rod by a radian."""
         l = self.rod.length - self.grid.s
         mass = float(np.sum(self._node_density) * l / self.nodes.size)
         speed = float(np.linalg.norm(state.base.r_dot) + np.linalg.norm(state.base.omega) * l)
@@ -541,15 +667,24 @@ class FreeFreeCollocation(DynamicCollocation):
                   float(np.abs(prox.follower[:3]).max()) / l, float(np.abs(prox.world[:3]).max()) / l]
         if forces is not None:
             scales.append(float(np.abs(forces).max(initial=0.0)))
+        if hand is not None:
+            b = state.base
+            g = np.asarray(hand.pose, dtype=float)
+            scales.append(hand.stiffness * float(np.linalg.norm(g[:3, 3] - b.r))
+                          + hand.damping * float(np.linalg.norm(np.asarray(hand.velocity) - b.r_dot)))
+            scales.append((hand.rotational_stiffness * float(np.linalg.norm(g[:3, :3] - b.R))
+                           + hand.rotational_damping * float(np.linalg.norm(hand.angular_velocity))) / l)
+        scales.append(FORCE_FLOOR * float(self.rod.hookean(np.array([self.grid.s]))[0, 1]) / l ** 2)
         return max(scales)
 
-    def _solve_stage(self, state, y0, loads, fixed_forces, implicit, tolerance, max_iterations, reuse, prox):
+    def _solve_stage(self, state, y0, loads, fixed_forces, implicit, tolerance, max_iterations, reuse, prox,
+                     hand=None):
         """Newton on one stage; with ``reuse`` first the simplified Newton on the kept factorisation (as
         :meth:`DynamicCollocation.step`), then the full one if that fails."""
-        row_scale = self._row_scale / self._force_scale(state, loads, fixed_forces, prox)
+        row_scale = self._row_scale / self._force_scale(state, loads, fixed_forces, prox, hand)
 
         def evaluate(y, jacobian=True):
-            return self.evaluate_free(y, state, loads, fixed_forces, implicit, jacobian, prox)
+            return self.evaluate_free(y, state, loads, fixed_forces, implicit, jacobian, prox, hand)
         result = None
         if reuse is not None:
             result = simplified_newton(evaluate, y0.copy(), row_scale, tolerance, max_iterations, reuse,
@@ -573,13 +708,14 @@ class FreeFreeCollocation(DynamicCollocation):
 
     def advance(self, state: FreeFreeState, loads: CollocationLoads | None = None, tolerance: float = 1e-10,
                 max_iterations: int = 50, guesses: dict | None = None, reuse: bool = False,
-                proximal: ProximalWrench | None = None) -> FreeFreeStep:
+                proximal: ProximalWrench | None = None, hand: "ProximalHand | None" = None) -> FreeFreeStep:
         """One time step of Algorithm 2 (or one implicit solve). ``guesses`` (a dict the caller keeps between
         steps) holds each stage's last solution, the thesis' warm starts, and with ``reuse`` each stage's kept
         Jacobian factorisation (a simplified Newton, refreshed when it stops contracting: at m = 300 a Jacobian
         costs about twenty residuals); without it every stage starts from the state with a fresh Jacobian. Never
         raises: a failed solve returns the old state and ``converged = False``. ``proximal``: the wrench at X = 0
-        during this step (default ``self.proximal``)."""
+        during this step (default ``self.proximal``); ``hand``: a spring-damper holding the base (its wrench is
+        implicit in the step)."""
         loads = loads or self.loads
         prox = proximal or self.proximal
         guesses = {} if guesses is None else guesses
@@ -592,14 +728,14 @@ class FreeFreeCollocation(DynamicCollocation):
         forces = None
         if mode == "implicit":
             result = self._solve_stage(state, guesses.get("implicit", start), loads, None, True, tolerance,
-                                       max_iterations, kept("implicit"), prox)
+                                       max_iterations, kept("implicit"), prox, hand)
             iterations = result.iterations
             if result.converged:
                 guesses["implicit"] = result.x
                 forces = result.evaluation.contact_forces
         else:
             result = self._solve_stage(state, guesses.get("free", start), loads, None, False, tolerance,
-                                       max_iterations, kept("free"), prox)
+                                       max_iterations, kept("free"), prox, hand)
             iterations = result.iterations
             if result.converged:
                 guesses["free"] = result.x
@@ -607,7 +743,7 @@ class FreeFreeCollocation(DynamicCollocation):
                     _, _, forces = self.contact_state(result.evaluation)
                     if np.any(forces != 0):
                         result = self._solve_stage(state, guesses.get("constrained", result.x), loads, forces,
-                                                   False, tolerance, max_iterations, kept("constrained"), prox)
+                                                   False, tolerance, max_iterations, kept("constrained"), prox, hand)
                         iterations += result.iterations
                         if result.converged:
                             guesses["constrained"] = result.x
@@ -661,3 +797,235 @@ class FreeFreeCollocation(DynamicCollocation):
         _, elastic = super().energy(replace(state.stress, xdot=np.zeros_like(state.stress.x),
                                             xddot=np.zeros_like(state.stress.x)))
         return kinetic, elastic
+
+
+# -- the stepper (solver.name: dynamic) ------------------------------------------------------------------------
+
+#: Newmark gamma of the node's dynamic solver: the collocation's spurious modes (Re s up to ~1e4 1/s for the
+#: thesis' rubber rod at m = 12-24, growing 1-9 % per step undamped at Delta t <= 1 ms) are damped from gamma ~ 0.55;
+#: 0.6 (beta = 0.3025) damps them everywhere we looked, at the price of first-order accuracy in time. The thesis'
+#: 1/2 (undamped) stays available.
+NODE_GAMMA = 0.6
+#: Newmark substeps per tick above this are refused (a 100 Hz tick at 1 us steps).
+MAX_STEPS_PER_TICK = 10000
+
+
+@dataclass(frozen=True)
+class DynamicSettings:
+    """``solver:`` settings of ``solver.name: dynamic`` (SI units).
+
+    Attributes:
+        points: Chebyshev nodes per smooth piece of the catheter.
+        time_step: largest Newmark step (s); a tick is ceil(tick / time_step) equal steps.
+        gamma: Newmark gamma in [1/2, 1] (beta = (gamma + 1/2)^2 / 4): see :data:`NODE_GAMMA`.
+        contact: ``implicit`` (default) or ``thesis`` (Algorithm 2).
+        distance: ``taubin`` or ``iterative`` (only with the thesis' contact).
+        hand_stiffness / hand_damping: the hand on the hub (N/m, N s/m); damping None: critical for the
+            catheter's mass.
+        hand_rotational_stiffness / hand_rotational_damping: N m/rad, N m s/rad; damping None: critical for the
+            catheter's axial moment of inertia.
+        sheath_radius: the introducer sheath's inner radius (m); None: twice the catheter's outer radius.
+        tolerance / max_iterations: Newton's, on the dimensionless residual.
+    """
+
+    name: str = "dynamic"
+    points: int = 16
+    time_step: float = 1e-3
+    gamma: float = NODE_GAMMA
+    contact: str = "implicit"
+    distance: str = "taubin"
+    hand_stiffness: float = 1000.0
+    hand_damping: float | None = None
+    hand_rotational_stiffness: float = 1e-3
+    hand_rotational_damping: float | None = None
+    sheath_radius: float | None = None
+    tolerance: float = 1e-8
+    max_iterations: int = 30
+
+
+def parse_settings(name: str, raw: dict) -> DynamicSettings:
+    """The scene's ``solver:`` mapping for ``dynamic``, validated (errors name the key and the range)."""
+    from .collocation import MAX_POINTS
+    from .config_checks import check_keys, choice, number
+
+    keys = ("name", "points", "time_step", "gamma", "contact", "distance", "hand_stiffness", "hand_damping",
+            "hand_rotational_stiffness", "hand_rotational_damping", "sheath_radius", "tolerance", "max_iterations")
+    check_keys(raw, keys, "solver")
+    contact = choice(raw, "contact", "solver", ("implicit", "thesis"), "implicit")
+    distance = choice(raw, "distance", "solver", ("taubin", "iterative"), "taubin")
+    if contact == "implicit" and distance != "taubin":
+        raise ValueError("solver.distance: the implicit contact needs 'taubin' (the iterative distance of (4.32) has "
+                         "no derivative)")
+
+    def optional(key, low):
+        return number(raw, key, "solver", low=low, low_open=False) if raw.get(key) is not None else None
+    return DynamicSettings(
+        name=name, contact=contact, distance=distance,
+        points=number(raw, "points", "solver", default=16, low=2, high=MAX_POINTS, low_open=False, integer=True),
+        time_step=number(raw, "time_step", "solver", default=1e-3, low=0.0, high=0.1),
+        gamma=number(raw, "gamma", "solver", default=NODE_GAMMA, low=0.5, high=1.0, low_open=False),
+        hand_stiffness=number(raw, "hand_stiffness", "solver", default=1000.0, low=0.0),
+        hand_damping=optional("hand_damping", 0.0),
+        hand_rotational_stiffness=number(raw, "hand_rotational_stiffness", "solver", default=1e-3, low=0.0),
+        hand_rotational_damping=optional("hand_rotational_damping", 0.0),
+        sheath_radius=number(raw, "sheath_radius", "solver", low=0.0) if raw.get("sheath_radius") is not None
+        else None,
+        tolerance=number(raw, "tolerance", "solver", default=1e-8, low=0.0, high=1e-2),
+        max_iterations=number(raw, "max_iterations", "solver", default=30, low=1, high=1000, low_open=False,
+                              integer=True))
+
+
+class FreeFreeStepper:
+    """``solver.name: dynamic``: the free-free catheter of ch. 4 behind the stepper interface, pushed and turned by a
+    hand on its hub.
+
+    The whole catheter is simulated, hub to tip. For a device pose (inserted length L, rotation theta) the hub's
+    commanded pose lies on the insertion axis ``l - L`` behind the insertion point, turned by theta
+    (:func:`catheter_sim_ros.kinematics.base_pose`): the tip would be L ahead of it if the catheter were straight.
+    A :class:`ProximalHand` pulls the hub there; the part behind the insertion point lies in an introducer sheath
+    (:class:`SheathedWall`), the part ahead meets the vessel. A tick of dt seconds is ceil(dt / time_step) Newmark
+    steps with the command interpolated linearly between the tick's start and end. ``base_wrench`` is what the
+    catheter applies on the hand (minus the hand's wrench), ``arc_length`` is measured from the insertion point
+    along the catheter (negative in the sheath).
+    """
+
+    name = "dynamic"
+    _CACHE = 4
+
+    def __init__(self, scene):
+        from .collocation import CollocationLoads
+        from .kinematics import base_pose
+
+        if getattr(scene, "instruments", ()):
+            raise ValueError("solver.name: dynamic runs one catheter; coaxial instruments need newton")
+        self._scene = scene
+        self.settings = scene.solver
+        self._base_pose = base_pose
+        self._loads = CollocationLoads.from_scene(scene.loads)
+        rod = scene.rod
+        self._length = rod.length
+        radius = max(sec.contact_radius for sec in rod.sections)
+        s = self.settings
+        sheath = s.sheath_radius if s.sheath_radius is not None else 2.0 * radius
+        ins = scene.insertion
+        vessel = None if scene.wall is None else BlobWall(scene.wall, s.distance)
+        self._wall = SheathedWall(vessel, ins.point, ins.direction, sheath)
+        self._contact = PenaltyContact(self._wall, scene.contact.stiffness, scene.contact.friction,
+                                       nodes=int(scene.contact.nodes), mode=s.contact)
+        edges = np.unique(np.concatenate(([0.0], rod.breakpoints(), [rod.length])))
+        mids, widths = 0.5 * (edges[:-1] + edges[1:]), np.diff(edges)
+        mass = float(np.sum(rod.linear_density(mids) * widths))
+        spin = float(np.sum(rod.inertia(mids)[:, 0] * widths))
+        # critical damping of the hub spring with the whole catheter as its mass (axially it is; sideways the
+        # hub's share is smaller and the spring overdamped, which a hand is)
+        self._damping = s.hand_damping if s.hand_damping is not None else 2.0 * math.sqrt(s.hand_stiffness * mass)
+        self._rot_damping = s.hand_rotational_damping if s.hand_rotational_damping is not None else \
+            2.0 * math.sqrt(s.hand_rotational_stiffness * spin)
+        self._solvers: dict = {}
+        self._state: FreeFreeState | None = None
+        self._guesses: dict = {}
+        self._pose = None
+        self._last = None
+        self.time = 0.0
+
+    def hub_pose(self, pose) -> np.ndarray:
+        """The commanded hub pose (4, 4) for a device pose."""
+        ins = self._scene.insertion
+        point = np.asarray(ins.point, dtype=float) + (float(pose.inserted_length) - self._length) * ins.direction
+        return self._base_pose(point, ins.frame, float(pose.rotation))
+
+    def _solver(self, h: float, base=None) -> FreeFreeCollocation:
+        key = round(h, 15)
+        solver = self._solvers.get(key)
+        if solver is None:
+            s = self.settings
+            solver = FreeFreeCollocation(self._scene.rod, s.points, self._loads,
+                                         np.eye(4) if base is None else base, self._scene.max_segment_length,
+                                         time_step=h, gamma=s.gamma, beta=(s.gamma + 0.5) ** 2 / 4,
+                                         contact=self._contact)
+            if len(self._solvers) >= self._CACHE:
+                self._solvers.pop(next(iter(self._solvers)))
+            self._solvers[key] = solver
+        return solver
+
+    def _hand(self, pose, velocity: float, spin: float) -> ProximalHand:
+        g = self.hub_pose(pose)
+        ins = self._scene.insertion
+        s = self.settings
+        return ProximalHand(g, s.hand_stiffness, self._damping, s.hand_rotational_stiffness, self._rot_damping,
+                            velocity * ins.direction, spin * ins.direction)
+
+    def _outcome(self, converged: bool, message: str = "", iterations: int = 0, residual: float = 0.0):
+        from .steppers import StepOutcome
+
+        solver, ev, forces, pose = self._last
+        g = ev.poses
+        inserted = float(pose.inserted_length)
+        arc = solver.grid.X - (self._length - inserted)
+        pts = g[solver._contact_index, :3, 3]
+        gaps = self._wall.distance(pts)[0]
+        touching = np.linalg.norm(forces, axis=1) > 0
+        hand = ev.hand_wrench if ev.hand_wrench is not None else np.zeros(6)
+        return StepOutcome(converged=converged, pose=pose, iterations=iterations, residual=residual,
+                           message=message, q=self._state.stress.x.copy(), arc_length=arc,
+                           positions=g[:, :3, 3].copy(), rotations=g[:, :3, :3].copy(),
+                           contact_points=pts[touching], contact_forces=forces[touching],
+                           contact_gaps=gaps[touching], base_wrench=-np.concatenate((hand[3:], hand[:3])),
+                           tip_wrench=np.zeros(6))
+
+    def reset(self, pose) -> "StepOutcome":
+        """At rest and stress-free at the hub pose of ``pose``, held there by the hand."""
+        self._solvers.clear()
+        self._guesses = {}
+        self.time = 0.0
+        try:
+            solver = self._solver(float(self.settings.time_step), self.hub_pose(pose))
+            state = solver.rest_state()
+            hand = self._hand(pose, 0.0, 0.0)
+            ev = solver.evaluate_free(solver.unknowns(state), state, implicit_contact=self._contact.mode == "implicit",
+                                      jacobian=False, hand=hand)
+        except Exception as exc:  # noqa: BLE001 - reported as a bad scene, never a traceback
+            raise ValueError(f"dynamic: the initial state could not be built: {exc}") from exc
+        forces = ev.contact_forces if ev.contact_forces is not None else np.zeros((len(solver._contact_X), 3))
+        self._state, self._pose = state, pose
+        self._last = (solver, ev, forces, pose)
+        return self._outcome(True)
+
+    def advance(self, start, end, dt: float) -> "StepOutcome":
+        from .steppers import DevicePose
+
+        try:
+            if not (math.isfinite(dt) and dt > 0):
+                raise ValueError(f"tick dt must be > 0 s (got {dt!r})")
+            n = max(1, math.ceil(dt / self.settings.time_step - 1e-9))
+            if n > MAX_STEPS_PER_TICK:
+                raise ValueError(f"a tick of {dt} s needs {n} steps of at most {self.settings.time_step} s "
+                                 f"(limit {MAX_STEPS_PER_TICK})")
+            h = dt / n
+            solver = self._solver(h)
+            speed = (end.inserted_length - start.inserted_length) / dt
+            spin = (end.rotation - start.rotation) / dt
+            state, iterations, step = self._state, 0, None
+            for k in range(n):
+                a = (k + 1) / n
+                target = DevicePose(start.inserted_length + a * (end.inserted_length - start.inserted_length),
+                                    start.rotation + a * (end.rotation - start.rotation))
+                step = solver.advance(state, tolerance=self.settings.tolerance,
+                                      max_iterations=self.settings.max_iterations, guesses=self._guesses,
+                                      reuse=True, hand=self._hand(target, speed, spin))
+                iterations += step.iterations
+                if not step.converged:
+                    self._guesses = {}
+                    return self._outcome(False, f"step {k + 1}/{n} at t = {self.time + (k + 1) * h:.6g} s: "
+                                         f"{step.result.message}", iterations, step.result.residual)
+                state = step.state
+        except Exception as exc:  # noqa: BLE001 - a failed solve must never escape a tick
+            return self._outcome(False, f"solver error: {type(exc).__name__}: {exc}")
+        self._state, self.time, self._pose = state, self.time + dt, end
+        self._last = (solver, step.result.evaluation, step.contact_forces, end)
+        return self._outcome(True, "", iterations, step.result.residual)
+
+
+def make_stepper(scene) -> FreeFreeStepper:
+    """The ``dynamic`` stepper of a scene."""
+    return FreeFreeStepper(scene)

@@ -17,7 +17,8 @@ import numpy as np
 from .free_free import FreeFreeCollocation, PenaltyContact, PlaneWall
 from .rod import RodModel
 
-__all__ = ["ImpactSolution", "ImpactRun", "impact_solution", "impact_rod", "run_impact", "impact_stiffness"]
+__all__ = ["ImpactSolution", "ImpactRun", "impact_solution", "impact_rod", "run_impact", "impact_stiffness",
+           "HelixRun", "helix_wall", "run_helix"]
 
 #: The thesis' impact (§4.7.1): l = 1 m, E = 4e5 Pa, A = 0.1 m^2, rho = 1000 kg/m^3, V_0 = 5 m/s, the plane 1 m
 #: ahead of the tip.
@@ -128,3 +129,79 @@ def run_impact(points: int, dt: float, duration: float = 0.45, mode: str = "thes
     return ImpactRun(r[:, 0], r[:, 1], r[:, 2], r[:, 3], r[:, 4], measured,
                      float(np.median(walls)) if walls else 0.0, float(np.mean(its)) if its else 0.0,
                      failed, message)
+
+
+# -- frictional insertion into a helical tube (§4.7.2) ------------------------------------------------------------
+
+#: The thesis' rubber rod and tube (§4.7.2): l = 0.35 m, radius 5 mm, E = 5e6 Pa, nu = 0.5, rho = 1100 kg/m^3,
+#: pushed by a follower force of 1 N at its base; penalty 6000 N/m on 100 contact nodes; Delta t = 0.5 ms for
+#: 0.2125 s. The thesis does not give where the rod starts: here straight in the lead-in, its tip where the helix
+#: begins to rise (x = 0.25 m), the tube extended behind the base so that the whole rod starts inside.
+HELIX = {"length": 0.35, "radius": 5e-3, "youngs_modulus": 5e6, "poissons_ratio": 0.5, "density": 1100.0,
+         "push": 1.0, "stiffness": 6000.0, "contact_nodes": 100, "time_step": 5e-4, "duration": 0.2125,
+         "lead_in": 0.25}
+
+
+@dataclass
+class HelixRun:
+    """A simulated insertion: per step ``t``, the tip position ``tip`` (k, 3), the deepest centreline penetration
+    ``penetration`` (m, positive in the wall) and ``per_step_s`` (median wall time), ``iterations`` (mean per step),
+    ``failed`` and ``message``; ``tube_end_x`` is where the tube's centreline ends."""
+
+    t: np.ndarray
+    tip: np.ndarray
+    penetration: np.ndarray
+    per_step_s: float
+    iterations: float
+    tube_end_x: float
+    failed: int | None = None
+    message: str = ""
+
+
+def helix_wall():
+    """The helical tube of :func:`catheter_sim_ros.surfaces.helix_tube`, extended 0.15 m behind the origin."""
+    from .surfaces import helix_tube
+    return helix_tube(back=0.15)
+
+
+def run_helix(points: int, friction: float, time_step: float | None = None, duration: float | None = None,
+              mode: str = "thesis", wall=None, gamma: float = 0.5, reuse: bool = True) -> HelixRun:
+    """Push the rubber rod into the helical tube with friction ``friction`` (see :data:`HELIX`); ``gamma`` > 1/2
+    damps the Newmark scheme (beta = (gamma + 1/2)^2 / 4)."""
+    from .free_free import BlobWall, ProximalWrench
+    from .surfaces import helix_centerline
+
+    h = HELIX
+    dt = time_step or h["time_step"]
+    T = duration or h["duration"]
+    rod = RodModel.uniform(h["length"], outer_radius=h["radius"], youngs_modulus=h["youngs_modulus"],
+                           poissons_ratio=h["poissons_ratio"], density=h["density"])
+    wall = wall or helix_wall()
+    base = np.eye(4)
+    base[0, 3] = h["lead_in"] - h["length"]
+    # the implicit contact needs the derivatives of the distance, which only the Taubin estimate has
+    estimate = "taubin" if mode == "implicit" else "iterative"
+    contact = PenaltyContact(BlobWall(wall, estimate), h["stiffness"], friction, nodes=h["contact_nodes"], mode=mode)
+    solver = FreeFreeCollocation(rod, points=points, time_step=dt, base=base, contact=contact,
+                                 proximal=ProximalWrench(follower=(0.0, 0.0, 0.0, h["push"], 0.0, 0.0)),
+                                 gamma=gamma, beta=(gamma + 0.5) ** 2 / 4)
+    state = solver.rest_state()
+    guesses: dict = {}
+    t, tips, depth, walls, its = [], [], [], [], []
+    failed, message = None, ""
+    for k in range(int(round(T / dt))):
+        t0 = time.perf_counter()
+        step = solver.advance(state, guesses=guesses, reuse=reuse)
+        walls.append(time.perf_counter() - t0)
+        if not step.converged:
+            failed, message = k, step.result.message
+            break
+        state = step.state
+        its.append(step.iterations)
+        t.append(state.time)
+        tips.append(step.result.evaluation.poses[-1, :3, 3].copy())
+        depth.append(float(np.max(contact.wall.distance(step.contact_points)[0])))
+    end_x = float(helix_centerline()[-1, 0])
+    return HelixRun(np.array(t), np.array(tips).reshape(-1, 3), np.array(depth),
+                    float(np.median(walls)) if walls else 0.0, float(np.mean(its)) if its else 0.0, end_x,
+                    failed, message)

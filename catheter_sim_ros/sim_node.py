@@ -64,7 +64,8 @@ STIFFNESS_TOPICS = {"base_stiffness_insertion": "~/base_stiffness/insertion",
 # name: (default, description, range (low, high) or None, read_only)
 PARAMETERS = {
     "scene": (DEFAULT_SCENE, "Scene: built-in name (see config/scenes) or path to a scene YAML file.", None, True),
-    "solver": ("", "Solver override: newton, bdf, radau or rk45; empty keeps the scene's solver.", None, True),
+    "solver": ("", "Solver override by name (newton, bdf, radau, rk45; dynamic: the free-free rod of thesis ch. 4, "
+               "on its own clock); empty keeps the scene's solver.", None, True),
     "rate": (100.0, "Simulation ticks and state messages per second (Hz).", (1.0, 1000.0), True),
     "world_frame": ("world", "frame_id of every published pose, wrench, cloud and marker.", None, True),
     "cmd_timeout": (0.5, "Seconds of simulated time without a cmd_vel message after which the speeds are "
@@ -190,6 +191,12 @@ class CatheterSimNode(Node):
         self._instrument_diameters = {ins.name: 2.0 * float(ins.rod.contact_radius_at(np.array([ins.rod.length]))[0])
                                       for ins in scene.instruments}
         self._realtime = bool(p["realtime"])
+        if scene.solver.name == "dynamic" and self._realtime:
+            # the dynamic rod runs slower than real time on the scenes we ship (0.05-0.6 s per 10 ms tick on a
+            # 2-core VM): paced on the wall clock it would drop lag every tick; its own clock keeps every step
+            self.get_logger().info("solver dynamic: ticking on the node's own clock (/clock, use_sim_time), "
+                                   "the real-time factor in /diagnostics")
+            self._realtime = False
         # Stamps: simulation time. On the wall clock it starts at the wall time of start-up so that
         # tools without use_sim_time see current stamps; on its own clock it starts at 0 (/clock).
         self._origin_ns = time.time_ns() if self._realtime else 0

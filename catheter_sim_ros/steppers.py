@@ -105,6 +105,7 @@ _BUILTIN = {
     "collocation": ("catheter_sim_ros.collocation", "make_stepper", "parse_settings"),
     "lagrangian_dynamic": ("catheter_sim_ros.clamped_steppers", "make_lagrangian_stepper", "parse_dynamic_settings"),
     "shooting": ("catheter_sim_ros.clamped_steppers", "make_shooting_stepper", "parse_dynamic_settings"),
+    "dynamic": ("catheter_sim_ros.free_free", "make_stepper", "parse_settings"),
 }
 _REGISTERED: dict[str, tuple[Callable, Callable | None]] = {}
 

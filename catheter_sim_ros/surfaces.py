@@ -621,18 +621,18 @@ def helix_centerline(lead_in: float = 0.25, ramp: float = 0.1, helix_radius: flo
 
 def helix_tube(tube_radius: float = 0.016, blob_width: float = 2e-3, threshold: float = 2e-5,
                helix_radius: float = 0.03, pitch: float = 0.25, lead_in: float = 0.25,
-               ramp: float = 0.1, length: float = 0.8, **kw) -> BlobSurface:
+               ramp: float = 0.1, length: float = 0.8, back: float = 0.03, **kw) -> BlobSurface:
     """The thesis helical tube: blobs of width 2e-3 and S = 2e-5 along the centreline of
     :func:`helix_centerline`, spaced so that the wall lies at ``tube_radius`` (0.016 m).
 
     The thesis gives 45 blobs but not the centreline; with its width and threshold a 0.016 m wall
     needs a spacing of about 13.7 mm, so 45 blobs cover only 0.6 m, shorter than the fully inserted
     0.7 m rod of §5.6.2. We keep width, threshold, tube and helix radii and use as many blobs as the
-    0.83 m centreline (0.8 m ahead of the insertion point, 0.03 m behind it) needs: 62."""
+    0.83 m centreline (0.8 m ahead of the insertion point, ``back`` = 0.03 m behind it) needs: 62."""
     from scipy.optimize import brentq
     spacing = brentq(lambda h: threshold_for_radius(tube_radius, blob_width, h) - threshold,
                      0.2 * tube_radius, 3.0 * tube_radius)
-    line = helix_centerline(lead_in, ramp, helix_radius, pitch, length)
+    line = helix_centerline(lead_in, ramp, helix_radius, pitch, length, back)
     centers = _resample_polyline(line, spacing)
     return BlobSurface(centers, blob_width, threshold, name="helix_tube", **kw)
 

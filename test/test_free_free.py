@@ -2,12 +2,15 @@
 (with the proximal wrench, gravity, contact and friction), momentum, the elastic impact against its analytic
 solution, the contact law and bad input."""
 
+import math
+
 import numpy as np
 import pytest
 
 from catheter_sim_ros.collocation import CollocationLoads
 from catheter_sim_ros.free_free import (BaseMotion, BlobWall, FreeFreeCollocation, FreeFreeState, PenaltyContact,
-                                        PlaneWall, ProximalWrench, right_jacobian_so3)
+                                        PlaneWall, ProximalHand, ProximalWrench, SheathedWall, parse_settings,
+                                        right_jacobian_so3)
 from catheter_sim_ros.free_free_cases import IMPACT, impact_solution, run_impact
 from catheter_sim_ros.lie import exp_so3, hat3, vee3
 from catheter_sim_ros.newmark import NewmarkState
@@ -72,11 +75,12 @@ def _moving_state(solver, rng, turn=(0.2, -0.4, 0.3), size=2e-4):
     return state, y
 
 
-@pytest.mark.parametrize("case", ["free", "fixed_forces", "implicit_plane", "implicit_tube"])
+@pytest.mark.parametrize("case", ["free", "fixed_forces", "implicit_plane", "implicit_tube", "hand_in_sheath"])
 def test_free_free_jacobian_matches_central_differences(case, rng):
     """(3.21) with the first six columns (4.13)-(4.19): to 1e-6 of the largest entry, on a rod of three pieces with
     a follower and a world proximal wrench, gravity, world tip loads and, by case, contact forces held (Algorithm 2's
-    constrained stage) or as functions of the unknowns with Coulomb friction (a plane and a blobby tube)."""
+    constrained stage) or as functions of the unknowns with Coulomb friction (a plane, a blobby tube, and the
+    node's set-up: an introducer sheath joined to the tube and a spring-damper hand on the hub)."""
     loads = CollocationLoads(gravity=(0.0, 0.0, -9.81), tip_force=(0.0, 2e-3, -1e-3), tip_moment=(0.0, 1e-4, 0.0),
                              follower_tip_wrench=(1e-5, 0.0, 2e-5, 0.0, 1e-4, 0.0))
     prox = ProximalWrench(follower=(1e-4, 2e-4, -1e-4, 0.03, 0.005, 0.002), world=(0.0, 1e-4, 0.0, 0.0, 0.01, -0.005))
@@ -87,22 +91,36 @@ def test_free_free_jacobian_matches_central_differences(case, rng):
     elif case == "implicit_tube":
         wall = BlobWall(straight_tube((-0.05, 0.0, 0.0), (1.0, 0.0, 0.0), 0.45, radius=3e-3), "taubin")
         contact = PenaltyContact(wall, 300.0, 0.1, nodes=9, mode="implicit")
-    solver = FreeFreeCollocation(_three_pieces(), 5, loads, time_step=1e-3, proximal=prox, contact=contact)
-    assert len(solver.pieces) == 3
+    elif case == "hand_in_sheath":
+        # the node's set-up: a sheath behind x = 0.1, the vessel ahead, a hand on the hub near its command
+        tube = BlobWall(straight_tube((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.45, radius=3e-3), "taubin")
+        contact = PenaltyContact(SheathedWall(tube, (0.1, 0.0, 0.0), (1.0, 0.0, 0.0), 1.5e-3), 300.0, 0.1,
+                                 nodes=9, mode="implicit")
+    hand = None
+    rod = _three_pieces()
+    if case == "hand_in_sheath":
+        rod = RodModel.uniform(0.3, outer_radius=1e-3, youngs_modulus=1e8, density=1500.0)
+        pose = np.eye(4)
+        pose[:3, :3] = exp_so3(np.array([0.01, 0.02, -0.01]))
+        pose[:3, 3] = (1e-5, 1.6e-3, -1.21e-3)
+        hand = ProximalHand(pose, 1000.0, 2.0, 0.01, 1e-4, velocity=(0.01, 0.0, 0.0), angular_velocity=(1.0, 0, 0))
+    solver = FreeFreeCollocation(rod, 5, loads, time_step=1e-3, proximal=prox, contact=contact)
     # in the tube the rod lies along its axis, nearly straight (a rod leaving the blobs' reach has no distance)
-    tube = case == "implicit_tube"
-    state, y = _moving_state(solver, rng, (0.0, 0.0, 0.05) if tube else (0.2, -0.4, 0.3), 2e-6 if tube else 2e-4)
+    tube = case in ("implicit_tube", "hand_in_sheath")
+    turn = (0.0, 0.0, 0.05) if case == "implicit_tube" else (0.0, 0.0, 0.0) if tube else (0.2, -0.4, 0.3)
+    state, y = _moving_state(solver, rng, turn, 2e-6 if tube else 2e-4)
     fixed = None
     if case == "fixed_forces":
         fixed = rng.normal(size=(len(solver._contact_X), 3)) * 0.01
     if contact is not None and case != "fixed_forces":
-        y[3:6] = (0.0, 2.2e-3, -2.2e-3)                   # the base and the rod near it pressed into the wall
-    implicit = case.startswith("implicit")
+        # the base and the rod near it pressed into the wall (the sheath's radius is 1.5 mm)
+        y[3:6] = (0.0, 1.6e-3, -1.2e-3) if case == "hand_in_sheath" else (0.0, 2.2e-3, -2.2e-3)
+    implicit = case.startswith("implicit") or case == "hand_in_sheath"
 
     def residual(z):
-        return solver.evaluate_free(z, state, fixed_forces=fixed, implicit_contact=implicit,
-                                    jacobian=False).residual
-    ev = solver.evaluate_free(y, state, fixed_forces=fixed, implicit_contact=implicit)
+        return solver.evaluate_free(z, state, fixed_forces=fixed, implicit_contact=implicit, jacobian=False,
+                                    hand=hand).residual
+    ev = solver.evaluate_free(y, state, fixed_forces=fixed, implicit_contact=implicit, hand=hand)
     if implicit:
         assert np.any(ev.contact_forces != 0), "the case must be in contact"
     numeric = _central_differences(residual, y)
@@ -244,3 +262,47 @@ def test_a_failed_step_returns_the_old_state():
     state = solver.rest_state()
     step = solver.advance(state, max_iterations=1, tolerance=1e-14)
     assert not step.converged and step.state is state and step.result.message
+
+
+def test_dynamic_stepper_pushes_and_turns_the_catheter_through_its_hand():
+    """``solver.name: dynamic`` behind the facade on the curved tube: 10 mm/s for 0.3 s moves the tip 3 mm along
+    the insertion axis (the hand's lag is a fraction of a millimetre), a rotation command turns the hub and the
+    tip section with it, and reset returns to the start."""
+    from catheter_sim_ros.session import build_simulation
+
+    sim = build_simulation("catheter_tube", "dynamic")
+    start = sim.state
+    tip0 = start.positions[-1].copy()
+    sim.command(insertion_rate=0.01)
+    for _ in range(30):
+        st = sim.step(0.01)
+        assert st.converged, st.message
+    moved = st.positions[-1] - tip0
+    assert moved[0] == pytest.approx(3e-3, rel=0.05) and np.linalg.norm(moved[1:]) < 1e-4
+    assert st.inserted_length == pytest.approx(start.inserted_length + 3e-3, abs=1e-9)
+    sim.command(insertion_rate=0.0, rotation_rate=2.0)
+    for _ in range(25):
+        st = sim.step(0.01)
+        assert st.converged, st.message
+    sim.command(rotation_rate=0.0)
+    for _ in range(20):
+        st = sim.step(0.01)
+    # the tip section's normal turned by the commanded 0.5 rad about the insertion axis, within the hand's lag
+    n0, n1 = start.rotations[-1][:, 1], st.rotations[-1][:, 1]
+    assert math.atan2(np.cross(n0, n1) @ np.array([1.0, 0, 0]), n0 @ n1) == pytest.approx(0.5, abs=0.03)
+    again = sim.reset()
+    np.testing.assert_allclose(again.positions, start.positions, atol=1e-12)
+
+
+def test_dynamic_settings_are_validated_with_the_key_named():
+    assert parse_settings("dynamic", {"name": "dynamic"}).gamma == 0.6
+    with pytest.raises(ValueError, match="solver.points"):
+        parse_settings("dynamic", {"points": 1})
+    with pytest.raises(ValueError, match="solver.contact"):
+        parse_settings("dynamic", {"contact": "soft"})
+    with pytest.raises(ValueError, match="solver.distance: the implicit contact needs 'taubin'"):
+        parse_settings("dynamic", {"distance": "iterative"})
+    with pytest.raises(ValueError, match="solver.relax: unknown key"):
+        parse_settings("dynamic", {"relax": 3})
+    with pytest.raises(ValueError, match="hand stiffness: must be a finite number >= 0"):
+        ProximalHand(np.eye(4), -1.0, 0.0, 0.0, 0.0)

@@ -764,3 +764,71 @@ def test_coaxial_instruments_are_commanded_and_published_each_on_their_own_and_v
         obs.close()
     result = verify_log(log_path)
     assert result["ok"] and result["ticks"] > 100, result["message"]
+
+
+def test_dynamic_solver_moves_the_tip_publishes_everything_and_verifies(tmp_path):
+    """``solver:=dynamic`` (the free-free rod of ch. 4, pushed by a hand on its hub): cmd_vel insertion moves the
+    tip, every topic publishes, the node runs on its own clock with the real-time factor in /diagnostics, and the
+    log replays to 1e-9 m."""
+    log_path = tmp_path / "dynamic_run"
+    obs = Observer("catheter_test_dynamic")
+    proc = start_node(tmp_path, FAST_MESH, "solver:=dynamic", log_path=log_path)
+    try:
+        obs.wait_for(lambda: obs.cmd_vel.get_subscription_count() > 0 and len(obs.joints) > 5, 90.0, "sim_node")
+        with obs.lock:
+            before = obs.joints[-1][2].position[0]
+        obs.wait_for(lambda: len(obs.clock_ns) > 2, 10.0, "/clock")
+        end = time.monotonic() + 4.0
+        while time.monotonic() < end:
+            obs.twist(0.01)
+            time.sleep(0.05)
+        obs.twist(0.0)
+        obs.wait_for(lambda: any(s.name.endswith("solver") for d in obs.diagnostics for s in d.status), 10.0,
+                     "diagnostics")
+        with obs.lock:
+            after = obs.joints[-1][2].position[0]
+            counts = dict(obs.counts)
+            statuses = [s for d in obs.diagnostics for s in d.status if s.name.endswith("solver")]
+        assert after > before + 1e-3, (before, after)
+        assert all(counts[k] > 0 for k in OUTPUTS), counts
+        values = {kv.key: kv.value for kv in statuses[-1].values}
+        assert values["solver"] == "dynamic" and float(values["real_time_factor"]) > 0
+        assert values["failed_steps_total"] == "0", statuses[-1].message
+    finally:
+        stop_node(proc)
+        obs.close()
+    res = verify_log(log_path)
+    assert res["ok"], res["message"]
+    assert res["max_position_error"] <= 1e-9
+
+
+def test_dynamic_solver_reports_a_step_that_fails_and_keeps_serving(tmp_path):
+    """A dynamic step that cannot converge (one Newton iteration allowed) is reported in /diagnostics as a
+    warning, and the node keeps publishing."""
+    scene = scene_data("catheter_tube")
+    scene["solver"] = {"name": "dynamic", "max_iterations": 1, "tolerance": 1e-12}
+    path = tmp_path / "dynamic_fail.yaml"
+    path.write_text(yaml.safe_dump(scene))
+    obs = Observer("catheter_test_dynamic_fail")
+    proc = start_node(tmp_path, FAST_MESH, f"scene:={path}")
+    try:
+        obs.wait_for(lambda: obs.cmd_vel.get_subscription_count() > 0 and len(obs.joints) > 2, 90.0, "sim_node")
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end:
+            obs.twist(0.01)
+            time.sleep(0.05)
+
+        def warned():
+            with obs.lock:
+                return [s for d in obs.diagnostics for s in d.status
+                        if s.name.endswith("solver") and int({kv.key: kv.value for kv in s.values}.get(
+                            "failed_steps_total", 0)) > 0]
+        obs.wait_for(lambda: bool(warned()), 15.0, "a failed step in /diagnostics")
+        status = warned()[-1]
+        assert status.level == status.WARN and "did not converge" in status.message
+        n = len(obs.joints)
+        obs.wait_for(lambda: len(obs.joints) > n + 2, 10.0, "joint states after the failure")
+        assert proc.poll() is None
+    finally:
+        stop_node(proc)
+        obs.close()
