@@ -56,9 +56,16 @@ __all__ = ["BaseMotion", "FreeFreeState", "ProximalWrench", "ProximalHand", "Pla
 #: +-mu |n|: the exact Coulomb law (4.37) has no derivative at zero slip. 0.1 mm/s is a hundredth of the slowest
 #: insertion speed the node commands, so sliding contact is Coulomb to 0.5 % and a held rod creeps at most at it.
 FRICTION_SLIP_SPEED = 1e-4
+#: A query point farther than this from the origin (m) is a diverged line-search trial, not a catheter: its distance
+#: is NaN (the neighbour search overflows on such points).
+WILD_TRIAL = 1e6
 #: Smallest force scale of a step's convergence test, relative to EI / l^2 (what bends the rod by a radian): a step
 #: with no load, no stress and no motion would otherwise be judged against rounding.
-FORCE_FLOOR = 1e-9
+FORCE_FLOOR = 1e-6
+#: The rod's own weight (N per kg, standard gravity) is the smallest force scale of a step, gravity on or not: a
+#: catheter coming to rest in a hand has no other force to judge its residual by, and the rounding of the stiff hand
+#: (Jacobian condition ~6e9 for the thesis catheter) leaves ~1e-12 N, above 1e-8 of its vanishing momentum.
+WEIGHT_FLOOR = 9.80665
 #: Newton iterations of the iterative signed distance (4.33): quadratic from the Taubin start, three reach
 #: rounding for a point within a blob width of the wall.
 DISTANCE_ITERATIONS = 4
@@ -187,6 +194,18 @@ class BlobWall:
 
     def distance(self, points: np.ndarray, derivatives: bool = False):
         points = np.asarray(points, dtype=float)
+        finite = np.all(np.isfinite(points) & (np.abs(points) < WILD_TRIAL), axis=1)
+        if not np.all(finite):
+            # a line search's wild trial: NaN distances make its residual non-finite, so the search backs off
+            out = [np.full(points.shape[0], np.nan), np.full(points.shape, np.nan), None, None]
+            if derivatives:
+                out[2], out[3] = np.full(points.shape, np.nan), np.full(points.shape + (3,), np.nan)
+            if np.any(finite):
+                part = self.distance(points[finite], derivatives)
+                for o, p in zip(out, part):
+                    if o is not None:
+                        o[finite] = p
+            return tuple(out)
         sample = self.surface.evaluate(points, hessian=derivatives)
         grad, zeta = sample.gradient, sample.zeta
         norm = np.maximum(np.sqrt(np.einsum("ki,ki->k", grad, grad)), 1e-300)
@@ -278,7 +297,8 @@ class PenaltyContact:
 @dataclass(frozen=True)
 class SheathedWall:
     """An introducer sheath joined to a vessel at the insertion point: a point behind the insertion plane
-    (``(r - point) . axis < 0``) is in a straight sheath of radius ``radius`` about the insertion axis, one ahead of
+    (``(r - point) . axis < 0``) is in a straight sheath about the insertion axis in which the centreline can
+    move ``radius`` off the axis, one ahead of
     it is against ``vessel`` (a :class:`BlobWall` or :class:`PlaneWall`, or None: no wall ahead). The free-free
     catheter is whole, hub to tip, and the part not yet inserted lies in the sheath."""
 
@@ -658,7 +678,8 @@ class FreeFreeCollocation(DynamicCollocation):
                      hand=None) -> float:
         """Force scale (N) of the convergence test: the loads, the proximal wrench, the hand's pull towards its
         command, the contact forces, the stress of the state, or the momentum the rod would lose in one step,
-        whichever is largest, and at least :data:`FORCE_FLOOR` of the force that bends the rod by a radian."""
+        whichever is largest, and at least :data:`FORCE_FLOOR` of the force that bends the rod by a radian and the
+        rod's weight (:data:`WEIGHT_FLOOR`)."""
         l = self.rod.length - self.grid.s
         mass = float(np.sum(self._node_density) * l / self.nodes.size)
         speed = float(np.linalg.norm(state.base.r_dot) + np.linalg.norm(state.base.omega) * l)
@@ -675,6 +696,7 @@ class FreeFreeCollocation(DynamicCollocation):
             scales.append((hand.rotational_stiffness * float(np.linalg.norm(g[:3, :3] - b.R))
                            + hand.rotational_damping * float(np.linalg.norm(hand.angular_velocity))) / l)
         scales.append(FORCE_FLOOR * float(self.rod.hookean(np.array([self.grid.s]))[0, 1]) / l ** 2)
+        scales.append(WEIGHT_FLOOR * mass)
         return max(scales)
 
     def _solve_stage(self, state, y0, loads, fixed_forces, implicit, tolerance, max_iterations, reuse, prox,
@@ -708,14 +730,38 @@ class FreeFreeCollocation(DynamicCollocation):
 
     def advance(self, state: FreeFreeState, loads: CollocationLoads | None = None, tolerance: float = 1e-10,
                 max_iterations: int = 50, guesses: dict | None = None, reuse: bool = False,
-                proximal: ProximalWrench | None = None, hand: "ProximalHand | None" = None) -> FreeFreeStep:
+                proximal: ProximalWrench | None = None, hand: "ProximalHand | None" = None,
+                split: int = 0) -> FreeFreeStep:
         """One time step of Algorithm 2 (or one implicit solve). ``guesses`` (a dict the caller keeps between
         steps) holds each stage's last solution, the thesis' warm starts, and with ``reuse`` each stage's kept
         Jacobian factorisation (a simplified Newton, refreshed when it stops contracting: at m = 300 a Jacobian
         costs about twenty residuals); without it every stage starts from the state with a fresh Jacobian. Never
         raises: a failed solve returns the old state and ``converged = False``. ``proximal``: the wrench at X = 0
         during this step (default ``self.proximal``); ``hand``: a spring-damper holding the base (its wrench is
-        implicit in the step)."""
+        implicit in the step). ``split``: a step that fails is tried again as two half steps, up to ``split``
+        halvings (the Newmark state carries over between step sizes; a hand keeps its end-of-step command in both
+        halves, a lead of at most one step's motion)."""
+        step = self._advance_once(state, loads, tolerance, max_iterations, guesses, reuse, proximal, hand)
+        if step.converged or split <= 0:
+            return step
+        half = self._halved()
+        inner = {} if guesses is None else guesses.setdefault("half_step", {})
+        first = half.advance(state, loads, tolerance, max_iterations, inner, reuse, proximal, hand, split - 1)
+        if not first.converged:
+            return first
+        second = half.advance(first.state, loads, tolerance, max_iterations, inner, reuse, proximal, hand, split - 1)
+        second.iterations += first.iterations + step.iterations
+        return second
+
+    def _halved(self) -> "FreeFreeCollocation":
+        """The same rod with half the time step (built once)."""
+        half = getattr(self, "_half", None)
+        if half is None:
+            half = replace(self, time_step=0.5 * self.time_step)
+            object.__setattr__(self, "_half", half)
+        return half
+
+    def _advance_once(self, state, loads, tolerance, max_iterations, guesses, reuse, proximal, hand) -> FreeFreeStep:
         loads = loads or self.loads
         prox = proximal or self.proximal
         guesses = {} if guesses is None else guesses
@@ -806,6 +852,13 @@ class FreeFreeCollocation(DynamicCollocation):
 #: 0.6 (beta = 0.3025) damps them everywhere we looked, at the price of first-order accuracy in time. The thesis'
 #: 1/2 (undamped) stays available.
 NODE_GAMMA = 0.6
+#: The introducer sheath's default play, as a fraction of the catheter's radius: a close fit. The quasi-static
+#: solvers clamp the catheter on the axis at the insertion point; with a sheath of twice its radius the dynamic
+#: one leaned 0.78 mm off it there (6.5 % of a 12 mm insertion) while the tips agreed to 1 um.
+SHEATH_CLEARANCE = 0.1
+#: Halvings of a Newmark step that fails before the tick is reported as failed (a contact that switches on
+#: between two steps is the usual cause).
+STEP_SPLITS = 3
 #: Newmark substeps per tick above this are refused (a 100 Hz tick at 1 us steps).
 MAX_STEPS_PER_TICK = 10000
 
@@ -824,7 +877,9 @@ class DynamicSettings:
             catheter's mass.
         hand_rotational_stiffness / hand_rotational_damping: N m/rad, N m s/rad; damping None: critical for the
             catheter's axial moment of inertia.
-        sheath_radius: the introducer sheath's inner radius (m); None: twice the catheter's outer radius.
+        sheath_clearance: how far (m) the catheter's centreline can move off the insertion axis in the introducer
+            sheath (the sheath's inner radius less the catheter's); None: :data:`SHEATH_CLEARANCE` of the
+            catheter's outer radius.
         tolerance / max_iterations: Newton's, on the dimensionless residual.
     """
 
@@ -838,7 +893,7 @@ class DynamicSettings:
     hand_damping: float | None = None
     hand_rotational_stiffness: float = 1e-3
     hand_rotational_damping: float | None = None
-    sheath_radius: float | None = None
+    sheath_clearance: float | None = None
     tolerance: float = 1e-8
     max_iterations: int = 30
 
@@ -849,7 +904,7 @@ def parse_settings(name: str, raw: dict) -> DynamicSettings:
     from .config_checks import check_keys, choice, number
 
     keys = ("name", "points", "time_step", "gamma", "contact", "distance", "hand_stiffness", "hand_damping",
-            "hand_rotational_stiffness", "hand_rotational_damping", "sheath_radius", "tolerance", "max_iterations")
+            "hand_rotational_stiffness", "hand_rotational_damping", "sheath_clearance", "tolerance", "max_iterations")
     check_keys(raw, keys, "solver")
     contact = choice(raw, "contact", "solver", ("implicit", "thesis"), "implicit")
     distance = choice(raw, "distance", "solver", ("taubin", "iterative"), "taubin")
@@ -868,7 +923,7 @@ def parse_settings(name: str, raw: dict) -> DynamicSettings:
         hand_damping=optional("hand_damping", 0.0),
         hand_rotational_stiffness=number(raw, "hand_rotational_stiffness", "solver", default=1e-3, low=0.0),
         hand_rotational_damping=optional("hand_rotational_damping", 0.0),
-        sheath_radius=number(raw, "sheath_radius", "solver", low=0.0) if raw.get("sheath_radius") is not None
+        sheath_clearance=number(raw, "sheath_clearance", "solver", low=0.0) if raw.get("sheath_clearance") is not None
         else None,
         tolerance=number(raw, "tolerance", "solver", default=1e-8, low=0.0, high=1e-2),
         max_iterations=number(raw, "max_iterations", "solver", default=30, low=1, high=1000, low_open=False,
@@ -906,7 +961,7 @@ class FreeFreeStepper:
         self._length = rod.length
         radius = max(sec.contact_radius for sec in rod.sections)
         s = self.settings
-        sheath = s.sheath_radius if s.sheath_radius is not None else 2.0 * radius
+        sheath = s.sheath_clearance if s.sheath_clearance is not None else SHEATH_CLEARANCE * radius
         ins = scene.insertion
         vessel = None if scene.wall is None else BlobWall(scene.wall, s.distance)
         self._wall = SheathedWall(vessel, ins.point, ins.direction, sheath)
@@ -1012,7 +1067,7 @@ class FreeFreeStepper:
                                     start.rotation + a * (end.rotation - start.rotation))
                 step = solver.advance(state, tolerance=self.settings.tolerance,
                                       max_iterations=self.settings.max_iterations, guesses=self._guesses,
-                                      reuse=True, hand=self._hand(target, speed, spin))
+                                      reuse=True, hand=self._hand(target, speed, spin), split=STEP_SPLITS)
                 iterations += step.iterations
                 if not step.converged:
                     self._guesses = {}

@@ -14,11 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .free_free import FreeFreeCollocation, PenaltyContact, PlaneWall
+from .free_free import SHEATH_CLEARANCE, FreeFreeCollocation, PenaltyContact, PlaneWall
 from .rod import RodModel
 
 __all__ = ["ImpactSolution", "ImpactRun", "impact_solution", "impact_rod", "run_impact", "impact_stiffness",
-           "HelixRun", "helix_wall", "run_helix"]
+           "HelixRun", "helix_wall", "run_helix", "PushRun", "run_carotid_push", "InsertionComparison",
+           "compare_slow_insertion"]
 
 #: The thesis' impact (§4.7.1): l = 1 m, E = 4e5 Pa, A = 0.1 m^2, rho = 1000 kg/m^3, V_0 = 5 m/s, the plane 1 m
 #: ahead of the tip.
@@ -205,3 +206,126 @@ def run_helix(points: int, friction: float, time_step: float | None = None, dura
     return HelixRun(np.array(t), np.array(tips).reshape(-1, 3), np.array(depth),
                     float(np.median(walls)) if walls else 0.0, float(np.mean(its)) if its else 0.0, end_x,
                     failed, message)
+
+
+# -- catheter insertion into a carotid artery (§4.7.3) ------------------------------------------------------------
+
+#: The thesis' catheter, contact and numerical settings (§4.7.3): l = 0.065 m, radius 0.28 mm, E = 300 MPa,
+#: nu = 0.49, rho = 1998 kg/m^3, a follower push of 0.01 N at the base for 0.025 s, penalty 300 N/m on 100 nodes,
+#: mu = 0.05, Delta t = 5e-5 s. Ours runs in the carotid scene's vessel (the thesis' patient model is not
+#: public), the catheter's tip 5 mm past the insertion point at the start and the rest of it in an introducer
+#: sheath behind it (the centreline's play there a tenth of the catheter's radius, as in the node).
+CAROTID = {"length": 0.065, "radius": 2.8e-4, "youngs_modulus": 300e6, "poissons_ratio": 0.49, "density": 1998.0,
+           "push": 0.01, "stiffness": 300.0, "friction": 0.05, "contact_nodes": 100, "time_step": 5e-5,
+           "duration": 0.025, "initial_length": 0.005}
+
+
+#: Halvings of a failed step in the pushed-catheter case: the tip meets the vessel wall at several m/s.
+SPLIT = 3
+
+
+@dataclass
+class PushRun:
+    """A catheter pushed by a constant follower force: per step ``t``, ``tip`` (k, 3), the deepest centreline
+    penetration of the vessel part (m; the sheath's excluded) and the timing; ``failed``, ``message``."""
+
+    t: np.ndarray
+    tip: np.ndarray
+    penetration: np.ndarray
+    per_step_s: float
+    iterations: float
+    failed: int | None = None
+    message: str = ""
+
+
+def run_carotid_push(points: int, scene: str = "carotid", time_step: float | None = None,
+                     duration: float | None = None, gamma: float = 0.6, mode: str = "implicit") -> PushRun:
+    """Push the thesis' catheter into a scene's vessel (see :data:`CAROTID`) with the free-free rod."""
+    from .free_free import BlobWall, ProximalWrench, SheathedWall
+    from .kinematics import base_pose
+    from .scene import load_scene
+
+    c = CAROTID
+    dt = time_step or c["time_step"]
+    T = duration or c["duration"]
+    sc = load_scene(scene)
+    ins = sc.insertion
+    rod = RodModel.uniform(c["length"], outer_radius=c["radius"], youngs_modulus=c["youngs_modulus"],
+                           poissons_ratio=c["poissons_ratio"], density=c["density"])
+    vessel = BlobWall(sc.wall, "taubin" if mode == "implicit" else "iterative")
+    wall = SheathedWall(vessel, ins.point, ins.direction, SHEATH_CLEARANCE * c["radius"])
+    contact = PenaltyContact(wall, c["stiffness"], c["friction"], nodes=c["contact_nodes"], mode=mode)
+    base = base_pose(np.asarray(ins.point) + (c["initial_length"] - c["length"]) * ins.direction, ins.frame, 0.0)
+    solver = FreeFreeCollocation(rod, points=points, time_step=dt, base=base, contact=contact,
+                                 proximal=ProximalWrench(follower=(0.0, 0.0, 0.0, c["push"], 0.0, 0.0)),
+                                 gamma=gamma, beta=(gamma + 0.5) ** 2 / 4)
+    state = solver.rest_state()
+    guesses: dict = {}
+    t, tips, depth, walls, its = [], [], [], [], []
+    failed, message = None, ""
+    for k in range(int(round(T / dt))):
+        t0 = time.perf_counter()
+        step = solver.advance(state, guesses=guesses, reuse=True, split=SPLIT)
+        walls.append(time.perf_counter() - t0)
+        if not step.converged:
+            failed, message = k, step.result.message
+            break
+        state = step.state
+        its.append(step.iterations)
+        t.append(state.time)
+        tips.append(step.result.evaluation.poses[-1, :3, 3].copy())
+        pts = step.contact_points
+        ahead = (pts - np.asarray(ins.point)) @ ins.direction >= 0
+        depth.append(float(np.max(vessel.distance(pts[ahead])[0])) if np.any(ahead) else -np.inf)
+    return PushRun(np.array(t), np.array(tips).reshape(-1, 3), np.array(depth),
+                   float(np.median(walls)) if walls else 0.0, float(np.mean(its)) if its else 0.0, failed, message)
+
+
+@dataclass
+class InsertionComparison:
+    """A slow insertion by both solvers of a scene, then held: the largest distance between the two centrelines
+    over the inserted part (m, at equal arc length from the insertion point), the same relative to the inserted
+    length, the tip distance (m), ticks that failed per solver and the median wall time per tick (s)."""
+
+    max_difference_m: float
+    max_difference_relative: float
+    tip_distance_m: float
+    inserted_length_m: float
+    failed_ticks: dict
+    tick_s: dict
+
+
+def compare_slow_insertion(scene: str, target: float, speed: float, hold: float = 1.0,
+                           tick: float = 0.01) -> InsertionComparison:
+    """Insert the scene's catheter at ``speed`` (m/s) to ``target`` inserted length (m) with its own solver and with
+    ``dynamic``, hold it for ``hold`` seconds, and compare the two final shapes."""
+    from .session import build_simulation
+
+    shapes, failed, ticks = {}, {}, {}
+    for solver in ("", "dynamic"):
+        sim = build_simulation(scene, solver)
+        st = sim.state
+        sim.command(insertion_rate=speed)
+        walls, bad = [], 0
+        while st.inserted_length < target - 1e-9 and len(walls) < 100000:
+            t0 = time.perf_counter()
+            st = sim.step(tick)
+            walls.append(time.perf_counter() - t0)
+            bad += not st.converged and not st.relaxing
+        sim.command(insertion_rate=0.0)
+        for _ in range(int(round(hold / tick))):
+            t0 = time.perf_counter()
+            st = sim.step(tick)
+            walls.append(time.perf_counter() - t0)
+            bad += not st.converged and not st.relaxing
+        s = np.asarray(st.arc_length)
+        inside = s >= 0.0
+        key = solver or "scene"
+        shapes[key] = (s[inside], st.positions[inside], float(st.inserted_length))
+        failed[key], ticks[key] = bad, float(np.median(walls))
+    (sa, pa, L), (sb, pb, _) = shapes["scene"], shapes["dynamic"]
+    grid = np.linspace(0.0, min(sa[-1], sb[-1]), 400)
+    A = np.stack([np.interp(grid, sa, pa[:, i]) for i in range(3)], axis=1)
+    B = np.stack([np.interp(grid, sb, pb[:, i]) for i in range(3)], axis=1)
+    d = float(np.linalg.norm(A - B, axis=1).max())
+    return InsertionComparison(d, d / L, float(np.linalg.norm(pa[-1] - pb[-1])), L, failed, ticks)

@@ -1,7 +1,7 @@
 """Registry of benchmark scenarios: name -> function(quick: bool) -> result dict."""
 from . import (arch_navigation, ch3_bent_release, ch3_cantilever, ch3_circle, ch3_follower, ch3_helix,
                ch3_rubber_gravity, ch3_sections, ch4_elastic_impact,
-               ch4_helical_friction,
+               ch4_carotid, ch4_helical_friction,
                circle_bending, contact_query, convergence, evaluation_cost, friction, friction_twist, haptic_loop,
                helix_insertion, lumen, nav_env, node_latency, realtime_step, sawtooth, siphon, sphere_push_pull)
 
@@ -31,4 +31,5 @@ SCENARIOS = {
     "ch3_rubber_gravity": ch3_rubber_gravity.run,
     "ch4_elastic_impact": ch4_elastic_impact.run,
     "ch4_helical_friction": ch4_helical_friction.run,
+    "ch4_carotid": ch4_carotid.run,
 }

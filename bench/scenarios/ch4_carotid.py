@@ -1,0 +1,52 @@
+"""Thesis §4.7.3, the catheter pushed into a carotid artery, and a slow insertion by both solvers compared."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from catheter_sim_ros.free_free_cases import CAROTID, compare_slow_insertion, run_carotid_push
+
+#: Per time step in the thesis: 1.49 min at m = 300 (Xeon W-2245 at 3.9 GHz).
+THESIS_PER_STEP_S = 1.49 * 60.0
+
+
+def run(quick: bool = False) -> dict:
+    """(1) The thesis' catheter, contact and numerical settings (0.01 N follower push, Delta t = 5e-5 s, 0.025 s)
+    in the carotid scene's vessel, free-free with the implicit contact at m = 24 (quick: m = 16, 0.01 s): the
+    catheter advances and its centreline stays within a catheter radius of the wall. (2) A slow insertion of the
+    carotid scene's catheter to 30 mm at 5 mm/s (quick: 20 mm at 10 mm/s), held 1 s, by the quasi-static solver and
+    by ``dynamic``: the final shapes must agree within 2 % of the inserted length."""
+    points = 16 if quick else 24
+    duration = 0.01 if quick else CAROTID["duration"]
+    start = time.perf_counter()
+    push = run_carotid_push(points, duration=duration)
+    advance = float(push.tip[-1, 0] - push.tip[0, 0]) if len(push.t) else 0.0
+    depth = float(np.max(push.penetration)) if len(push.t) else float("nan")
+    target, speed = (0.02, 0.01) if quick else (0.03, 0.005)
+    cmp_ = compare_slow_insertion("carotid", target, speed)
+    wall = time.perf_counter() - start
+    inside = bool(depth < CAROTID["radius"])
+    print(f"carotid push (thesis 4.7.3 settings), m = {points}, dt = {CAROTID['time_step']:g} s, {duration:g} s: "
+          f"{'completed' if push.failed is None else f'failed at step {push.failed}: {push.message}'}; the tip "
+          f"advanced {advance * 1e3:.1f} mm to {np.round(push.tip[-1], 4).tolist() if len(push.t) else '-'}; "
+          f"deepest centreline penetration {depth * 1e3:.3f} mm (catheter radius {CAROTID['radius'] * 1e3:g} mm); "
+          f"{push.per_step_s * 1e3:.2f} ms/step median, {push.iterations:.2f} iterations/step, "
+          f"thesis/ours {THESIS_PER_STEP_S / max(push.per_step_s, 1e-12):.0f} (thesis at m = 300)")
+    print(f"slow insertion to {cmp_.inserted_length_m * 1e3:.1f} mm, held 1 s: quasi-static vs dynamic shapes differ "
+          f"by at most {cmp_.max_difference_m * 1e3:.3f} mm = {100 * cmp_.max_difference_relative:.2f} % of the "
+          f"inserted length (tips {cmp_.tip_distance_m * 1e6:.1f} um apart); failed ticks {cmp_.failed_ticks}; "
+          f"median tick {', '.join(f'{k} {v * 1e3:.1f} ms' for k, v in cmp_.tick_s.items())}; wall {wall:.0f} s")
+    metrics = {f"per_step_s_m{points}_dt{CAROTID['time_step']:g}": push.per_step_s,
+               "push_completed": push.failed is None, "push_tip_advance_m": advance,
+               "push_max_penetration_m": depth, "push_inside": inside, "thesis_per_step_s": THESIS_PER_STEP_S,
+               "slow_insertion_max_difference_m": cmp_.max_difference_m,
+               "slow_insertion_max_difference_percent": 100 * cmp_.max_difference_relative,
+               "slow_insertion_tip_distance_m": cmp_.tip_distance_m,
+               "slow_insertion_failed_ticks": cmp_.failed_ticks, "tick_s": cmp_.tick_s}
+    passed = push.failed is None and inside and advance > 0.01 and cmp_.max_difference_relative <= 0.02
+    return {"scenario": "ch4_carotid", "solver": "dynamic (free-free collocation) vs newton",
+            "params": dict(CAROTID, points=points, duration=duration, slow_target=target, slow_speed=speed),
+            "wall_time_s": wall, "sim_time_s": duration, "steps": int(len(push.t)),
+            "samples": {"t": push.t.tolist(), "tip": push.tip.tolist()}, "metrics": metrics,
+            "passed": bool(passed)}
