@@ -373,8 +373,9 @@ class ProximalHand:
                 raise ValueError(f"hand {key}: must be a finite number >= 0 (got {value!r})")
 
     def wrench(self, base: BaseMotion, T: np.ndarray, c_v: float, derivatives: bool = True):
-        """The world wrench (moment, force) (6,) on the base in the trial ``base`` and, with ``derivatives``, its
-        derivative (6, 6) with respect to nu_0 = (Theta_0, r_0) (``T`` = T(Theta_0), ``c_v`` = d r_dot / d r)."""
+        """The hand's pull on the hub in a trial base motion: world moment and force (6,) and, with
+        ``derivatives``, their derivative (6, 6) in nu_0 = (Theta_0, r_0) (``T`` = T(Theta_0), ``c_v`` =
+        d r_dot / d r)."""
         g = np.asarray(self.pose, dtype=float)
         R0, Rc = base.R, g[:3, :3]
         A = Rc @ R0.T
