@@ -21,7 +21,7 @@ import numpy as np
 
 from .steppers import StepOutcome
 
-__all__ = ["DynamicSettings", "parse_dynamic_settings", "ClampedStepper", "ClampedDynamicStepper",
+__all__ = ["DynamicSettings", "parse_dynamic_settings", "tick_steps", "ClampedStepper", "ClampedDynamicStepper",
            "StaticCollocationStepper", "StaticShootingStepper",
            "make_collocation_stepper", "make_lagrangian_stepper", "make_shooting_stepper"]
 
@@ -198,13 +198,7 @@ class ClampedDynamicStepper(ClampedStepper):
                                  f"{clamp.inserted_length:.6g} m inserted and {clamp.rotation:.6g} rad: commands do "
                                  "not move it")
         try:
-            if not (math.isfinite(dt) and dt > 0):
-                raise ValueError(f"tick dt must be > 0 s (got {dt!r})")
-            n = max(1, math.ceil(dt / self.settings.time_step - 1e-9))
-            if n > MAX_STEPS_PER_TICK:
-                raise ValueError(f"a tick of {dt} s needs {n} steps of at most {self.settings.time_step} s "
-                                 f"(limit {MAX_STEPS_PER_TICK})")
-            h = dt / n
+            n, h = tick_steps(dt, self.settings.time_step)
             solver, reuse = self._solver(clamp, h)
             state, iterations, result = self._state, 0, None
             for k in range(n):
@@ -220,6 +214,17 @@ class ClampedDynamicStepper(ClampedStepper):
         self._state, self.time = state, self.time + dt
         self._result = (solver, result.evaluation)
         return self._outcome(True, "", iterations, result.residual)
+
+
+def tick_steps(dt: float, time_step: float) -> tuple[int, float]:
+    """A tick of ``dt`` seconds as n equal Newmark steps no longer than ``time_step``: (n, dt / n); ValueError for a
+    tick that is not > 0 or that needs more than :data:`MAX_STEPS_PER_TICK` steps."""
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"tick dt must be > 0 s (got {dt!r})")
+    n = max(1, math.ceil(dt / time_step - 1e-9))
+    if n > MAX_STEPS_PER_TICK:
+        raise ValueError(f"a tick of {dt} s needs {n} steps of at most {time_step} s (limit {MAX_STEPS_PER_TICK})")
+    return n, dt / n
 
 
 def _base_wrench(ev) -> np.ndarray:

@@ -860,8 +860,6 @@ SHEATH_CLEARANCE = 0.1
 #: Halvings of a Newmark step that fails before the tick is reported as failed (a contact that switches on
 #: between two steps is the usual cause).
 STEP_SPLITS = 3
-#: Newmark substeps per tick above this are refused (a 100 Hz tick at 1 us steps).
-MAX_STEPS_PER_TICK = 10000
 
 
 @dataclass(frozen=True)
@@ -1048,16 +1046,11 @@ class FreeFreeStepper:
         return self._outcome(True)
 
     def advance(self, start, end, dt: float) -> "StepOutcome":
+        from .clamped_steppers import tick_steps
         from .steppers import DevicePose
 
         try:
-            if not (math.isfinite(dt) and dt > 0):
-                raise ValueError(f"tick dt must be > 0 s (got {dt!r})")
-            n = max(1, math.ceil(dt / self.settings.time_step - 1e-9))
-            if n > MAX_STEPS_PER_TICK:
-                raise ValueError(f"a tick of {dt} s needs {n} steps of at most {self.settings.time_step} s "
-                                 f"(limit {MAX_STEPS_PER_TICK})")
-            h = dt / n
+            n, h = tick_steps(dt, self.settings.time_step)
             solver = self._solver(h)
             speed = (end.inserted_length - start.inserted_length) / dt
             spin = (end.rotation - start.rotation) / dt

@@ -78,6 +78,43 @@ class ImpactRun:
     message: str = ""
 
 
+@dataclass
+class _Steps:
+    """What :func:`_time_steps` measured: a record per converged step, wall times (s), iterations, the failure."""
+
+    records: list
+    walls: list
+    iterations: list
+    failed: int | None
+    message: str
+
+    @property
+    def per_step_s(self) -> float:
+        return float(np.median(self.walls)) if self.walls else 0.0
+
+    @property
+    def mean_iterations(self) -> float:
+        return float(np.mean(self.iterations)) if self.iterations else 0.0
+
+
+def _time_steps(solver, state, steps: int, record, reuse: bool = True, split: int = 0) -> _Steps:
+    """Advance ``solver`` from ``state`` for ``steps`` steps with the warm starts of Algorithm 2 (and the kept
+    Jacobians with ``reuse``), ``record(step)`` of each converged one; stops at the first that fails."""
+    guesses: dict = {}
+    out = _Steps([], [], [], None, "")
+    for k in range(steps):
+        t0 = time.perf_counter()
+        step = solver.advance(state, guesses=guesses, reuse=reuse, split=split)
+        out.walls.append(time.perf_counter() - t0)
+        if not step.converged:
+            out.failed, out.message = k, step.result.message
+            break
+        state = step.state
+        out.iterations.append(step.iterations)
+        out.records.append(record(step))
+    return out
+
+
 def _crossings(t: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Times where y goes from <= 0 to > 0 or back, by linear interpolation (a sample exactly at 0 is the
     crossing)."""
@@ -103,21 +140,13 @@ def run_impact(points: int, dt: float, duration: float = 0.45, mode: str = "thes
                                  max_segment_length=l / (2 * points))
     state = solver.rest_state(velocity=(V0, 0.0, 0.0))
     mass = rho * A * l
-    guesses: dict = {}
-    rows, walls, its = [], [], []
-    failed, message = None, ""
-    for k in range(int(round(duration / dt))):
-        t0 = time.perf_counter()
-        step = solver.advance(state, guesses=guesses, reuse=reuse)
-        walls.append(time.perf_counter() - t0)
-        if not step.converged:
-            failed, message = k, step.result.message
-            break
-        state = step.state
-        its.append(step.iterations)
+
+    def record(step):
         poses = step.result.evaluation.poses
-        rows.append((state.time, poses[-1, 0, 3], poses[0, 0, 3], -step.tip_force[0],
-                     solver.momentum(state)[3] / mass))
+        return (step.state.time, poses[-1, 0, 3], poses[0, 0, 3], -step.tip_force[0],
+                solver.momentum(step.state)[3] / mass)
+    run = _time_steps(solver, state, int(round(duration / dt)), record, reuse)
+    failed, message, rows = run.failed, run.message, run.records
     r = np.array(rows).reshape(-1, 5)
     measured = None
     if failed is None and r.shape[0] > 2:
@@ -127,8 +156,7 @@ def run_impact(points: int, dt: float, duration: float = 0.45, mode: str = "thes
         if cross.size >= 2:
             measured = ImpactSolution(float(cross[0]), float(cross[-1] - cross[0]), float(r[-1, 4]),
                                       float(np.max(l - (r[:, 1] - r[:, 2]))), float(np.max(r[:, 3])))
-    return ImpactRun(r[:, 0], r[:, 1], r[:, 2], r[:, 3], r[:, 4], measured,
-                     float(np.median(walls)) if walls else 0.0, float(np.mean(its)) if its else 0.0,
+    return ImpactRun(r[:, 0], r[:, 1], r[:, 2], r[:, 3], r[:, 4], measured, run.per_step_s, run.mean_iterations,
                      failed, message)
 
 
@@ -187,25 +215,15 @@ def run_helix(points: int, friction: float, time_step: float | None = None, dura
                                  proximal=ProximalWrench(follower=(0.0, 0.0, 0.0, h["push"], 0.0, 0.0)),
                                  gamma=gamma, beta=(gamma + 0.5) ** 2 / 4)
     state = solver.rest_state()
-    guesses: dict = {}
-    t, tips, depth, walls, its = [], [], [], [], []
-    failed, message = None, ""
-    for k in range(int(round(T / dt))):
-        t0 = time.perf_counter()
-        step = solver.advance(state, guesses=guesses, reuse=reuse)
-        walls.append(time.perf_counter() - t0)
-        if not step.converged:
-            failed, message = k, step.result.message
-            break
-        state = step.state
-        its.append(step.iterations)
-        t.append(state.time)
-        tips.append(step.result.evaluation.poses[-1, :3, 3].copy())
-        depth.append(float(np.max(contact.wall.distance(step.contact_points)[0])))
+
+    def record(step):
+        return (step.state.time, step.result.evaluation.poses[-1, :3, 3].copy(),
+                float(np.max(contact.wall.distance(step.contact_points)[0])))
+    run = _time_steps(solver, state, int(round(T / dt)), record, reuse)
+    t, tips, depth = (list(col) for col in zip(*run.records)) if run.records else ([], [], [])
     end_x = float(helix_centerline()[-1, 0])
-    return HelixRun(np.array(t), np.array(tips).reshape(-1, 3), np.array(depth),
-                    float(np.median(walls)) if walls else 0.0, float(np.mean(its)) if its else 0.0, end_x,
-                    failed, message)
+    return HelixRun(np.array(t), np.array(tips).reshape(-1, 3), np.array(depth), run.per_step_s,
+                    run.mean_iterations, end_x, run.failed, run.message)
 
 
 # -- catheter insertion into a carotid artery (§4.7.3) ------------------------------------------------------------
@@ -260,25 +278,16 @@ def run_carotid_push(points: int, scene: str = "carotid", time_step: float | Non
                                  proximal=ProximalWrench(follower=(0.0, 0.0, 0.0, c["push"], 0.0, 0.0)),
                                  gamma=gamma, beta=(gamma + 0.5) ** 2 / 4)
     state = solver.rest_state()
-    guesses: dict = {}
-    t, tips, depth, walls, its = [], [], [], [], []
-    failed, message = None, ""
-    for k in range(int(round(T / dt))):
-        t0 = time.perf_counter()
-        step = solver.advance(state, guesses=guesses, reuse=True, split=SPLIT)
-        walls.append(time.perf_counter() - t0)
-        if not step.converged:
-            failed, message = k, step.result.message
-            break
-        state = step.state
-        its.append(step.iterations)
-        t.append(state.time)
-        tips.append(step.result.evaluation.poses[-1, :3, 3].copy())
+
+    def record(step):
         pts = step.contact_points
         ahead = (pts - np.asarray(ins.point)) @ ins.direction >= 0
-        depth.append(float(np.max(vessel.distance(pts[ahead])[0])) if np.any(ahead) else -np.inf)
-    return PushRun(np.array(t), np.array(tips).reshape(-1, 3), np.array(depth),
-                   float(np.median(walls)) if walls else 0.0, float(np.mean(its)) if its else 0.0, failed, message)
+        deepest = float(np.max(vessel.distance(pts[ahead])[0])) if np.any(ahead) else -np.inf
+        return step.state.time, step.result.evaluation.poses[-1, :3, 3].copy(), deepest
+    run = _time_steps(solver, state, int(round(T / dt)), record, split=SPLIT)
+    t, tips, depth = (list(col) for col in zip(*run.records)) if run.records else ([], [], [])
+    return PushRun(np.array(t), np.array(tips).reshape(-1, 3), np.array(depth), run.per_step_s,
+                   run.mean_iterations, run.failed, run.message)
 
 
 @dataclass
