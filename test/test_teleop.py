@@ -18,6 +18,9 @@ from ros_harness import Observer, start_node, stop_node
 RUNS = 50
 #: Long enough that a lost final stop cannot hide behind the node's watchdog during the check.
 CMD_TIMEOUT = 30.0
+#: Simulated seconds from the first state the observer receives after the script returned to the first stopped
+#: one: the observer's own lag (CI saw more than 0.2 s) plus the tick the zero lands in, far below CMD_TIMEOUT.
+STOPPED_WITHIN = 3.0
 
 
 @pytest.fixture(scope="module")
@@ -31,6 +34,15 @@ def node(tmp_path_factory):
     finally:
         obs.close()
         stop_node(proc)
+
+
+def _first_stopped_after(obs, stamp_ns, timeout=15.0):
+    """The first joint state stamped after ``stamp_ns`` with zero insertion speed: (wall, stamp, msg)."""
+    def found():
+        with obs.lock:
+            return next((j for j in obs.joints if j[1] > stamp_ns and j[2].velocity[0] == 0.0), None)
+    obs.wait_for(lambda: found() is not None, timeout, "a stopped joint state")
+    return found()
 
 
 def _profile(path, segments, rate=50.0):
@@ -51,17 +63,21 @@ def test_final_stop_arrives_in_every_run_when_the_last_segment_is_sent_as_the_sc
     for i in range(RUNS):
         assert teleop_script.main([str(profiles[i % 2]), "--wait", "30"]) == 0, f"run {i}"
         done = time.monotonic()
-        # states stamped well after the script returned (the observer may still be draining older ones):
-        # stopped, and not moving between two of them 0.2 s apart
+        # by node stamps, since the observer may still be draining older states (it shares this process with the
+        # script, and lagged by more than 0.2 s in CI): the first stopped state after the script returned must
+        # come within STOPPED_WITHIN of the first state received after it (a lost zero keeps the device moving
+        # until the 30 s watchdog), and 0.2 s later the device must still be stopped where it was
         _, stamp_done, _ = obs.wait_joint_after(done)
-        _, _, first = obs.wait_joint_after(0.0, 10.0, stamp_ns=stamp_done + 200_000_000)
-        _, _, later = obs.wait_joint_after(0.0, 10.0, stamp_ns=stamp_done + 400_000_000)
-        if first.velocity[0] == 0.0 and later.velocity[0] == 0.0 and later.position[0] == first.position[0]:
+        _, stamp_stop, first = _first_stopped_after(obs, stamp_done)
+        _, _, later = obs.wait_joint_after(0.0, 10.0, stamp_ns=stamp_stop + 200_000_000)
+        if (stamp_stop - stamp_done) * 1e-9 <= STOPPED_WITHIN and later.velocity[0] == 0.0 and \
+                later.position[0] == first.position[0]:
             delivered += 1
         else:
-            missed.append((i, list(first.velocity), list(later.velocity), later.position[0] - first.position[0]))
-    assert delivered == RUNS, f"final stop delivered in {delivered} of {RUNS} runs; missed (run, speeds 0.2 s " \
-        f"and 0.4 s after, insertion change): {missed}"
+            missed.append((i, (stamp_stop - stamp_done) * 1e-9, list(later.velocity),
+                           later.position[0] - first.position[0]))
+    assert delivered == RUNS, f"final stop delivered in {delivered} of {RUNS} runs; missed (run, s until stopped, " \
+        f"speeds 0.2 s later, insertion change): {missed}"
     assert proc.poll() is None
 
 
