@@ -120,6 +120,15 @@ class BaseMotion:
         """eta_0 = (Omega_0, R_0^T r_dot_0) (4.2)."""
         return np.concatenate((self.omega, self.R.T @ self.r_dot))
 
+    def twist_rate(self) -> np.ndarray:
+        """eta_dot_0 = (Omega_dot_0, R_0^T r_ddot_0 + V_0 x Omega_0) (4.3)."""
+        return np.concatenate((self.omega_dot, self.R.T @ self.r_ddot + cross(self.R.T @ self.r_dot, self.omega)))
+
+
+def _point_velocities(velocity: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """World velocities r_dot (k, 3) of points (k, 3) from the spatial twists (k, 6) of their sections."""
+    return velocity[:, 3:] + cross(velocity[:, :3], points)
+
 
 @dataclass(frozen=True)
 class FreeFreeState:
@@ -552,7 +561,7 @@ class FreeFreeCollocation(DynamicCollocation):
         kin = forward(x, self.grid, g0, derivatives=jacobian)
         eta0 = base.twist()
         V, om = eta0[3:], base.omega
-        eta0_dot = np.concatenate((base.omega_dot, R0.T @ base.r_ddot + cross(V, om)))    # (4.3)
+        eta0_dot = base.twist_rate()                                                       # (4.3)
         A0 = Ad(g0)
         v0, a0 = A0 @ eta0, A0 @ eta0_dot
         c_v, c_a = nm.b / nm.a, 1.0 / nm.a
@@ -596,7 +605,7 @@ class FreeFreeCollocation(DynamicCollocation):
             pts = kin.g[ci, :3, 3]
             vel = mo.velocity[ci]
             if implicit_contact:
-                rdot = vel[:, 3:] + cross(vel[:, :3], pts)
+                rdot = _point_velocities(vel, pts)
                 forces, dfr, dfv = self.contact.forces(pts, rdot, derivatives=jacobian)
                 if jacobian:
                     Jc = Jext[ci]
@@ -724,7 +733,7 @@ class FreeFreeCollocation(DynamicCollocation):
         ci = self._contact_index
         pts = ev.poses[ci, :3, 3]
         vel = ev.velocities[ci]
-        rdot = vel[:, 3:] + cross(vel[:, :3], pts)
+        rdot = _point_velocities(vel, pts)
         if self.contact is None:
             return pts, rdot, np.zeros_like(pts)
         return pts, rdot, self.contact.forces(pts, rdot)[0]
@@ -809,13 +818,11 @@ class FreeFreeCollocation(DynamicCollocation):
         x = state.stress.x
         kin = forward(x, self.grid, state.base.pose, derivatives=False)
         b = state.base
-        eta0 = b.twist()
-        eta0_dot = np.concatenate((b.omega_dot, b.R.T @ b.r_ddot + cross(eta0[3:], b.omega)))
         A0 = Ad(b.pose)
         ext = np.zeros(6)
         mo = rod_motion(kin.g, None, self._end_basis_ext, np.concatenate((ext, x)),
                         np.concatenate((ext, state.stress.xdot)), np.concatenate((ext, state.stress.xddot)),
-                        derivatives=False, base=(A0 @ eta0, A0 @ eta0_dot, None, None))
+                        derivatives=False, base=(A0 @ b.twist(), A0 @ b.twist_rate(), None, None))
         return kin, mo
 
     def poses(self, state: FreeFreeState) -> np.ndarray:

@@ -178,6 +178,14 @@ class Observer:
         msg.angular.x = float(rotation_rate)
         self.cmd_vel.publish(msg)
 
+    def drive(self, insertion_rate: float, seconds: float, period: float = 0.05):
+        """Send ``twist(insertion_rate)`` every ``period`` seconds for ``seconds`` of wall time (ahead of the
+        node's cmd_vel watchdog)."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.twist(insertion_rate)
+            time.sleep(period)
+
     def close(self):
         self._stop = True
         self._thread.join(timeout=5)

@@ -778,10 +778,7 @@ def test_dynamic_solver_moves_the_tip_publishes_everything_and_verifies(tmp_path
         with obs.lock:
             before = obs.joints[-1][2].position[0]
         obs.wait_for(lambda: len(obs.clock_ns) > 2, 10.0, "/clock")
-        end = time.monotonic() + 4.0
-        while time.monotonic() < end:
-            obs.twist(0.01)
-            time.sleep(0.05)
+        obs.drive(0.01, 4.0)
         obs.twist(0.0)
         obs.wait_for(lambda: any(s.name.endswith("solver") for d in obs.diagnostics for s in d.status), 10.0,
                      "diagnostics")
@@ -813,10 +810,7 @@ def test_dynamic_solver_reports_a_step_that_fails_and_keeps_serving(tmp_path):
     proc = start_node(tmp_path, FAST_MESH, f"scene:={path}")
     try:
         obs.wait_for(lambda: obs.cmd_vel.get_subscription_count() > 0 and len(obs.joints) > 2, 90.0, "sim_node")
-        end = time.monotonic() + 3.0
-        while time.monotonic() < end:
-            obs.twist(0.01)
-            time.sleep(0.05)
+        obs.drive(0.01, 3.0)
 
         def warned():
             with obs.lock:
