@@ -30,6 +30,9 @@ setup(
         ("share/" + package_name + "/config/scenes", sorted(glob("config/scenes/*.yaml"))),
         ("share/" + package_name + "/config/vessels", sorted(glob("config/vessels/*.blobs"))),
         ("share/" + package_name + "/config/profiles", sorted(glob("config/profiles/*.yaml"))),
+        # real anatomy (catheter_sim_ros/real_anatomy.py): VMTK centreline CSVs and their provenance and licence
+        ("share/" + package_name + "/config/anatomy/aneurisk",
+         sorted(glob("config/anatomy/aneurisk/*.csv") + glob("config/anatomy/aneurisk/*.md"))),
     ],
     python_requires=">=3.10",
     # mcap + rosbags (pure Python) write and read run logs without rclpy; matplotlib draws the plots; numba compiles

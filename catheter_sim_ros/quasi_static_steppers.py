@@ -31,9 +31,16 @@ __all__ = ["NewtonStepper", "FlowStepper", "QuasiStaticSettings", "parse_setting
 #: count, not a wall-clock limit, so that the same commands give the same states on any machine and under any
 #: load. A tick spends at most ``tick_work`` of it (the one that finds the fold: what is left of its own);
 #: then the tick returns the flow's state, ``relaxing``, and the next tick goes on, so that a fold no longer
-#: stalls the node for 0.1-0.6 s in one tick. The flow runs for RELAX_DURATION relaxation times at most.
+#: stalls the node for 0.1-0.6 s in one tick. The flow runs for RELAX_DURATION relaxation times at most: in
+#: effect no bound, because the work budget, not the duration, is the bound. Real anatomy has nearly free modes
+#: that relax slowly: in the AneuRisk65 carotids a J tip sliding along the outer wall of a 2 mm siphon bend
+#: (C0006) needs ~100 relaxation times, and one turning about the vessel's axis as it enters a 3D bend (C0009,
+#: |dq| = 33 from the last equilibrium) ~5,000. A flow stopped after 20 (the old bound), or 1,000, left the rod
+#: at a relative residual of 1e-4, from which the polish failed, and every tick from then on failed, or relaxed
+#: again, at the same fold. Once settled, BDF's steps grow geometrically, so the long tail is cheap (537 units
+#: to t = 5,000 in C0009).
 RELAX_EVALUATIONS = 2500
-RELAX_DURATION = 20.0
+RELAX_DURATION = 1.0e5
 #: Tolerances of the relaxation's BDF: the flow only has to bring the rod into the new branch's Newton basin
 #: (the polish makes it an equilibrium), so scipy's defaults, which the thesis integrates with.
 RELAX_RTOL, RELAX_ATOL = 1e-3, 1e-6
@@ -415,9 +422,11 @@ class NewtonStepper(_QuasiStaticStepper):
         start = flow.work[0]
         message = None
         # a BDF step cannot be cut short, so one is begun only where the costliest step so far still fits in the
-        # tick (with the state's evaluation after it)
-        while flow.status == "running" and flow.work[0] < RELAX_EVALUATIONS \
-                and flow.work[0] - start + relax.step_work + 1 <= work:
+        # tick (with the state's evaluation after it); but every tick with work takes one step at least: where a
+        # single step costs more than a tick's work (a small tick_work, and BDF refactoring on a stiff contact
+        # state) the flow would otherwise never move again, and the device would be held for ever
+        while flow.status == "running" and flow.work[0] < RELAX_EVALUATIONS and work > 0 \
+                and (flow.work[0] == start or flow.work[0] - start + relax.step_work + 1 <= work):
             before = flow.work[0]
             step_message = flow.step()
             relax.step_work = max(relax.step_work, flow.work[0] - before)

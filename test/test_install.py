@@ -82,6 +82,8 @@ def test_pip_install_runs_every_builtin_scene_outside_the_source_tree(workspace,
             out["scenes"][name] = {"path": str(path), "converged": all(s.converged for s in states),
                                    "inserted": states[-1].inserted_length - states[0].inserted_length,
                                    "room": sim.scene.rod.length - states[0].inserted_length}
+        from catheter_sim_ros.real_anatomy import real_cases
+        out["real_cases"] = {k: str(v) for k, v in real_cases().items()}
         print(json.dumps(out))
     """)
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "CATHETER_SIM_SCENE_PATH")}
@@ -98,6 +100,12 @@ def test_pip_install_runs_every_builtin_scene_outside_the_source_tree(workspace,
         if scene["room"] > 1e-3:             # it advanced, unless the scene starts fully inserted (sphere)
             assert scene["inserted"] > 0.5 * 19 * 0.01 * 0.005, name
     assert out["default"] in out["scenes"]
+    expected_cases = sorted(p.name[:-len("_centerline.csv")]
+                            for p in (ROOT / "config" / "anatomy" / "aneurisk").glob("*_centerline.csv"))
+    assert sorted(out["real_cases"]) == expected_cases and expected_cases
+    for path in out["real_cases"].values():
+        assert Path(path).resolve().is_relative_to(share), path
+        assert (Path(path).parent / "SOURCES.md").is_file()
     assert Path(out["profile"]).resolve().is_relative_to(share) and out["segments"] > 0
     for rel in SHARE_FILES:
         assert (share / rel).is_file(), rel

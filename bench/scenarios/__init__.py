@@ -3,7 +3,8 @@ from . import (arch_navigation, ch3_bent_release, ch3_cantilever, ch3_circle, ch
                ch3_rubber_gravity, ch3_sections, ch4_elastic_impact,
                ch4_carotid, ch4_helical_friction,
                circle_bending, contact_query, convergence, evaluation_cost, friction, friction_twist, haptic_loop,
-               helix_insertion, lumen, nav_env, node_latency, realtime_step, sawtooth, siphon, sphere_push_pull)
+               helix_insertion, lumen, nav_env, node_latency, real_anatomy, realtime_step, sawtooth, siphon,
+               sphere_push_pull)
 
 SCENARIOS = {
     "circle_bending": circle_bending.run,
@@ -20,6 +21,7 @@ SCENARIOS = {
     "nav_env": nav_env.run,
     "lumen": lumen.run,
     "siphon": siphon.run,
+    "real_anatomy": real_anatomy.run,
     "arch_navigation": arch_navigation.run,
     "sawtooth": sawtooth.run,
     "ch3_circle": ch3_circle.run,

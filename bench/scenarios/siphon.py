@@ -7,6 +7,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from catheter_sim_ros import Simulation
+from catheter_sim_ros.real_anatomy import TICK_WORK
 from catheter_sim_ros.vessels import carotid_siphon
 
 SPEED = 0.01           # m/s
@@ -33,7 +34,9 @@ def _scene(preset: str, tortuosity: float) -> dict:
             "insertion": {"point": [0, 0, 0], "direction": [1, 0, 0], "up": [0, 0, 1], "initial_length": 0.005,
                           "max_speed": 0.05},
             "contact": {"nodes": 50, "stiffness": 1000.0, "activation": 0.65e7, "surface": SURFACE, "grid": GRID,
-                        "spacing": SPACING, "law": LAW}}
+                        "spacing": SPACING, "law": LAW},
+            # the real-anatomy scenes' budget: every tick near 20 ms, folds spread over more ticks
+            "solver": {"name": "newton", "max_iterations": 12, "tolerance": 1e-8, "tick_work": TICK_WORK}}
 
 
 def _steer(st, route, tree, s_route) -> float:
@@ -53,16 +56,11 @@ def _steer(st, route, tree, s_route) -> float:
     return float(np.clip(STEER_GAIN * angle, -STEER_MAX, STEER_MAX))
 
 
-def _run(preset: str, tortuosity: float, steered: bool, sim_cache: dict):
-    key = (preset, tortuosity)
-    if key not in sim_cache:
-        sim_cache[key] = Simulation.from_dict(_scene(preset, tortuosity))
-    sim = sim_cache[key]
-    sim.reset()
-    branch = carotid_siphon(tortuosity)[0]
-    route, s_route = branch.points, branch.arc
+def advance(sim, route, s_route, end: float, steered: bool) -> dict:
+    """Advance ``sim`` (already reset) at ``SPEED`` until ``end`` (m) inserted, jammed, or out of wall time;
+    steered: the base turns the J towards ``route`` ahead (a centreline (n, 3) with its arc length ``s_route``).
+    Returns the run's figures (inserted length, converged and relaxing ticks, tick times, how it ended)."""
     tree = cKDTree(route)
-    end = min(TARGET, s_route[-1] - 0.005)
     times, conv, relaxing, streak, start = [], [], 0, 0, time.perf_counter()
     ahead_of_catheter = 0.0
     while True:
@@ -91,6 +89,37 @@ def _run(preset: str, tortuosity: float, steered: bool, sim_cache: dict):
                 message=st.message[:120])
 
 
+def _run(preset: str, tortuosity: float, steered: bool, sim_cache: dict):
+    key = (preset, tortuosity)
+    if key not in sim_cache:
+        sim_cache[key] = Simulation.from_dict(_scene(preset, tortuosity))
+    sim = sim_cache[key]
+    sim.reset()
+    branch = carotid_siphon(tortuosity)[0]
+    return advance(sim, branch.points, branch.arc, min(TARGET, branch.arc[-1] - 0.005), steered)
+
+
+HEADER = (f"{'mode':>8} {'inserted':>9} {'conv':>11} {'relax':>5} {'median':>8} {'p99':>8} {'max':>8}  outcome")
+
+
+def record(metrics: dict, key: str, label: str, steered: bool, r: dict) -> bool:
+    """Print one run of :func:`advance` as a table row, add its figures to ``metrics`` under ``key_<mode>``,
+    and return whether it meets the must-show: reached its end, >= 99.9 % of ticks served (converged, or
+    relaxing through a fold, which has not failed), p99 <= 20 ms. The device never runs ahead of the catheter."""
+    mode = "steered" if steered else "straight"
+    print(f"{label} {mode:>8} {r['inserted'] * 1e3:7.1f}mm {r['converged']:5d}/{r['ticks']:<5d} {r['relaxing']:5d} "
+          f"{r['median_ms']:7.2f}ms {r['p99_ms']:7.2f}ms {r['max_ms']:7.1f}ms  {r['why']}"
+          + (f": {r['message']}" if r["why"] != "reached" else ""))
+    key = f"{key}_{mode}"
+    metrics.update({f"{key}_inserted_m": r["inserted"], f"{key}_target_m": r["target"],
+                    f"{key}_converged_fraction": r["converged"] / r["ticks"], f"{key}_relaxing_ticks": r["relaxing"],
+                    f"{key}_p99_ms": r["p99_ms"], f"{key}_max_ms": r["max_ms"], f"{key}_median_ms": r["median_ms"],
+                    f"{key}_device_lead_m": r["device_lead_m"]})
+    assert r["device_lead_m"] <= SPEED * DT + 1e-12, "the device ran ahead of the catheter"
+    served = (r["converged"] + r["relaxing"]) / r["ticks"]
+    return r["why"] == "reached" and served >= 0.999 and r["p99_ms"] <= 20.0
+
+
 def run(quick: bool = False) -> dict:
     """The thesis catheter and the 5 Fr preset, both with the default scene's J tip, advanced at 10 mm/s from
     the inlet of the procedural carotid siphon (tortuosity 1; also 1.25 unless quick) until 80 mm inserted or the
@@ -99,31 +128,15 @@ def run(quick: bool = False) -> dict:
     (100 failed ticks in a row)."""
     tortuosities = (1.0,) if quick else (1.0, 1.25)
     metrics, ok, cache = {}, True, {}
-    print(f"{'device':18} {'tort':>4} {'mode':>8} {'inserted':>9} {'conv':>11} {'relax':>5} {'median':>8} {'p99':>8} "
-          f"{'max':>8}  outcome")
+    print(f"{'device':18} {'tort':>4} " + HEADER)
     for tort in tortuosities:
         for name, preset in DEVICES.items():
             for steered in (False, True):
                 r = _run(preset, tort, steered, cache)
-                mode = "steered" if steered else "straight"
-                frac = r["converged"] / r["ticks"]
-                print(f"{name:18} {tort:4.2f} {mode:>8} {r['inserted'] * 1e3:7.1f}mm "
-                      f"{r['converged']:5d}/{r['ticks']:<5d} {r['relaxing']:5d} {r['median_ms']:7.2f}ms "
-                      f"{r['p99_ms']:7.2f}ms "
-                      f"{r['max_ms']:7.1f}ms  {r['why']}"
-                      + (f": {r['message']}" if r["why"] != "reached" else ""))
-                key = f"{name}_t{tort:g}_{mode}"
-                metrics.update({f"{key}_inserted_m": r["inserted"], f"{key}_converged_fraction": frac,
-                                f"{key}_relaxing_ticks": r["relaxing"],
-                                f"{key}_p99_ms": r["p99_ms"], f"{key}_max_ms": r["max_ms"],
-                                f"{key}_median_ms": r["median_ms"], f"{key}_device_lead_m": r["device_lead_m"]})
-                # a tick relaxing through a fold has not failed; the must-show counts both as served
-                served = (r["converged"] + r["relaxing"]) / r["ticks"]
-                ok = ok and r["why"] == "reached" and served >= 0.999 and r["p99_ms"] <= 20.0
-                assert r["device_lead_m"] <= SPEED * DT + 1e-12, "the device ran ahead of the catheter"
+                ok = record(metrics, f"{name}_t{tort:g}", f"{name:18} {tort:4.2f}", steered, r) and ok
     return {"scenario": "siphon", "solver": "newton",
             "params": {"speed_m_s": SPEED, "target_m": TARGET, "tortuosity": list(tortuosities), "tip": J_TIP,
                        "contact_surface": SURFACE, "contact_grid": GRID,
-                       "contact_spacing_m": SPACING, "contact_law": LAW},
+                       "contact_spacing_m": SPACING, "contact_law": LAW, "tick_work": TICK_WORK},
             "sim_time_s": sum(v for k, v in metrics.items() if k.endswith("_inserted_m")) / SPEED,
             "steps": None, "samples": {}, "metrics": metrics, "passed": bool(ok)}

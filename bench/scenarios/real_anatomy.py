@@ -1,0 +1,67 @@
+"""Real anatomy: J-tip devices advanced through the AneuRisk65 internal carotids, straight and steered."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from catheter_sim_ros import Simulation
+from catheter_sim_ros.devices import DEVICE_PRESETS
+from catheter_sim_ros.real_anatomy import INLET_OFFSET, real_case_centerline, real_case_scene, real_cases
+
+from .siphon import DEVICES, HEADER, J_TIP, SPEED, TARGET, advance, record
+
+#: The route ends this far (m) before the end of the published centreline: the fitted wall closes there.
+END_MARGIN = 5e-3
+#: A device goes no further than where the vessel's radius falls below this multiple of its outer radius: a
+#: 5 Fr catheter (0.83 mm) does not enter a distal branch of 0.8 mm radius, in a patient or here. The route's
+#: end for that device is the vessel's end.
+LUMEN_MARGIN = 1.25
+
+
+def _device_radius(preset: str) -> float:
+    """The largest outer radius (m) along a preset device."""
+    return max(float(section["outer_radius"]) for _, section in DEVICE_PRESETS[preset][1])
+
+
+def _route_end(radii, arc, device_radius: float) -> tuple[float, str]:
+    """Insertion (m, from the insertion point) where the route ends for a device, and why."""
+    ends = [(TARGET, "target"), (arc[-1] - END_MARGIN - INLET_OFFSET, "vessel end")]
+    narrow = np.flatnonzero((radii < LUMEN_MARGIN * device_radius) & (arc > INLET_OFFSET))
+    if narrow.size:
+        ends.append((arc[narrow[0]] - INLET_OFFSET, f"lumen < {LUMEN_MARGIN:g} x radius"))
+    end, why = min(ends)
+    return float(end), why
+
+
+def run(quick: bool = False) -> dict:
+    """The thesis catheter and the 5 Fr preset, with the default scene's J tip, advanced at 10 mm/s from the
+    inlet of every real case (AneuRisk65 internal carotids, loaded from the VMTK centreline files as published,
+    fitted at load) until 80 mm inserted, the end of the vessel, or where the lumen becomes too narrow for the
+    device; straight and steered (the base turned so that the J points along the route). Quick: the first case
+    only."""
+    cases = real_cases()
+    if not cases:
+        raise RuntimeError("no real anatomy case files found (config/anatomy/aneurisk)")
+    names = sorted(cases)[:1] if quick else sorted(cases)
+    metrics, ok, ends = {}, True, {}
+    print(f"{'case':6} {'device':18} {'route end':>29} " + HEADER)
+    for case in names:
+        points, radii, arc = real_case_centerline(case)
+        for label, preset in DEVICES.items():
+            end, why = _route_end(radii, arc, _device_radius(preset))
+            ends[f"{case}_{label}"] = (end, why)
+            load = time.perf_counter()
+            sim = Simulation.from_dict(real_case_scene(case, preset, tip=J_TIP))
+            metrics[f"{case}_{label}_load_s"] = time.perf_counter() - load
+            for steered in (False, True):
+                sim.reset()
+                r = advance(sim, points, arc, end, steered)
+                ok = record(metrics, f"{case}_{label}", f"{case:6} {label:18} {end * 1e3:5.1f}mm {why:>21}",
+                            steered, r) and ok
+    return {"scenario": "real_anatomy", "solver": "newton",
+            "params": {"speed_m_s": SPEED, "target_m": TARGET, "tip": J_TIP, "cases": names,
+                       "lumen_margin": LUMEN_MARGIN, "inlet_offset_m": INLET_OFFSET,
+                       "route_ends": {k: {"end_m": e, "why": w} for k, (e, w) in ends.items()}},
+            "sim_time_s": sum(v for k, v in metrics.items() if k.endswith("_inserted_m")) / SPEED,
+            "steps": None, "samples": {}, "metrics": metrics, "passed": bool(ok)}

@@ -1,0 +1,100 @@
+"""Real patient anatomy: internal carotid arteries from the public AneuRisk65 data set, as scenes.
+
+Each case is a VMTK centreline CSV (``X,Y,Z,MaximumInscribedSphereRadius``, in mm, the columns and units VMTK
+writes) kept under ``config/anatomy/aneurisk`` with its provenance and licence in ``SOURCES.md`` there. The
+files hold the first centreline of the published file (inlet to its first outlet) at about one published row
+per millimetre, the values unchanged; see ``SOURCES.md`` for why and how.
+
+:func:`real_case_scene` builds a scene for a case: the vessel is fitted from the CSV at load (seconds, the
+``centerline`` vessel type with ``scale: 0.001``), and the catheter enters at the inlet along the vessel's
+axis. ROS-free.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import surfaces
+from .resources import data_dirs
+
+__all__ = ["REAL_CASE_FOLDER", "INLET_OFFSET", "TICK_WORK", "real_cases", "real_case_centerline", "real_case_scene"]
+
+#: Where the case files live under a package data root (the source tree, or ``share/catheter_sim_ros``).
+REAL_CASE_FOLDER = ("config", "anatomy", "aneurisk")
+#: The published files are in mm.
+MM = 1e-3
+#: The catheter enters this far (m) along the centreline from the inlet: at the inlet itself the fitted wall
+#: closes over the open end of the segmented vessel (a blob row ends in a rounded cap), so the catheter would
+#: start against that cap instead of in the lumen.
+INLET_OFFSET = 3e-3
+#: Chord (m) over which the inlet's axis direction is taken: a few published points, so that the
+#: segmentation's sub-millimetre jitter does not tilt the insertion axis.
+AXIS_CHORD = 2e-3
+#: Work budget of a tick (``solver.tick_work``) in these scenes. Real bends fold the equilibrium path often
+#: (a J tip passing a 2 mm siphon bend); each fold is relaxed over several ticks, and with the default budget
+#: (150) one such tick took 80-240 ms. 24 keeps every tick near 20 ms on a 2-core VM, at the cost of more
+#: ticks with the device held while the rod relaxes (README, "solver.tick_work").
+TICK_WORK = 24
+
+
+def real_cases() -> dict[str, Path]:
+    """The real cases by name (``C0006``, ...) -> their centreline CSV, from the first data root that has them."""
+    out: dict[str, Path] = {}
+    for folder in data_dirs(*REAL_CASE_FOLDER):
+        for f in sorted(folder.glob("*_centerline.csv")):
+            out.setdefault(f.name[: -len("_centerline.csv")], f)
+    return out
+
+
+def _case_path(name: str) -> Path:
+    cases = real_cases()
+    if name not in cases:
+        raise ValueError(f"unknown real anatomy case {name!r}; the cases are {', '.join(sorted(cases)) or 'none'} "
+                         f"(files in {'/'.join(REAL_CASE_FOLDER)})")
+    return cases[name]
+
+
+def real_case_centerline(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(points (n, 3) m, radii (n,) m, arc length (n,) m) of a case's centreline, from its inlet."""
+    points, radii = surfaces.load_centerline_csv(_case_path(name))
+    points, radii = points * MM, radii * MM
+    arc = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))))
+    return points, radii, arc
+
+
+def _at(arc, values, s):
+    return np.array([np.interp(s, arc, values[:, i]) for i in range(values.shape[1])])
+
+
+def real_case_scene(name: str, preset: str = "thesis_catheter", tip: dict | None = None, length: float = 0.12,
+                    contact: dict | None = None, **catheter) -> dict:
+    """A scene mapping (for :meth:`Simulation.from_dict`) of case ``name`` with device ``preset``.
+
+    The vessel is the case's CSV, fitted at load; insertion at :data:`INLET_OFFSET` from the inlet along the
+    centreline's direction there, 5 mm initially inserted; contact as in the built-in anatomy scenes (at the
+    catheter's surface, fixed points every 2 mm, softplus law) unless ``contact`` overrides keys of it; the
+    Newton solver with a tick budget of :data:`TICK_WORK`."""
+    points, _, arc = real_case_centerline(name)
+    if arc[-1] <= INLET_OFFSET + AXIS_CHORD:
+        raise ValueError(f"real anatomy case {name!r}: centreline {arc[-1] * 1e3:.1f} mm long, too short to enter")
+    point = _at(arc, points, INLET_OFFSET)
+    axis = _at(arc, points, INLET_OFFSET + 0.5 * AXIS_CHORD) - _at(arc, points, INLET_OFFSET - 0.5 * AXIS_CHORD)
+    axis /= np.linalg.norm(axis)
+    # any direction across the axis serves as "up": the straight advance does not depend on it, and the
+    # steered one turns the base itself
+    helper = np.eye(3)[int(np.argmin(np.abs(axis)))]
+    up = helper - (helper @ axis) * axis
+    up /= np.linalg.norm(up)
+    device = {"preset": preset, "length": length, **catheter}
+    if tip:
+        device["tip"] = dict(tip)
+    return {"name": f"aneurisk_{name}",
+            "catheter": device,
+            "model": {"strains": "kirchhoff", "modes": 8},
+            "vessel": {"type": "centerline", "path": str(_case_path(name)), "scale": MM},
+            "insertion": {"point": point.tolist(), "direction": axis.tolist(), "up": up.tolist(),
+                          "initial_length": 0.005, "max_speed": 0.05},
+            "solver": {"name": "newton", "max_iterations": 12, "tolerance": 1e-8, "tick_work": TICK_WORK},
+            "contact": {"nodes": 50, "stiffness": 1000.0, "activation": 0.65e7, "surface": "catheter",
+                        "grid": "fixed", "spacing": 2e-3, "law": "softplus", **(contact or {})}}

@@ -1,0 +1,115 @@
+"""Real patient anatomy (AneuRisk65 internal carotids, config/anatomy/aneurisk): the files as published in
+VMTK's CSV format load, fit, are listed with their provenance, and the catheter passes the siphon's first
+bend, where a relaxation stopped after 20 relaxation times once jammed every tick."""
+import functools
+import warnings
+
+import numpy as np
+import pytest
+
+from catheter_sim_ros import Simulation, surfaces, vessels
+from catheter_sim_ros.real_anatomy import INLET_OFFSET, real_case_centerline, real_case_scene, real_cases
+from catheter_sim_ros.resources import data_dirs
+
+J_TIP = {"shape": "j", "radius": 0.008, "angle": 0.8, "plane_angle": float(np.pi)}
+CASES = ("C0006", "C0007", "C0009", "C0010", "C0011")
+
+
+@functools.lru_cache(maxsize=None)
+def _fitted(name: str):
+    """(wall, centreline branch) of a case fitted from its CSV (seconds each: once per test session)."""
+    sim = Simulation.from_dict(real_case_scene(name))
+    (branch,) = sim.scene.centerlines
+    return sim.scene.wall, branch
+
+
+def _scene_with_fitted_wall(name: str, tmp_path, **kw) -> dict:
+    scene = real_case_scene(name, **kw)
+    path = tmp_path / f"{name}.blobs"
+    surfaces.save_blobs(_fitted(name)[0], path)
+    scene["vessel"] = {"type": "blobs", "path": str(path)}
+    return scene
+
+
+def test_every_case_is_found_with_its_provenance():
+    cases = real_cases()
+    assert sorted(cases) == list(CASES)
+    sources = (data_dirs("config", "anatomy", "aneurisk")[0] / "SOURCES.md").read_text(encoding="utf-8")
+    for required in ("CC BY-NC 3.0", "Sangalli", "hkjeldsberg/AneuriskDatabase",
+                     "b4e1938723e3309f50e1bc316dcfaf5e8d89c012"):
+        assert required in sources
+    for name, path in cases.items():
+        assert path.read_text(encoding="utf-8").splitlines()[0] == "X,Y,Z,MaximumInscribedSphereRadius"
+        points, radii, arc = real_case_centerline(name)
+        rows = points.shape[0]
+        assert f"| {name} | {rows} | {arc[-1] * 1e3:.1f} mm |" in sources, name
+        # one published row per millimetre, about: the spacing the notes promise
+        assert 0.25e-3 < np.median(np.diff(arc)) < 1.5e-3 and np.all(np.diff(arc) < 1.5e-3)
+        assert 0.4e-3 < radii.min() and radii.max() < 3e-3
+
+
+def test_data_in_mm_without_scale_is_flagged():
+    """The published files are in mm: read as metres they are a vessel metres wide, which the import warns of."""
+    points, radii = surfaces.load_centerline_csv(real_cases()["C0007"])
+    with pytest.warns(UserWarning, match=r"are the units right\?.*scale: 0.001"):
+        vessels.warn_implausible_radii(radii, "C0007")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        vessels.warn_implausible_radii(radii * 1e-3, "C0007", 1e-3)
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_each_case_fits_its_wall_to_the_published_radius(name):
+    """Fitted at load from the CSV: the centreline inside the wall everywhere, and the wall at the published
+    radius: median within 1 %, nine in ten samples within 5 % (where the radius changes by half within a few
+    mm, at an aneurysm's neck, a blob row cannot follow and the worst samples are off by up to 26 %)."""
+    wall, branch = _fitted(name)
+    assert wall.zeta(branch.points).max() < 0
+    c, t, r = branch.sample(0.5 * float(branch.radii.min()))
+    dirs = vessels._perpendiculars(t, 8)
+    base = np.repeat(c[:, None, :], 8, axis=1)
+    lo, hi = np.zeros(dirs.shape[:2]), np.broadcast_to(1.6 * r[:, None], dirs.shape[:2]).copy()
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        inside = wall.zeta((base + mid[..., None] * dirs).reshape(-1, 3)).reshape(lo.shape) < 0
+        lo, hi = np.where(inside, mid, lo), np.where(inside, hi, mid)
+    error = np.abs(0.5 * (lo + hi) - r[:, None]) / r[:, None]
+    assert np.median(error) < 0.01, np.median(error)
+    assert np.mean(error < 0.05) > 0.9, np.mean(error < 0.05)
+
+
+def test_scene_enters_at_the_inlet_along_the_vessel():
+    points, _, arc = real_case_centerline("C0010")
+    scene = real_case_scene("C0010", "diagnostic_5fr")
+    start = np.array([np.interp(INLET_OFFSET, arc, points[:, i]) for i in range(3)])
+    np.testing.assert_allclose(scene["insertion"]["point"], start)
+    at = lambda s: np.array([np.interp(s, arc, points[:, i]) for i in range(3)])  # noqa: E731
+    chord = at(INLET_OFFSET + 1e-3) - at(INLET_OFFSET - 1e-3)           # the vessel's axis at the entry
+    np.testing.assert_allclose(scene["insertion"]["direction"], chord / np.linalg.norm(chord), atol=1e-12)
+    assert abs(np.dot(scene["insertion"]["up"], scene["insertion"]["direction"])) < 1e-12
+    with pytest.raises(ValueError, match=r"unknown real anatomy case 'C9999'.*C0006"):
+        real_case_scene("C9999")
+
+
+@pytest.mark.parametrize("tick_work", [24, 10])
+def test_thesis_catheter_passes_the_first_siphon_bend(tmp_path, tick_work):
+    """C0006 from 40 to 52 mm inserted at 10 mm/s: the J tip meets the siphon's first bend (about 2 mm bend
+    radius in a 1.3-1.7 mm lumen) at 45 mm, where the equilibrium folds. Every tick is served (converged, or
+    relaxing through the fold with the device held), none fails, and the catheter gets through: also with a
+    tick budget below the cost of one relaxation step, which once held the device for ever."""
+    scene = _scene_with_fitted_wall("C0006", tmp_path, preset="thesis_catheter", tip=J_TIP)
+    scene["solver"]["tick_work"] = tick_work
+    sim = Simulation.from_dict(scene)
+    assert sim.move_to(insertion=0.040).converged
+    failed, relaxing = [], 0
+    for _ in range(1500):
+        sim.command(insertion_rate=0.01)
+        st = sim.step(0.01)
+        relaxing += st.relaxing
+        if not (st.converged or st.relaxing):
+            failed.append((st.inserted_length, st.message))
+        if st.inserted_length >= 0.052 - 1e-9:
+            break
+    assert not failed, failed[:3]
+    assert st.inserted_length >= 0.052 - 1e-9, (st.inserted_length, st.message)
+    assert relaxing > 0               # the fold was met (else this test no longer tests the relaxation)
