@@ -309,12 +309,15 @@ class SheathedWall:
     (``(r - point) . axis < 0``) is in a straight sheath about the insertion axis in which the centreline can
     move ``radius`` off the axis, one ahead of
     it is against ``vessel`` (a :class:`BlobWall` or :class:`PlaneWall`, or None: no wall ahead). The free-free
-    catheter is whole, hub to tip, and the part not yet inserted lies in the sheath."""
+    catheter is whole, hub to tip, and the part not yet inserted lies in the sheath. ``offset`` (m) is added to
+    the vessel's distance: the catheter's outer radius puts the contact on its surface (``contact.surface:
+    catheter``), not on its centreline; the sheath's ``radius`` already is the centreline's clearance."""
 
     vessel: object
     point: np.ndarray
     axis: np.ndarray
     radius: float
+    offset: float = 0.0
 
     def __post_init__(self) -> None:
         a = _vector(self.axis, 3, "sheath axis")
@@ -322,6 +325,8 @@ class SheathedWall:
         object.__setattr__(self, "point", _vector(self.point, 3, "sheath point"))
         if not (math.isfinite(self.radius) and self.radius > 0):
             raise ValueError(f"sheath radius: must be a finite number > 0 m (got {self.radius!r})")
+        if not (math.isfinite(self.offset) and self.offset >= 0):
+            raise ValueError(f"contact offset: must be a finite number >= 0 m (got {self.offset!r})")
 
     def distance(self, points: np.ndarray, derivatives: bool = False):
         points = np.asarray(points, dtype=float)
@@ -343,7 +348,7 @@ class SheathedWall:
             phi[ahead] = -1.0                                   # nothing to touch ahead of the sheath
         elif np.any(ahead):
             vp, vw, vdp, vdw = self.vessel.distance(points[ahead], derivatives)
-            phi[ahead], w[ahead] = vp, vw
+            phi[ahead], w[ahead] = vp + self.offset, vw
             if derivatives:
                 dphi[ahead], dw[ahead] = vdp, vdw
         return phi, w, dphi, dw
@@ -970,7 +975,10 @@ class FreeFreeStepper:
         sheath = s.sheath_clearance if s.sheath_clearance is not None else SHEATH_CLEARANCE * radius
         ins = scene.insertion
         vessel = None if scene.wall is None else BlobWall(scene.wall, s.distance)
-        self._wall = SheathedWall(vessel, ins.point, ins.direction, sheath)
+        # contact at the catheter's surface where the scene asks for it (the anatomy scenes do): the largest outer
+        # radius along the catheter, as the nodes carry no section
+        offset = radius if scene.contact.surface == "catheter" else 0.0
+        self._wall = SheathedWall(vessel, ins.point, ins.direction, sheath, offset)
         self._contact = PenaltyContact(self._wall, scene.contact.stiffness, scene.contact.friction,
                                        nodes=int(scene.contact.nodes), mode=s.contact)
         edges = np.unique(np.concatenate(([0.0], rod.breakpoints(), [rod.length])))

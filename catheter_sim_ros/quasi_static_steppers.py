@@ -55,6 +55,8 @@ RELAX_POLISH_TRIES = 2
 #: A BDF step cannot be interrupted, so a relaxation tick begins one only where it fits in the tick's work: its
 #: cost is taken as the costliest step of the relaxation so far, starting from this (a Jacobian and scipy's
 #: four Newton evaluations per step), so a tick exceeds its work only on a step costlier than all before it.
+#: (The last step's cost, decaying, instead of the costliest, takes a quarter fewer ticks through C0009's
+#: folds, but p99 of a tick's work rises from 28 to 34 units at tick_work 24: the bound matters more.)
 RELAX_STEP_WORK = 5
 #: Newton substeps keep the insertion change per solve below this fraction of the contact-node spacing:
 #: penalty contact converges from a small neighbourhood only where a node is about to touch the wall.
@@ -137,12 +139,13 @@ class _Relaxation:
     """A fold relaxation under way: the resumable flow integrator, its device pose and friction anchors, and why
     Newton gave up."""
 
-    __slots__ = ("flow", "L", "theta", "anchors", "reason", "step_work", "polish_tries")
+    __slots__ = ("flow", "L", "theta", "anchors", "reason", "step_work", "polish_tries", "polish_due")
 
     def __init__(self, flow, L, theta, anchors, reason):
         self.flow, self.L, self.theta, self.anchors, self.reason = flow, float(L), float(theta), anchors, reason
         self.step_work = RELAX_STEP_WORK       # the costliest BDF step so far, in work units
         self.polish_tries = 0
+        self.polish_due = False                # the last tick found the flow settled but had no work to polish
 
 
 class _QuasiStaticStepper:
@@ -425,8 +428,10 @@ class NewtonStepper(_QuasiStaticStepper):
         # tick (with the state's evaluation after it); but every tick with work takes one step at least: where a
         # single step costs more than a tick's work (a small tick_work, and BDF refactoring on a stiff contact
         # state) the flow would otherwise never move again, and the device would be held for ever
-        while flow.status == "running" and flow.work[0] < RELAX_EVALUATIONS and work > 0 \
-                and (flow.work[0] == start or flow.work[0] - start + relax.step_work + 1 <= work):
+        # a flow the last tick found settled is polished first, with the whole tick's work: stepping it on would
+        # only take BDF's ever longer steps through a settled state (one cost 55 units in the curved tube)
+        while not relax.polish_due and flow.status == "running" and flow.work[0] < RELAX_EVALUATIONS \
+                and work > 0 and (flow.work[0] == start or flow.work[0] - start + relax.step_work + 1 <= work):
             before = flow.work[0]
             step_message = flow.step()
             relax.step_work = max(relax.step_work, flow.work[0] - before)
@@ -442,8 +447,9 @@ class NewtonStepper(_QuasiStaticStepper):
             going = flow.status == "running" and flow.work[0] < RELAX_EVALUATIONS
             res = None
             left = work - spent - 1
+            relax.polish_due = False
             if (residual < RELAX_POLISH_BELOW or not going) and left < NEWTON_ITERATION_WORK:
-                going = True           # the polish waits for the next tick's work
+                going = relax.polish_due = True     # the polish waits for the next tick's work
             elif residual < RELAX_POLISH_BELOW or not going:
                 # a fixed polish, even when solver.max_iterations is smaller (the flow has already done the work)
                 polish = replace(self.settings.equilibrium, max_iterations=RELAX_POLISH_ITERATIONS)
@@ -454,6 +460,10 @@ class NewtonStepper(_QuasiStaticStepper):
                                           relax.L, relax.theta, relax.anchors)
                     self._relaxation = None
                     self._commit(result)
+                    # the rod snapped: the secant through the equilibrium before the fold would extrapolate the
+                    # snap itself into the next tick (|dq| = 33 in a real carotid), a start from which Newton
+                    # spends the tick's work and fails, so that the next tick relaxes again
+                    self._previous = None
                     return result
                 if not going and res.out_of_work and relax.polish_tries < RELAX_POLISH_TRIES:
                     going = True       # the flow is done, the polish was cut short by the tick's work: again

@@ -294,6 +294,35 @@ def test_dynamic_stepper_pushes_and_turns_the_catheter_through_its_hand():
     np.testing.assert_allclose(again.positions, start.positions, atol=1e-12)
 
 
+def test_contact_at_the_catheter_surface_offsets_the_vessel_only():
+    """``contact.surface: catheter`` with the dynamic solver: the vessel's distance grows by the catheter's outer
+    radius (contact begins when the surface, not the centreline, reaches the wall), the sheath's clearance stays
+    the centreline's, and the stepper takes the offset from the scene."""
+    from catheter_sim_ros import Simulation
+    from catheter_sim_ros.scene import find_scene, scene_data
+
+    plane = PlaneWall((0.0, 2e-3, 0.0), (0.0, 1.0, 0.0))
+    bare = SheathedWall(plane, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 1e-4)
+    dressed = SheathedWall(plane, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 1e-4, offset=3e-4)
+    points = np.array([[0.01, 1.8e-3, 0.0], [-0.01, 5e-5, 0.0]])            # ahead of / behind the insertion
+    phi0, w0, dphi0, dw0 = bare.distance(points, derivatives=True)
+    phi1, w1, dphi1, dw1 = dressed.distance(points, derivatives=True)
+    np.testing.assert_allclose(phi1 - phi0, [3e-4, 0.0], atol=1e-15)
+    for a, b in ((w0, w1), (dphi0, dphi1), (dw0, dw1)):
+        np.testing.assert_array_equal(a, b)
+    contact = PenaltyContact(dressed, 300.0)
+    force, _, _ = contact.forces(points[:1], np.zeros((1, 3)))
+    assert force[0, 1] == pytest.approx(-300.0 * 1e-4)                 # 0.1 mm deep at the surface, not free
+    with pytest.raises(ValueError, match="contact offset"):
+        SheathedWall(plane, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 1e-4, offset=-1.0)
+    data = scene_data("catheter_tube")
+    data["solver"] = {"name": "dynamic"}
+    for surface, expected in (("centerline", 0.0), ("catheter", 2.8e-4)):
+        data["contact"]["surface"] = surface
+        sim = Simulation.from_dict(data, base_dir=find_scene("catheter_tube").parent)
+        assert sim.stepper._wall.offset == pytest.approx(expected)
+
+
 def test_dynamic_settings_are_validated_with_the_key_named():
     assert parse_settings("dynamic", {"name": "dynamic"}).gamma == 0.6
     with pytest.raises(ValueError, match="solver.points"):

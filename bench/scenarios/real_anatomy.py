@@ -56,7 +56,7 @@ def run(quick: bool = False) -> dict:
             metrics[f"{case}_{label}_load_s"] = time.perf_counter() - load
             for steered in (False, True):
                 sim.reset()
-                r = advance(sim, points, arc, end, steered)
+                r = advance(sim, points, arc, end, steered, radii)
                 ok = record(metrics, f"{case}_{label}", f"{case:6} {label:18} {end * 1e3:5.1f}mm {why:>21}",
                             steered, r) and ok
     return {"scenario": "real_anatomy", "solver": "newton",

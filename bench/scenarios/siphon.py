@@ -7,6 +7,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from catheter_sim_ros import Simulation
+from catheter_sim_ros.contact import surface_penetration
 from catheter_sim_ros.real_anatomy import TICK_WORK
 from catheter_sim_ros.vessels import carotid_siphon
 
@@ -23,6 +24,8 @@ DEVICES = {"thesis_catheter_j": "thesis_catheter", "diagnostic_5fr_j": "diagnost
 STEER_GAIN, STEER_MAX = 4.0, 2.0
 #: Route look-ahead (m) from the centreline point nearest the tip.
 LOOK_AHEAD = 0.006
+#: The catheter surface's penetration of the wall is measured every this many ticks (it costs a wall query).
+PENETRATION_EVERY = 10
 #: A run stops after this many consecutive failed ticks (the catheter is jammed) or this much wall time (s).
 JAM_TICKS, RUN_WALL_LIMIT = 100, 240.0
 
@@ -56,13 +59,16 @@ def _steer(st, route, tree, s_route) -> float:
     return float(np.clip(STEER_GAIN * angle, -STEER_MAX, STEER_MAX))
 
 
-def advance(sim, route, s_route, end: float, steered: bool) -> dict:
+def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) -> dict:
     """Advance ``sim`` (already reset) at ``SPEED`` until ``end`` (m) inserted, jammed, or out of wall time;
     steered: the base turns the J towards ``route`` ahead (a centreline (n, 3) with its arc length ``s_route``).
-    Returns the run's figures (inserted length, converged and relaxing ticks, tick times, how it ended)."""
+    Returns the run's figures (inserted length, converged and relaxing ticks, tick times, how it ended, and with
+    ``route_radii`` (n,) the deepest penetration of the catheter's surface into the wall relative to the
+    vessel's radius at the nearest centreline point, every ``PENETRATION_EVERY`` ticks)."""
     tree = cKDTree(route)
     times, conv, relaxing, streak, start = [], [], 0, 0, time.perf_counter()
-    ahead_of_catheter = 0.0
+    ahead_of_catheter, deepest = 0.0, -np.inf
+    rod, wall = sim.scene.rod, sim.scene.wall
     while True:
         st = sim.state
         rate = _steer(st, route, tree, s_route) if steered else 0.0
@@ -73,6 +79,9 @@ def advance(sim, route, s_route, end: float, steered: bool) -> dict:
         relaxing += st.relaxing
         streak = 0 if st.converged or st.relaxing else streak + 1
         ahead_of_catheter = max(ahead_of_catheter, abs(sim._device[0] - st.inserted_length))
+        if route_radii is not None and len(times) % PENETRATION_EVERY == 0:
+            _, surface_gap = surface_penetration(wall, rod, st.arc_length, st.positions, st.inserted_length)
+            deepest = max(deepest, float(np.max(surface_gap / route_radii[tree.query(st.positions)[1]])))
         if st.inserted_length >= end - 1e-9:
             why = "reached"
             break
@@ -86,7 +95,7 @@ def advance(sim, route, s_route, end: float, steered: bool) -> dict:
     return dict(inserted=float(st.inserted_length), target=float(end), why=why, ticks=len(ms),
                 converged=int(np.sum(conv)), relaxing=relaxing, median_ms=float(np.median(ms)),
                 p99_ms=float(np.percentile(ms, 99)), max_ms=float(ms.max()), device_lead_m=float(ahead_of_catheter),
-                message=st.message[:120])
+                penetration=deepest, message=st.message[:120])
 
 
 def _run(preset: str, tortuosity: float, steered: bool, sim_cache: dict):
@@ -96,10 +105,11 @@ def _run(preset: str, tortuosity: float, steered: bool, sim_cache: dict):
     sim = sim_cache[key]
     sim.reset()
     branch = carotid_siphon(tortuosity)[0]
-    return advance(sim, branch.points, branch.arc, min(TARGET, branch.arc[-1] - 0.005), steered)
+    return advance(sim, branch.points, branch.arc, min(TARGET, branch.arc[-1] - 0.005), steered, branch.radii)
 
 
-HEADER = (f"{'mode':>8} {'inserted':>9} {'conv':>11} {'relax':>5} {'median':>8} {'p99':>8} {'max':>8}  outcome")
+HEADER = (f"{'mode':>8} {'inserted':>9} {'conv':>11} {'relax':>5} {'median':>8} {'p99':>8} {'max':>8} "
+          f"{'pen %r':>6}  outcome")
 
 
 def record(metrics: dict, key: str, label: str, steered: bool, r: dict) -> bool:
@@ -108,13 +118,14 @@ def record(metrics: dict, key: str, label: str, steered: bool, r: dict) -> bool:
     relaxing through a fold, which has not failed), p99 <= 20 ms. The device never runs ahead of the catheter."""
     mode = "steered" if steered else "straight"
     print(f"{label} {mode:>8} {r['inserted'] * 1e3:7.1f}mm {r['converged']:5d}/{r['ticks']:<5d} {r['relaxing']:5d} "
-          f"{r['median_ms']:7.2f}ms {r['p99_ms']:7.2f}ms {r['max_ms']:7.1f}ms  {r['why']}"
+          f"{r['median_ms']:7.2f}ms {r['p99_ms']:7.2f}ms {r['max_ms']:7.1f}ms {100 * r['penetration']:6.2f}  {r['why']}"
           + (f": {r['message']}" if r["why"] != "reached" else ""))
     key = f"{key}_{mode}"
     metrics.update({f"{key}_inserted_m": r["inserted"], f"{key}_target_m": r["target"],
                     f"{key}_converged_fraction": r["converged"] / r["ticks"], f"{key}_relaxing_ticks": r["relaxing"],
                     f"{key}_p99_ms": r["p99_ms"], f"{key}_max_ms": r["max_ms"], f"{key}_median_ms": r["median_ms"],
-                    f"{key}_device_lead_m": r["device_lead_m"]})
+                    f"{key}_device_lead_m": r["device_lead_m"],
+                    f"{key}_surface_penetration_of_radius": r["penetration"]})
     assert r["device_lead_m"] <= SPEED * DT + 1e-12, "the device ran ahead of the catheter"
     served = (r["converged"] + r["relaxing"]) / r["ticks"]
     return r["why"] == "reached" and served >= 0.999 and r["p99_ms"] <= 20.0
