@@ -257,8 +257,11 @@ class PushRun:
 
 
 def run_carotid_push(points: int, scene: str = "carotid", time_step: float | None = None,
-                     duration: float | None = None, gamma: float = 0.6, mode: str = "implicit") -> PushRun:
-    """Push the thesis' catheter into a scene's vessel (see :data:`CAROTID`) with the free-free rod."""
+                     duration: float | None = None, gamma: float = 0.6, mode: str = "implicit",
+                     surface: bool = False) -> PushRun:
+    """Push the thesis' catheter into a scene's vessel (see :data:`CAROTID`) with the free-free rod; with
+    ``surface`` the contact is at the catheter's surface (the quasi-static solver's lumen gap), else at its
+    centreline as in the thesis. ``penetration`` is the centreline's in either case."""
     from .free_free import BlobWall, ProximalWrench, SheathedWall
     from .kinematics import base_pose
     from .scene import load_scene
@@ -271,7 +274,8 @@ def run_carotid_push(points: int, scene: str = "carotid", time_step: float | Non
     rod = RodModel.uniform(c["length"], outer_radius=c["radius"], youngs_modulus=c["youngs_modulus"],
                            poissons_ratio=c["poissons_ratio"], density=c["density"])
     vessel = BlobWall(sc.wall, "taubin" if mode == "implicit" else "iterative")
-    wall = SheathedWall(vessel, ins.point, ins.direction, SHEATH_CLEARANCE * c["radius"])
+    wall = SheathedWall(vessel, ins.point, ins.direction, SHEATH_CLEARANCE * c["radius"],
+                        c["radius"] if surface else 0.0)
     contact = PenaltyContact(wall, c["stiffness"], c["friction"], nodes=c["contact_nodes"], mode=mode)
     base = base_pose(np.asarray(ins.point) + (c["initial_length"] - c["length"]) * ins.direction, ins.frame, 0.0)
     solver = FreeFreeCollocation(rod, points=points, time_step=dt, base=base, contact=contact,

@@ -23,6 +23,10 @@ def run(quick: bool = False) -> dict:
     push = run_carotid_push(points, duration=duration)
     advance = float(push.tip[-1, 0] - push.tip[0, 0]) if len(push.t) else 0.0
     depth = float(np.max(push.penetration)) if len(push.t) else float("nan")
+    # the same push with the contact at the catheter's surface (the quasi-static path's lumen gap), for comparison
+    lumen = run_carotid_push(points, duration=duration, surface=True)
+    lumen_advance = float(lumen.tip[-1, 0] - lumen.tip[0, 0]) if len(lumen.t) else 0.0
+    lumen_depth = float(np.max(lumen.penetration)) if len(lumen.t) else float("nan")
     target, speed = (0.02, 0.01) if quick else (0.03, 0.005)
     cmp_ = compare_slow_insertion("carotid", target, speed)
     wall = time.perf_counter() - start
@@ -33,6 +37,12 @@ def run(quick: bool = False) -> dict:
           f"deepest centreline penetration {depth * 1e3:.3f} mm (catheter radius {CAROTID['radius'] * 1e3:g} mm); "
           f"{push.per_step_s * 1e3:.2f} ms/step median, {push.iterations:.2f} iterations/step, "
           f"thesis/ours {THESIS_PER_STEP_S / max(push.per_step_s, 1e-12):.0f} (thesis at m = 300)")
+    radius = CAROTID["radius"]
+    print(f"the same push, contact at the catheter's surface: "
+          f"{'completed' if lumen.failed is None else f'failed at step {lumen.failed}: {lumen.message}'}; the tip "
+          f"advanced {lumen_advance * 1e3:.1f} mm; deepest surface penetration {(lumen_depth + radius) * 1e3:.3f} mm "
+          f"against {(depth + radius) * 1e3:.3f} mm with the thesis' centreline contact; "
+          f"{lumen.per_step_s * 1e3:.2f} ms/step median")
     print(f"slow insertion to {cmp_.inserted_length_m * 1e3:.1f} mm, held 1 s: quasi-static vs dynamic shapes differ "
           f"by at most {cmp_.max_difference_m * 1e3:.3f} mm = {100 * cmp_.max_difference_relative:.2f} % of the "
           f"inserted length (tips {cmp_.tip_distance_m * 1e6:.1f} um apart); failed ticks {cmp_.failed_ticks}; "
@@ -40,6 +50,10 @@ def run(quick: bool = False) -> dict:
     metrics = {f"per_step_s_m{points}_dt{CAROTID['time_step']:g}": push.per_step_s,
                "push_completed": push.failed is None, "push_tip_advance_m": advance,
                "push_max_penetration_m": depth, "push_inside": inside, "thesis_per_step_s": THESIS_PER_STEP_S,
+               "push_max_surface_penetration_m": depth + radius,
+               "surface_push_completed": lumen.failed is None, "surface_push_tip_advance_m": lumen_advance,
+               "surface_push_max_surface_penetration_m": lumen_depth + radius,
+               "surface_push_per_step_s": lumen.per_step_s,
                "slow_insertion_max_difference_m": cmp_.max_difference_m,
                "slow_insertion_max_difference_percent": 100 * cmp_.max_difference_relative,
                "slow_insertion_tip_distance_m": cmp_.tip_distance_m,
