@@ -424,12 +424,12 @@ class NewtonStepper(_QuasiStaticStepper):
         flow = relax.flow
         start = flow.work[0]
         message = None
-        # a BDF step cannot be cut short, so one is begun only where the costliest step so far still fits in the
-        # tick (with the state's evaluation after it); but every tick with work takes one step at least: where a
-        # single step costs more than a tick's work (a small tick_work, and BDF refactoring on a stiff contact
-        # state) the flow would otherwise never move again, and the device would be held for ever
-        # a flow the last tick found settled is polished first, with the whole tick's work: stepping it on would
-        # only take BDF's ever longer steps through a settled state (one cost 55 units in the curved tube)
+        # A flow the last tick found settled is polished first, with the whole tick's work: stepping it on would
+        # only take BDF's ever longer steps through a settled state (one cost 55 units in the curved tube).
+        # Otherwise a BDF step, which cannot be cut short, is begun only where the costliest step so far still
+        # fits in the tick (with the state's evaluation after it), and every tick with work takes one at least:
+        # where one step costs more than a tick's work (a small tick_work, BDF refactoring on a stiff contact
+        # state) the flow would otherwise never move again, and the device would be held for ever.
         while not relax.polish_due and flow.status == "running" and flow.work[0] < RELAX_EVALUATIONS \
                 and work > 0 and (flow.work[0] == start or flow.work[0] - start + relax.step_work + 1 <= work):
             before = flow.work[0]

@@ -18,7 +18,8 @@ import numpy as np
 from . import surfaces
 from .resources import data_dirs
 
-__all__ = ["REAL_CASE_FOLDER", "INLET_OFFSET", "TICK_WORK", "real_cases", "real_case_centerline", "real_case_scene"]
+__all__ = ["REAL_CASE_FOLDER", "INLET_OFFSET", "TICK_WORK", "real_cases", "real_case_centerline", "centerline_at",
+           "real_case_scene", "fit_real_case", "save_real_case_wall"]
 
 #: Where the case files live under a package data root (the source tree, or ``share/catheter_sim_ros``).
 REAL_CASE_FOLDER = ("config", "anatomy", "aneurisk")
@@ -64,38 +65,62 @@ def real_case_centerline(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return points, radii, arc
 
 
-def _at(arc, values, s):
-    return np.array([np.interp(s, arc, values[:, i]) for i in range(values.shape[1])])
+def centerline_at(points: np.ndarray, arc: np.ndarray, s: float) -> np.ndarray:
+    """The point (3,) of a polyline ``points`` (n, 3) at arc length ``s`` (m; ``arc`` (n,) from its first point),
+    linear between the published rows."""
+    return np.array([np.interp(s, arc, points[:, i]) for i in range(points.shape[1])])
 
 
 def real_case_scene(name: str, preset: str = "thesis_catheter", tip: dict | None = None, length: float = 0.12,
-                    contact: dict | None = None, **catheter) -> dict:
+                    contact: dict | None = None, wall_file=None, **catheter) -> dict:
     """A scene mapping (for :meth:`Simulation.from_dict`) of case ``name`` with device ``preset``.
 
-    The vessel is the case's CSV, fitted at load; insertion at :data:`INLET_OFFSET` from the inlet along the
-    centreline's direction there, 5 mm initially inserted; contact as in the built-in anatomy scenes (at the
-    catheter's surface, fixed points every 2 mm, softplus law) unless ``contact`` overrides keys of it; the
+    The vessel is the case's CSV, fitted at load (or, with ``wall_file``, the blob file that
+    :func:`save_real_case_wall` wrote for it, so that several scenes of a case fit it once); insertion at
+    :data:`INLET_OFFSET` from the inlet along the centreline's direction there, 5 mm initially inserted; contact
+    as in the built-in anatomy scenes (at the catheter's surface, fixed points every 2 mm, softplus law) unless
+    ``contact`` overrides keys of it; the
     Newton solver with a tick budget of :data:`TICK_WORK`."""
     points, _, arc = real_case_centerline(name)
     if arc[-1] <= INLET_OFFSET + AXIS_CHORD:
         raise ValueError(f"real anatomy case {name!r}: centreline {arc[-1] * 1e3:.1f} mm long, too short to enter")
-    point = _at(arc, points, INLET_OFFSET)
-    axis = _at(arc, points, INLET_OFFSET + 0.5 * AXIS_CHORD) - _at(arc, points, INLET_OFFSET - 0.5 * AXIS_CHORD)
+    point = centerline_at(points, arc, INLET_OFFSET)
+    axis = (centerline_at(points, arc, INLET_OFFSET + 0.5 * AXIS_CHORD)
+            - centerline_at(points, arc, INLET_OFFSET - 0.5 * AXIS_CHORD))
     axis /= np.linalg.norm(axis)
     # any direction across the axis serves as "up": the straight advance does not depend on it, and the
     # steered one turns the base itself
     helper = np.eye(3)[int(np.argmin(np.abs(axis)))]
     up = helper - (helper @ axis) * axis
     up /= np.linalg.norm(up)
+    vessel = ({"type": "blobs", "path": str(wall_file)} if wall_file is not None
+              else {"type": "centerline", "path": str(_case_path(name)), "scale": MM})
     device = {"preset": preset, "length": length, **catheter}
     if tip:
         device["tip"] = dict(tip)
     return {"name": f"aneurisk_{name}",
             "catheter": device,
             "model": {"strains": "kirchhoff", "modes": 8},
-            "vessel": {"type": "centerline", "path": str(_case_path(name)), "scale": MM},
+            "vessel": vessel,
             "insertion": {"point": point.tolist(), "direction": axis.tolist(), "up": up.tolist(),
                           "initial_length": 0.005, "max_speed": 0.05},
             "solver": {"name": "newton", "max_iterations": 12, "tolerance": 1e-8, "tick_work": TICK_WORK},
             "contact": {"nodes": 50, "stiffness": 1000.0, "activation": 0.65e7, "surface": "catheter",
                         "grid": "fixed", "spacing": 2e-3, "law": "softplus", **(contact or {})}}
+
+
+def fit_real_case(name: str):
+    """(wall :class:`~catheter_sim_ros.surfaces.BlobSurface`, centreline :class:`~catheter_sim_ros.vessels.Branch`)
+    of case ``name``, fitted from its CSV as a scene of it is (seconds)."""
+    from .scene import scene_from_dict
+    scene = scene_from_dict(real_case_scene(name))
+    (branch,) = scene.centerlines
+    return scene.wall, branch
+
+
+def save_real_case_wall(name: str, path) -> Path:
+    """Fit case ``name`` once and write its wall to the blob file ``path`` (returned), for
+    ``real_case_scene(name, ..., wall_file=path)``: the blob file keeps every digit, so such a scene is the
+    fitted one."""
+    surfaces.save_blobs(fit_real_case(name)[0], path)
+    return Path(path)

@@ -319,15 +319,34 @@ def vessel_tree(branches, width_ratio: float = 0.2, spacing_ratio: float = 2.5, 
     return fit_blobs(wall, targets, radius, name=name, **fit_options)
 
 
+def wall_radii(wall: BlobSurface, centers: np.ndarray, tangents: np.ndarray, radii: np.ndarray,
+               directions: int = 8, reach: float = 1.6) -> np.ndarray:
+    """Distance (n, directions) m from each centreline sample ``centers`` (n, 3) to the wall along
+    ``directions`` rays perpendicular to its unit tangent ``tangents`` (n, 3), found by bisection on ζ to
+    ~1e-12 of the ray; ``inf`` where no wall lies within ``reach`` x the nominal radius ``radii`` (n,) (a
+    swelling). ``reach`` 1.6, not more: in a tight C-turn the far end of a longer ray lies in the other limb's
+    lumen."""
+    dirs = _perpendiculars(tangents, directions)                   # (n, d, 3)
+    lo = np.zeros(dirs.shape[:2])
+    hi = np.broadcast_to(reach * np.asarray(radii, dtype=float)[:, None], lo.shape).copy()
+    base = np.repeat(np.asarray(centers, dtype=float)[:, None, :], directions, axis=1)
+    outside = wall.zeta((base + hi[..., None] * dirs).reshape(-1, 3)).reshape(lo.shape) > 0
+    for _ in range(40):                                          # bisection on zeta along each ray
+        mid = 0.5 * (lo + hi)
+        inside = wall.zeta((base + mid[..., None] * dirs).reshape(-1, 3)).reshape(lo.shape) < 0
+        lo = np.where(inside, mid, lo)
+        hi = np.where(inside, hi, mid)
+    return np.where(outside, 0.5 * (lo + hi), np.inf)
+
+
 def check_vessel(wall: BlobSurface, branches, junction_factor: float = 1.25, directions: int = 8,
                  spacing_ratio: float = 0.5) -> dict:
     """What a catheter meets, per branch: the largest relative deviation of the wall from the nominal
     radius along the centreline (rays in ``directions`` directions at samples every ``spacing_ratio``
     radii), and the largest ζ on the whole centreline (must be < 0: no pockets). Where branches meet
     there is no single nominal radius: samples closer to another branch's centreline than
-    ``junction_factor`` x (both radii), and rays whose nominal wall point lies within 1.5 radii of another branch,
-    are skipped
-    (a blobby wall cannot form the thin septum of a crotch)."""
+    ``junction_factor`` x (both radii), and rays whose nominal wall point lies within 1.5 radii of another
+    branch, are skipped (a blobby wall cannot form the thin septum of a crotch)."""
     out = {}
     for k, b in enumerate(branches):
         c, t, r = b.sample(spacing_ratio * float(b.radii.min()))
@@ -336,20 +355,9 @@ def check_vessel(wall: BlobSurface, branches, junction_factor: float = 1.25, dir
         dev = 0.0
         if keep.any():
             cc, tt, rr = c[keep], t[keep], r[keep]
-            dirs = _perpendiculars(tt, directions)                   # (n, d, 3)
-            lo = np.zeros(dirs.shape[:2])
-            # 1.6 radii, not more: in a tight C-turn the far end of a longer ray lies in the other limb's lumen
-            hi = np.broadcast_to(1.6 * rr[:, None], lo.shape).copy()
-            base = np.repeat(cc[:, None, :], directions, axis=1)
-            outside = wall.zeta((base + hi[..., None] * dirs).reshape(-1, 3)).reshape(lo.shape) > 0
-            for _ in range(40):                                     # bisection on zeta along each ray
-                mid = 0.5 * (lo + hi)
-                z = wall.zeta((base + mid[..., None] * dirs).reshape(-1, 3)).reshape(lo.shape)
-                lo = np.where(z < 0, mid, lo)
-                hi = np.where(z < 0, hi, mid)
-            radius = np.where(outside, 0.5 * (lo + hi), np.inf)      # no wall within 1.6 radii: swelling
-            nominal = (base + rr[:, None, None] * dirs).reshape(-1, 3)
-            open_ray = _near_other_branch(nominal, branches, k, 1.5).reshape(lo.shape)
+            radius = wall_radii(wall, cc, tt, rr, directions)
+            nominal = (cc[:, None, :] + rr[:, None, None] * _perpendiculars(tt, directions)).reshape(-1, 3)
+            open_ray = _near_other_branch(nominal, branches, k, 1.5).reshape(radius.shape)
             rel = np.where(open_ray, 0.0, np.abs(radius - rr[:, None]) / rr[:, None])
             dev = float(rel.max())
         out[b.name] = {"max_radius_error": dev, "max_centerline_zeta": zeta_max,

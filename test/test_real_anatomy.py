@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from catheter_sim_ros import Simulation, surfaces, vessels
-from catheter_sim_ros.real_anatomy import INLET_OFFSET, real_case_centerline, real_case_scene, real_cases
+from catheter_sim_ros.real_anatomy import (INLET_OFFSET, centerline_at, fit_real_case, real_case_centerline,
+                                           real_case_scene, real_cases, save_real_case_wall)
 from catheter_sim_ros.resources import data_dirs
 
 J_TIP = {"shape": "j", "radius": 0.008, "angle": 0.8, "plane_angle": float(np.pi)}
@@ -18,17 +19,26 @@ CASES = ("C0006", "C0007", "C0009", "C0010", "C0011")
 @functools.lru_cache(maxsize=None)
 def _fitted(name: str):
     """(wall, centreline branch) of a case fitted from its CSV (seconds each: once per test session)."""
-    sim = Simulation.from_dict(real_case_scene(name))
-    (branch,) = sim.scene.centerlines
-    return sim.scene.wall, branch
+    return fit_real_case(name)
+
+
+def test_a_saved_wall_is_the_fitted_one(tmp_path):
+    """The blob file a bench fits once per case and reuses for several devices gives the same wall."""
+    wall, branch = _fitted("C0010")
+    path = save_real_case_wall("C0010", tmp_path / "C0010.blobs")
+    scene = real_case_scene("C0010", "diagnostic_5fr", wall_file=path)
+    assert scene["vessel"] == {"type": "blobs", "path": str(path)}
+    loaded = Simulation.from_dict(scene).scene.wall
+    np.testing.assert_array_equal(loaded.centers, wall.centers)
+    np.testing.assert_array_equal(loaded.widths, wall.widths)
+    assert loaded.threshold == wall.threshold
+    np.testing.assert_array_equal(loaded.zeta(branch.points), wall.zeta(branch.points))
 
 
 def _scene_with_fitted_wall(name: str, tmp_path, **kw) -> dict:
-    scene = real_case_scene(name, **kw)
     path = tmp_path / f"{name}.blobs"
     surfaces.save_blobs(_fitted(name)[0], path)
-    scene["vessel"] = {"type": "blobs", "path": str(path)}
-    return scene
+    return real_case_scene(name, wall_file=path, **kw)
 
 
 def test_every_case_is_found_with_its_provenance():
@@ -66,14 +76,7 @@ def test_each_case_fits_its_wall_to_the_published_radius(name):
     wall, branch = _fitted(name)
     assert wall.zeta(branch.points).max() < 0
     c, t, r = branch.sample(0.5 * float(branch.radii.min()))
-    dirs = vessels._perpendiculars(t, 8)
-    base = np.repeat(c[:, None, :], 8, axis=1)
-    lo, hi = np.zeros(dirs.shape[:2]), np.broadcast_to(1.6 * r[:, None], dirs.shape[:2]).copy()
-    for _ in range(40):
-        mid = 0.5 * (lo + hi)
-        inside = wall.zeta((base + mid[..., None] * dirs).reshape(-1, 3)).reshape(lo.shape) < 0
-        lo, hi = np.where(inside, mid, lo), np.where(inside, hi, mid)
-    error = np.abs(0.5 * (lo + hi) - r[:, None]) / r[:, None]
+    error = np.abs(vessels.wall_radii(wall, c, t, r) - r[:, None]) / r[:, None]    # inf: no wall near
     assert np.median(error) < 0.01, np.median(error)
     assert np.mean(error < 0.05) > 0.9, np.mean(error < 0.05)
 
@@ -81,10 +84,9 @@ def test_each_case_fits_its_wall_to_the_published_radius(name):
 def test_scene_enters_at_the_inlet_along_the_vessel():
     points, _, arc = real_case_centerline("C0010")
     scene = real_case_scene("C0010", "diagnostic_5fr")
-    start = np.array([np.interp(INLET_OFFSET, arc, points[:, i]) for i in range(3)])
-    np.testing.assert_allclose(scene["insertion"]["point"], start)
-    at = lambda s: np.array([np.interp(s, arc, points[:, i]) for i in range(3)])  # noqa: E731
-    chord = at(INLET_OFFSET + 1e-3) - at(INLET_OFFSET - 1e-3)           # the vessel's axis at the entry
+    np.testing.assert_allclose(scene["insertion"]["point"], centerline_at(points, arc, INLET_OFFSET))
+    # the vessel's axis at the entry
+    chord = centerline_at(points, arc, INLET_OFFSET + 1e-3) - centerline_at(points, arc, INLET_OFFSET - 1e-3)
     np.testing.assert_allclose(scene["insertion"]["direction"], chord / np.linalg.norm(chord), atol=1e-12)
     assert abs(np.dot(scene["insertion"]["up"], scene["insertion"]["direction"])) < 1e-12
     with pytest.raises(ValueError, match=r"unknown real anatomy case 'C9999'.*C0006"):

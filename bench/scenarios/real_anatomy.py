@@ -1,13 +1,16 @@
 """Real anatomy: J-tip devices advanced through the AneuRisk65 internal carotids, straight and steered."""
 from __future__ import annotations
 
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 from catheter_sim_ros import Simulation
 from catheter_sim_ros.devices import DEVICE_PRESETS
-from catheter_sim_ros.real_anatomy import INLET_OFFSET, real_case_centerline, real_case_scene, real_cases
+from catheter_sim_ros.real_anatomy import (INLET_OFFSET, real_case_centerline, real_case_scene, real_cases,
+                                           save_real_case_wall)
 
 from .siphon import DEVICES, HEADER, J_TIP, SPEED, TARGET, advance, record
 
@@ -46,19 +49,22 @@ def run(quick: bool = False) -> dict:
     names = sorted(cases)[:1] if quick else sorted(cases)
     metrics, ok, ends = {}, True, {}
     print(f"{'case':6} {'device':18} {'route end':>29} " + HEADER)
-    for case in names:
-        points, radii, arc = real_case_centerline(case)
-        for label, preset in DEVICES.items():
-            end, why = _route_end(radii, arc, _device_radius(preset))
-            ends[f"{case}_{label}"] = (end, why)
-            load = time.perf_counter()
-            sim = Simulation.from_dict(real_case_scene(case, preset, tip=J_TIP))
-            metrics[f"{case}_{label}_load_s"] = time.perf_counter() - load
-            for steered in (False, True):
-                sim.reset()
-                r = advance(sim, points, arc, end, steered, radii)
-                ok = record(metrics, f"{case}_{label}", f"{case:6} {label:18} {end * 1e3:5.1f}mm {why:>21}",
-                            steered, r) and ok
+    with tempfile.TemporaryDirectory() as tmp:
+        for case in names:
+            points, radii, arc = real_case_centerline(case)
+            fit = time.perf_counter()
+            # fitted once per case (up to 15 s), then loaded by each device's scene
+            wall_file = save_real_case_wall(case, Path(tmp) / f"{case}.blobs")
+            metrics[f"{case}_fit_s"] = time.perf_counter() - fit
+            for label, preset in DEVICES.items():
+                end, why = _route_end(radii, arc, _device_radius(preset))
+                ends[f"{case}_{label}"] = (end, why)
+                sim = Simulation.from_dict(real_case_scene(case, preset, tip=J_TIP, wall_file=wall_file))
+                for steered in (False, True):
+                    sim.reset()
+                    r = advance(sim, points, arc, end, steered, radii)
+                    ok = record(metrics, f"{case}_{label}", f"{case:6} {label:18} {end * 1e3:5.1f}mm {why:>21}",
+                                steered, r) and ok
     return {"scenario": "real_anatomy", "solver": "newton",
             "params": {"speed_m_s": SPEED, "target_m": TARGET, "tip": J_TIP, "cases": names,
                        "lumen_margin": LUMEN_MARGIN, "inlet_offset_m": INLET_OFFSET,
