@@ -41,7 +41,8 @@ from .lie import cross, hat3
 from .rod import RodModel
 from .surfaces import BlobSurface
 
-__all__ = ["Loads", "QuasiStaticRod", "Evaluation", "EquilibriumResult", "SolverSettings"]
+__all__ = ["Loads", "QuasiStaticRod", "Evaluation", "EquilibriumResult", "SolverSettings", "FlowInterrupted",
+           "interruptible_step"]
 
 #: Newton uses the convexified contact tangent (see ``QuasiStaticRod._attraction_convexification``)
 #: while the relative residual is above this, and the exact tangent below it, where it converges
@@ -758,17 +759,24 @@ class QuasiStaticRod:
         """The damped flow of (5.21) at a fixed device pose as a resumable integrator: scipy's ``BDF`` with the
         analytic Jacobian from ``q0`` over ``duration`` (s of fictitious time), advanced by the caller one
         ``step()`` at a time (so that a relaxation can be spread over several ticks). Its ``work`` attribute
-        counts the residual evaluations and Jacobians it has made."""
+        counts the residual evaluations and Jacobians it has made; where its ``work_limit[0]`` is set (None: no
+        limit), an evaluation or Jacobian that would take ``work[0]`` past it raises :class:`FlowInterrupted`
+        instead, in the middle of a step (:func:`interruptible_step` undoes such a step)."""
         from scipy.integrate import BDF
 
         work = [0]
+        limit = [None]            # the integrator's work_limit, also read while BDF's constructor evaluates
 
         def charge():
-            work[0] += 1                  # an evaluation or a Jacobian: the units of a tick's work budget
+            # an evaluation or a Jacobian: the units of a tick's work budget
+            if limit[0] is not None and work[0] >= limit[0]:
+                raise FlowInterrupted(f"flow work limit of {limit[0]} reached")
+            work[0] += 1
 
         rhs, jac = self._flow_functions(lambda t: (inserted_length, g0), damping, anchors, charge)
         solver = BDF(rhs, 0.0, np.asarray(q0, dtype=float), float(duration), jac=jac, rtol=rtol, atol=atol)
         solver.work = work
+        solver.work_limit = limit
         return solver
 
     # -- per-tick equilibrium (real-time path) ------------------------------------------------------
@@ -875,6 +883,31 @@ class QuasiStaticRod:
                        if out_of_work else
                        f"no convergence in {settings.max_iterations} iterations (residual {rel:.3g})")
         return EquilibriumResult(q, ev, converged, it, rel, message, exhausted, exhausted and out_of_work)
+
+
+class FlowInterrupted(Exception):
+    """A flow integrator's evaluation would have passed its ``work_limit`` (:meth:`QuasiStaticRod.flow`)."""
+
+
+def interruptible_step(flow, work_limit: int | None) -> tuple[bool, str | None]:
+    """One ``step()`` of a :meth:`QuasiStaticRod.flow` integrator that stops where its work counter would pass
+    ``work_limit`` (None: no limit). Returns (stepped, the step's message). A step stopped half-way is undone:
+    the integrator's state (its arrays copied, as scipy's BDF changes its difference table in place) is put back
+    as it was before the step, so the step is taken again, whole, from the same state by the next call, and the
+    path does not depend on where the budget fell. The work spent on it stays counted in ``flow.work``."""
+    if work_limit is None:
+        return True, flow.step()
+    saved = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in vars(flow).items()
+             if k not in ("work", "work_limit") and not callable(v)}
+    flow.work_limit[0] = work_limit
+    try:
+        return True, flow.step()
+    except FlowInterrupted:
+        for k, v in saved.items():
+            setattr(flow, k, v)
+        return False, None
+    finally:
+        flow.work_limit[0] = None
 
 
 def _apply(D, x):

@@ -19,7 +19,7 @@ import numpy as np
 from .config_checks import check_keys, choice, number
 from .contact import node_spacing, return_map
 from .kinematics import base_pose
-from .quasi_static import QuasiStaticRod, SolverSettings
+from .quasi_static import QuasiStaticRod, SolverSettings, interruptible_step
 from .steppers import DevicePose, StepOutcome
 
 __all__ = ["NewtonStepper", "FlowStepper", "QuasiStaticSettings", "parse_settings", "RELAX_EVALUATIONS",
@@ -52,11 +52,13 @@ RELAX_POLISH_BELOW = 1e-4
 #: Polishes of a finished flow that the tick's work may cut short before the relaxation is given up: the second
 #: starts a tick with its whole budget, which three iterations fit unless their line searches fail.
 RELAX_POLISH_TRIES = 2
-#: A BDF step cannot be interrupted, so a relaxation tick begins one only where it fits in the tick's work: its
-#: cost is taken as the costliest step of the relaxation so far, starting from this (a Jacobian and scipy's
-#: four Newton evaluations per step), so a tick exceeds its work only on a step costlier than all before it.
-#: (The last step's cost, decaying, instead of the costliest, takes a quarter fewer ticks through C0009's
-#: folds, but p99 of a tick's work rises from 28 to 34 units at tick_work 24: the bound matters more.)
+#: A relaxation tick begins another BDF step while the last step's cost, this before the first (a Jacobian and
+#: scipy's four Newton evaluations), still fits in its work; a step that costs more is stopped where the work
+#: is spent and undone (:func:`~catheter_sim_ros.quasi_static.interruptible_step`), then taken whole as the
+#: next tick's first step. Before, a step could not be stopped, so a tick began one only where the costliest
+#: step so far fitted: relaxing ticks used a median 8 of their 20 units in the real carotids, and C0009's thesis
+#: catheter spent 1,314 ticks relaxing to the vessel's end, against 736 now. The work of stopped steps does not
+#: count against RELAX_EVALUATIONS (it is done again).
 RELAX_STEP_WORK = 5
 #: Newton substeps keep the insertion change per solve below this fraction of the contact-node spacing:
 #: penalty contact converges from a small neighbourhood only where a node is about to touch the wall.
@@ -139,11 +141,12 @@ class _Relaxation:
     """A fold relaxation under way: the resumable flow integrator, its device pose and friction anchors, and why
     Newton gave up."""
 
-    __slots__ = ("flow", "L", "theta", "anchors", "reason", "step_work", "polish_tries", "polish_due")
+    __slots__ = ("flow", "L", "theta", "anchors", "reason", "step_work", "wasted", "polish_tries", "polish_due")
 
     def __init__(self, flow, L, theta, anchors, reason):
         self.flow, self.L, self.theta, self.anchors, self.reason = flow, float(L), float(theta), anchors, reason
-        self.step_work = RELAX_STEP_WORK       # the costliest BDF step so far, in work units
+        self.step_work = RELAX_STEP_WORK       # the last BDF step's cost, in work units
+        self.wasted = 0                        # work of the steps a tick's budget stopped half-way
         self.polish_tries = 0
         self.polish_due = False                # the last tick found the flow settled but had no work to polish
 
@@ -426,15 +429,20 @@ class NewtonStepper(_QuasiStaticStepper):
         message = None
         # A flow the last tick found settled is polished first, with the whole tick's work: stepping it on would
         # only take BDF's ever longer steps through a settled state (one cost 55 units in the curved tube).
-        # Otherwise a BDF step, which cannot be cut short, is begun only where the costliest step so far still
-        # fits in the tick (with the state's evaluation after it), and every tick with work takes one at least:
-        # where one step costs more than a tick's work (a small tick_work, BDF refactoring on a stiff contact
-        # state) the flow would otherwise never move again, and the device would be held for ever.
-        while not relax.polish_due and flow.status == "running" and flow.work[0] < RELAX_EVALUATIONS \
+        # Otherwise the flow steps while the last step's cost still fits in the tick's work (keeping one unit for
+        # the state's evaluation after it); a step costlier than that, which the budget stops half-way, is
+        # undone and taken whole by the next tick, so the tick's work is never exceeded and the path does not
+        # depend on the budget. The first step of a tick is never stopped: where one step costs more than a
+        # tick's work (a small tick_work, BDF refactoring on a stiff contact state) the flow would otherwise
+        # never move again, and the device would be held for ever.
+        while not relax.polish_due and flow.status == "running" and flow.work[0] - relax.wasted < RELAX_EVALUATIONS \
                 and work > 0 and (flow.work[0] == start or flow.work[0] - start + relax.step_work + 1 <= work):
             before = flow.work[0]
-            step_message = flow.step()
-            relax.step_work = max(relax.step_work, flow.work[0] - before)
+            stepped, step_message = interruptible_step(flow, None if before == start else start + work - 1)
+            if not stepped:
+                relax.wasted += flow.work[0] - before
+                break
+            relax.step_work = flow.work[0] - before
             if flow.status == "failed" or not np.all(np.isfinite(flow.y)):
                 message = f"{relax.reason}; relaxation failed: {step_message or 'non-finite state'}"
                 break
@@ -444,7 +452,7 @@ class NewtonStepper(_QuasiStaticStepper):
             q = flow.y.copy()
             ev = self.rod.evaluate(q, relax.L, g0, relax.anchors, jacobian=False)
             residual = self.rod.residual_norms(ev, relax.L)[1]
-            going = flow.status == "running" and flow.work[0] < RELAX_EVALUATIONS
+            going = flow.status == "running" and flow.work[0] - relax.wasted < RELAX_EVALUATIONS
             res = None
             left = work - spent - 1
             relax.polish_due = False

@@ -34,10 +34,11 @@ INLET_OFFSET = 3e-3
 AXIS_CHORD = 2e-3
 #: Work budget of a tick (``solver.tick_work``) in these scenes. Real bends fold the equilibrium path often
 #: (a J tip passing a 2 mm siphon bend); each fold is relaxed over several ticks, and with the default budget
-#: (150) one such tick took 80-240 ms. 20 (0.6-0.7 ms a unit there) keeps p99 of the ticks below 20 ms on a
-#: 2-core VM, at the cost of more ticks with the device held while the rod relaxes (24: p99 about 20 ms, a
-#: sixth fewer held ticks; README, "solver.tick_work").
-TICK_WORK = 20
+#: (150) one such tick took 80-240 ms. Since the relaxation's steps stop where the tick's work is spent, its
+#: ticks use the whole budget (about 0.7-1 ms a unit there on a 2-core VM): 16 keeps p99 of the ticks within
+#: 20 ms in all 20 real runs, 20 did not in 4 of them (31 % fewer held ticks, p99 up to 23 ms; README,
+#: "solver.tick_work").
+TICK_WORK = 16
 
 
 def real_cases() -> dict[str, Path]:

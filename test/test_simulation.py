@@ -297,8 +297,6 @@ def test_a_fold_relaxes_over_several_ticks_of_bounded_work():
     single-tick relaxation spent 622 evaluations and 41 Jacobians, 0.5 s, in one tick here). While relaxing, the
     state is the damped flow's, flagged, not converged and not failed, and the device holds; then the catheter
     advances again."""
-    from catheter_sim_ros.quasi_static_steppers import RELAX_STEP_WORK
-
     tick_work = 24
     rows = _fold_run(tick_work=tick_work)
     relaxing = [k for k, (st, _) in enumerate(rows) if st.relaxing]
@@ -312,17 +310,59 @@ def test_a_fold_relaxes_over_several_ticks_of_bounded_work():
     assert after.converged and after.inserted_length == held and "relaxing" not in after.message
     # then advancing again at the commanded 0.1 mm per tick
     assert rows[-1][0].inserted_length == pytest.approx(held + 1e-4 * (len(rows) - relaxing[-1] - 2), abs=1e-9)
-    # the work of every tick: the budget (Newton and the polish stop at it), overrun only by a BDF step costlier
-    # than every step before it, which cannot be interrupted
-    overrun = RELAX_STEP_WORK
-    assert max(w for _, w in rows) <= tick_work + overrun, [w for _, w in rows]
+    # the work of every tick: the budget (Newton, the polish and the flow's steps stop at it; only the first flow
+    # step of a tick, which is never stopped, could pass it, by less than a step's cost, and here none does)
+    assert max(w for _, w in rows) <= tick_work, [w for _, w in rows]
     # and with the default budget the same fold takes fewer, larger ticks, to the same equilibrium
     default = _fold_run(ticks=relaxing[-1] + 2, tick_work=150)
     assert 1 <= sum(st.relaxing for st, _ in default) < len(relaxing)
-    assert max(w for _, w in default) <= 150 + overrun
+    assert max(w for _, w in default) <= 150
     settled = next(st for st, _ in default[relaxing[0] + 1:] if st.converged)
     assert settled.inserted_length == held
     np.testing.assert_allclose(settled.positions, after.positions, atol=1e-6)
+
+
+def test_a_flow_step_the_budget_stops_is_taken_again_whole():
+    """The fold relaxation's BDF steps stop where a tick's work is spent (interruptible_step): the stopped step
+    is undone and taken whole the next time, so the flow takes the same path, to the last digit, whatever the
+    budget (verify replays the budgets of the log, but the path must not hinge on them), and a limited step
+    never passes its limit."""
+    from catheter_sim_ros.quasi_static import interruptible_step
+    from catheter_sim_ros.quasi_static_steppers import RELAX_ATOL, RELAX_RTOL
+
+    data = copy.deepcopy(BASE)
+    data["contact"]["surface"] = "catheter"
+    sim = Simulation.from_dict(data)
+    sim.move_to(insertion=0.027)
+    stepper = sim.stepper
+    good = stepper._good
+
+    def flow():      # the damped flow from the equilibrium at 27 mm to that at 28.5 mm, the tip along the wall
+        return stepper.rod.flow(good.q, 1e5, 0.0285, stepper.pose(0.0), 1.0, None, rtol=RELAX_RTOL,
+                                atol=RELAX_ATOL)
+
+    whole, path = flow(), []
+    for _ in range(60):                 # steps of 2-11 units: those that refactor are stopped half-way below
+        whole.step()
+        path.append((whole.t, whole.y.copy()))
+    # a stopped step is retried without a limit, as the next tick's first step is; a step stopped after a
+    # rejected Newton attempt (8 units) has already halved its step in BDF's difference table, in place
+    for room in (2, 5, 8):
+        cut, stopped, k, limited = flow(), 0, 0, True
+        while k < len(path):
+            limit = cut.work[0] + room if limited else None
+            stepped, _ = interruptible_step(cut, limit)
+            if not stepped:
+                stopped += 1
+                assert cut.work[0] <= limit
+                limited = False
+                continue
+            limited = True
+            assert cut.t == path[k][0], (room, k)
+            np.testing.assert_array_equal(cut.y, path[k][1])
+            k += 1
+        assert stopped > 0, room                # some steps cost more than room: the test stopped them
+        assert cut.work[0] > whole.work[0]      # and the stopped steps' work counts
 
 
 def test_a_relaxation_is_deterministic():

@@ -59,15 +59,34 @@ def _steer(st, route, tree, s_route) -> float:
     return float(np.clip(STEER_GAIN * angle, -STEER_MAX, STEER_MAX))
 
 
+def _route_arc(route, s_route, tree, point) -> float:
+    """Arc length (m) along the polyline ``route`` (n, 3) of the projection of ``point`` (3,) onto the route's
+    segments next to its nearest vertex."""
+    i = int(tree.query(point)[1])
+    best, arc = np.inf, float(s_route[i])
+    for a in (i - 1, i):
+        if 0 <= a < len(route) - 1:
+            d = route[a + 1] - route[a]
+            u = float(np.clip((point - route[a]) @ d / (d @ d), 0.0, 1.0))
+            dist = float(np.linalg.norm(route[a] + u * d - point))
+            if dist < best:
+                best, arc = dist, float(s_route[a] + u * (s_route[a + 1] - s_route[a]))
+    return arc
+
+
 def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) -> dict:
     """Advance ``sim`` (already reset) at ``SPEED`` until ``end`` (m) inserted, jammed, or out of wall time;
     steered: the base turns the J towards ``route`` ahead (a centreline (n, 3) with its arc length ``s_route``).
     Returns the run's figures (inserted length, converged and relaxing ticks, tick times, how it ended, and with
     ``route_radii`` (n,) the deepest penetration of the catheter's surface into the wall relative to the
-    vessel's radius at the nearest centreline point, every ``PENETRATION_EVERY`` ticks)."""
+    vessel's radius at the nearest centreline point, every ``PENETRATION_EVERY`` ticks), and how far the tip's
+    projection on the route lies ahead of the insertion point's by more than the inserted length: a catheter that
+    follows the lumen's centreline leads by nothing, one that takes the inside of the bends by a few mm, one
+    that has cut through a septum into a later limb of the route by the limbs' arc-length gap."""
     tree = cKDTree(route)
     times, conv, relaxing, streak, start = [], [], 0, 0, time.perf_counter()
-    ahead_of_catheter, deepest = 0.0, -np.inf
+    ahead_of_catheter, deepest, route_lead = 0.0, -np.inf, -np.inf
+    entry = _route_arc(route, s_route, tree, np.asarray(sim.scene.insertion.point, dtype=float))
     rod, wall = sim.scene.rod, sim.scene.wall
     while True:
         st = sim.state
@@ -82,6 +101,8 @@ def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) ->
         if route_radii is not None and len(times) % PENETRATION_EVERY == 0:
             _, surface_gap = surface_penetration(wall, rod, st.arc_length, st.positions, st.inserted_length)
             deepest = max(deepest, float(np.max(surface_gap / route_radii[tree.query(st.positions)[1]])))
+            route_lead = max(route_lead, _route_arc(route, s_route, tree, st.positions[-1]) - entry
+                             - st.inserted_length)
         if st.inserted_length >= end - 1e-9:
             why = "reached"
             break
@@ -95,7 +116,7 @@ def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) ->
     return dict(inserted=float(st.inserted_length), target=float(end), why=why, ticks=len(ms),
                 converged=int(np.sum(conv)), relaxing=relaxing, median_ms=float(np.median(ms)),
                 p99_ms=float(np.percentile(ms, 99)), max_ms=float(ms.max()), device_lead_m=float(ahead_of_catheter),
-                penetration=deepest, message=st.message[:120])
+                penetration=deepest, route_lead_m=route_lead, message=st.message[:120])
 
 
 def _run(preset: str, tortuosity: float, steered: bool, sim_cache: dict):
@@ -109,7 +130,7 @@ def _run(preset: str, tortuosity: float, steered: bool, sim_cache: dict):
 
 
 HEADER = (f"{'mode':>8} {'inserted':>9} {'conv':>11} {'relax':>5} {'median':>8} {'p99':>8} {'max':>8} "
-          f"{'pen %r':>6}  outcome")
+          f"{'pen %r':>6} {'lead':>7}  outcome")
 
 
 def record(metrics: dict, key: str, label: str, steered: bool, r: dict) -> bool:
@@ -118,14 +139,16 @@ def record(metrics: dict, key: str, label: str, steered: bool, r: dict) -> bool:
     relaxing through a fold, which has not failed), p99 <= 20 ms. The device never runs ahead of the catheter."""
     mode = "steered" if steered else "straight"
     print(f"{label} {mode:>8} {r['inserted'] * 1e3:7.1f}mm {r['converged']:5d}/{r['ticks']:<5d} {r['relaxing']:5d} "
-          f"{r['median_ms']:7.2f}ms {r['p99_ms']:7.2f}ms {r['max_ms']:7.1f}ms {100 * r['penetration']:6.2f}  {r['why']}"
+          f"{r['median_ms']:7.2f}ms {r['p99_ms']:7.2f}ms {r['max_ms']:7.1f}ms {100 * r['penetration']:6.2f} "
+          f"{r['route_lead_m'] * 1e3:5.1f}mm  {r['why']}"
           + (f": {r['message']}" if r["why"] != "reached" else ""))
     key = f"{key}_{mode}"
     metrics.update({f"{key}_inserted_m": r["inserted"], f"{key}_target_m": r["target"],
                     f"{key}_converged_fraction": r["converged"] / r["ticks"], f"{key}_relaxing_ticks": r["relaxing"],
                     f"{key}_p99_ms": r["p99_ms"], f"{key}_max_ms": r["max_ms"], f"{key}_median_ms": r["median_ms"],
                     f"{key}_device_lead_m": r["device_lead_m"],
-                    f"{key}_surface_penetration_of_radius": r["penetration"]})
+                    f"{key}_surface_penetration_of_radius": r["penetration"],
+                    f"{key}_tip_route_lead_m": r["route_lead_m"]})
     assert r["device_lead_m"] <= SPEED * DT + 1e-12, "the device ran ahead of the catheter"
     served = (r["converged"] + r["relaxing"]) / r["ticks"]
     return r["why"] == "reached" and served >= 0.999 and r["p99_ms"] <= 20.0
