@@ -57,7 +57,8 @@ RELAX_POLISH_TRIES = 2
 #: is spent and undone (:func:`~catheter_sim_ros.quasi_static.interruptible_step`), then taken whole as the
 #: next tick's first step. Before, a step could not be stopped, so a tick began one only where the costliest
 #: step so far fitted: relaxing ticks used a median 8 of their 20 units in the real carotids, and C0009's thesis
-#: catheter spent 1,314 ticks relaxing to the vessel's end, against 736 now. The work of stopped steps does not
+#: catheter spent 1,314 ticks relaxing to the vessel's end at tick_work 20, against 736 with stopped steps (910
+#: at the 16 the real-anatomy scenes now use, for the same p99 latency). The work of stopped steps does not
 #: count against RELAX_EVALUATIONS (it is done again).
 RELAX_STEP_WORK = 5
 #: Newton substeps keep the insertion change per solve below this fraction of the contact-node spacing:
