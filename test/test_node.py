@@ -59,6 +59,13 @@ def insertion(j):
     return j[2].position[0]
 
 
+def _lag_drops(obs) -> int:
+    """The largest ``lag_drops_total`` the node's solver status has reported so far."""
+    with obs.lock:
+        statuses = [s for d in obs.diagnostics for s in d.status if s.name.endswith("solver")]
+    return max((int({kv.key: kv.value for kv in s.values}.get("lag_drops_total", 0)) for s in statuses), default=0)
+
+
 def test_cmd_vel_advances_at_commanded_speed(run):
     obs = run["obs"]
     before = obs.wait_joint_after(time.monotonic())
@@ -78,8 +85,12 @@ def test_cmd_vel_advances_at_commanded_speed(run):
     advancing = [abs(a[2].velocity[0] - 0.010) < 1e-9 for a in seen]
     commanded = sum((b[1] - a[1]) * 1e-9 for a, b, on in zip(seen, seen[1:], advancing) if on)
     assert abs(moved - 0.010 * commanded) <= 5e-4, (moved, commanded)
-    # 2 s of wall time is 2 s of simulated time within the node's pacing promise (MAX_LAG chased or dropped)
-    assert abs(commanded - 2.0) <= MAX_LAG + 0.1, f"advanced for {commanded:.2f} s of simulation time"
+    # 2 s of wall time is at most 2 s of simulated time (a tick of slack), and less only by lag the node
+    # dropped, and then says so: how much a CPU-starved machine drops is a benchmark's business, not a test's
+    # (CI's colcon run once advanced 1.05 s here, its first seconds after start-up stalled by compilation)
+    assert 0.0 < commanded <= 2.0 + 0.1, f"advanced for {commanded:.2f} s of simulation time"
+    if commanded < 2.0 - MAX_LAG - 0.1:
+        obs.wait_for(lambda: _lag_drops(obs) > 0, 3.0, "lag drops reported in /diagnostics")
     assert max(j[2].velocity[0] for j in seen) <= 0.010 + 1e-9
     assert after[2].velocity[0] == 0.0
 
