@@ -17,9 +17,10 @@ import numpy as np
 
 from . import surfaces
 from .resources import data_dirs
+from .vessel_graph import CentrelinePath
 
-__all__ = ["REAL_CASE_FOLDER", "INLET_OFFSET", "TICK_WORK", "real_cases", "real_case_centerline", "centerline_at",
-           "real_case_scene", "fit_real_case", "save_real_case_wall"]
+__all__ = ["REAL_CASE_FOLDER", "INLET_OFFSET", "TICK_WORK", "real_cases", "real_case_centerline", "real_case_scene",
+           "fit_real_case", "save_real_case_wall"]
 
 #: Where the case files live under a package data root (the source tree, or ``share/catheter_sim_ros``).
 REAL_CASE_FOLDER = ("config", "anatomy", "aneurisk")
@@ -66,12 +67,6 @@ def real_case_centerline(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return points, radii, arc
 
 
-def centerline_at(points: np.ndarray, arc: np.ndarray, s: float) -> np.ndarray:
-    """The point (3,) of a polyline ``points`` (n, 3) at arc length ``s`` (m; ``arc`` (n,) from its first point),
-    linear between the published rows."""
-    return np.array([np.interp(s, arc, points[:, i]) for i in range(points.shape[1])])
-
-
 def real_case_scene(name: str, preset: str = "thesis_catheter", tip: dict | None = None, length: float = 0.12,
                     contact: dict | None = None, wall_file=None, **catheter) -> dict:
     """A scene mapping (for :meth:`Simulation.from_dict`) of case ``name`` with device ``preset``.
@@ -80,14 +75,13 @@ def real_case_scene(name: str, preset: str = "thesis_catheter", tip: dict | None
     :func:`save_real_case_wall` wrote for it, so that several scenes of a case fit it once); insertion at
     :data:`INLET_OFFSET` from the inlet along the centreline's direction there, 5 mm initially inserted; contact
     as in the built-in anatomy scenes (at the catheter's surface, fixed points every 2 mm, softplus law) unless
-    ``contact`` overrides keys of it; the
-    Newton solver with a tick budget of :data:`TICK_WORK`."""
-    points, _, arc = real_case_centerline(name)
-    if arc[-1] <= INLET_OFFSET + AXIS_CHORD:
-        raise ValueError(f"real anatomy case {name!r}: centreline {arc[-1] * 1e3:.1f} mm long, too short to enter")
-    point = centerline_at(points, arc, INLET_OFFSET)
-    axis = (centerline_at(points, arc, INLET_OFFSET + 0.5 * AXIS_CHORD)
-            - centerline_at(points, arc, INLET_OFFSET - 0.5 * AXIS_CHORD))
+    ``contact`` overrides keys of it; the Newton solver with a tick budget of :data:`TICK_WORK`."""
+    route = CentrelinePath(*real_case_centerline(name)[:2], (name,))
+    if route.length <= INLET_OFFSET + AXIS_CHORD:
+        raise ValueError(f"real anatomy case {name!r}: centreline {route.length * 1e3:.1f} mm long, too short to "
+                         "enter")
+    point = route.point_at(INLET_OFFSET)
+    axis = route.point_at(INLET_OFFSET + 0.5 * AXIS_CHORD) - route.point_at(INLET_OFFSET - 0.5 * AXIS_CHORD)
     axis /= np.linalg.norm(axis)
     # any direction across the axis serves as "up": the straight advance does not depend on it, and the
     # steered one turns the base itself

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from catheter_sim_ros import Simulation, surfaces, vessels
-from catheter_sim_ros.real_anatomy import (INLET_OFFSET, centerline_at, fit_real_case, real_case_centerline,
-                                           real_case_scene, real_cases, save_real_case_wall)
+from catheter_sim_ros.real_anatomy import (INLET_OFFSET, fit_real_case, real_case_centerline, real_case_scene,
+                                           real_cases, save_real_case_wall)
 from catheter_sim_ros.resources import data_dirs
+from catheter_sim_ros.vessel_graph import CentrelinePath
 
 J_TIP = {"shape": "j", "radius": 0.008, "angle": 0.8, "plane_angle": float(np.pi)}
 CASES = ("C0006", "C0007", "C0009", "C0010", "C0011")
@@ -82,11 +83,12 @@ def test_each_case_fits_its_wall_to_the_published_radius(name):
 
 
 def test_scene_enters_at_the_inlet_along_the_vessel():
-    points, _, arc = real_case_centerline("C0010")
+    points, radii, _ = real_case_centerline("C0010")
+    route = CentrelinePath(points, radii, ("C0010",))
     scene = real_case_scene("C0010", "diagnostic_5fr")
-    np.testing.assert_allclose(scene["insertion"]["point"], centerline_at(points, arc, INLET_OFFSET))
+    np.testing.assert_allclose(scene["insertion"]["point"], route.point_at(INLET_OFFSET))
     # the vessel's axis at the entry
-    chord = centerline_at(points, arc, INLET_OFFSET + 1e-3) - centerline_at(points, arc, INLET_OFFSET - 1e-3)
+    chord = route.point_at(INLET_OFFSET + 1e-3) - route.point_at(INLET_OFFSET - 1e-3)
     np.testing.assert_allclose(scene["insertion"]["direction"], chord / np.linalg.norm(chord), atol=1e-12)
     assert abs(np.dot(scene["insertion"]["up"], scene["insertion"]["direction"])) < 1e-12
     with pytest.raises(ValueError, match=r"unknown real anatomy case 'C9999'.*C0006"):

@@ -9,6 +9,7 @@ from scipy.spatial import cKDTree
 from catheter_sim_ros import Simulation
 from catheter_sim_ros.contact import surface_penetration
 from catheter_sim_ros.real_anatomy import TICK_WORK
+from catheter_sim_ros.vessel_graph import CentrelinePath
 from catheter_sim_ros.vessels import carotid_siphon
 
 SPEED = 0.01           # m/s
@@ -59,21 +60,6 @@ def _steer(st, route, tree, s_route) -> float:
     return float(np.clip(STEER_GAIN * angle, -STEER_MAX, STEER_MAX))
 
 
-def _route_arc(route, s_route, tree, point) -> float:
-    """Arc length (m) along the polyline ``route`` (n, 3) of the projection of ``point`` (3,) onto the route's
-    segments next to its nearest vertex."""
-    i = int(tree.query(point)[1])
-    best, arc = np.inf, float(s_route[i])
-    for a in (i - 1, i):
-        if 0 <= a < len(route) - 1:
-            d = route[a + 1] - route[a]
-            u = float(np.clip((point - route[a]) @ d / (d @ d), 0.0, 1.0))
-            dist = float(np.linalg.norm(route[a] + u * d - point))
-            if dist < best:
-                best, arc = dist, float(s_route[a] + u * (s_route[a + 1] - s_route[a]))
-    return arc
-
-
 def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) -> dict:
     """Advance ``sim`` (already reset) at ``SPEED`` until ``end`` (m) inserted, jammed, or out of wall time;
     steered: the base turns the J towards ``route`` ahead (a centreline (n, 3) with its arc length ``s_route``).
@@ -86,7 +72,8 @@ def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) ->
     tree = cKDTree(route)
     times, conv, relaxing, streak, start = [], [], 0, 0, time.perf_counter()
     ahead_of_catheter, deepest, route_lead = 0.0, -np.inf, -np.inf
-    entry = _route_arc(route, s_route, tree, np.asarray(sim.scene.insertion.point, dtype=float))
+    path = CentrelinePath(route, np.zeros(len(route)) if route_radii is None else route_radii, ())
+    entry = path.project(sim.scene.insertion.point)[0]
     rod, wall = sim.scene.rod, sim.scene.wall
     while True:
         st = sim.state
@@ -101,8 +88,7 @@ def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) ->
         if route_radii is not None and len(times) % PENETRATION_EVERY == 0:
             _, surface_gap = surface_penetration(wall, rod, st.arc_length, st.positions, st.inserted_length)
             deepest = max(deepest, float(np.max(surface_gap / route_radii[tree.query(st.positions)[1]])))
-            route_lead = max(route_lead, _route_arc(route, s_route, tree, st.positions[-1]) - entry
-                             - st.inserted_length)
+            route_lead = max(route_lead, path.project(st.positions[-1])[0] - entry - st.inserted_length)
         if st.inserted_length >= end - 1e-9:
             why = "reached"
             break
