@@ -631,6 +631,12 @@ def main(args=None) -> int:
         print(f"sim_node: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        # Ctrl-C while the scene is set up (seconds on a busy machine): the constructor has closed the run
+        # log already; a stop the user asked for is not an error and deserves no traceback
+        print("[catheter_sim] interrupted during start-up, before the first tick", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 0
     node.start()
     try:
         rclpy.spin(node)

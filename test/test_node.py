@@ -99,7 +99,10 @@ def test_watchdog_zeroes_speed_after_cmd_timeout(run):
     obs = run["obs"]
     before = obs.wait_joint_after(time.monotonic())
     obs.twist(0.010)                                # one message, then silence
-    time.sleep(0.5 + 0.5)
+    time.sleep(0.5)
+    # cmd_timeout counts simulated time, which a starved machine runs slower than the wall clock: wait for the
+    # stop (within 10 s) rather than for a wall-clock interval
+    obs.wait_for(lambda: obs.latest_joint()[2].velocity[0] == 0.0, 10.0, "the cmd_timeout stop")
     a = obs.wait_joint_after(time.monotonic())
     time.sleep(0.3)
     b = obs.wait_joint_after(time.monotonic())
@@ -135,8 +138,12 @@ def test_every_output_topic_arrives_at_rate(run):
     # clock within MAX_LAG: after a slow tick the node takes the ticks that fell due at once, so a 3 s
     # window that opens on a lag sees up to MAX_LAG * RATE extra messages in wall time (CI once saw
     # 112.6 Hz), which is the pacing the node promises, not a fault.
+    # A CPU-starved machine falls further behind than MAX_LAG and drops the lag: the window's simulated time
+    # is then shorter by the drop, which the node reports in /diagnostics (how much it drops is a benchmark's
+    # figure, not a test's).
     obs = run["obs"]
     time.sleep(0.2)
+    drops = _lag_drops(obs)
     with obs.lock:
         start = {k: obs.counts[k] for k in OUTPUTS}
         stamp0 = obs.joints[-1][1]
@@ -147,7 +154,9 @@ def test_every_output_topic_arrives_at_rate(run):
         stamp1 = obs.joints[-1][1]
     elapsed = time.monotonic() - t0
     simulated = (stamp1 - stamp0) * 1e-9
-    assert abs(simulated - elapsed) <= MAX_LAG + 2.0 / RATE, (simulated, elapsed)
+    assert simulated - elapsed <= MAX_LAG + 2.0 / RATE, (simulated, elapsed)
+    if elapsed - simulated > MAX_LAG + 2.0 / RATE:
+        obs.wait_for(lambda: _lag_drops(obs) > drops, 3.0, "lag drops reported in /diagnostics")
     for key, n in counts.items():
         # a message of each topic may be in flight at either end of the window
         assert abs(n - RATE * simulated) <= 3, f"{key}: {n} messages in {simulated:.3f} s of simulated time"
@@ -460,7 +469,9 @@ def test_score_from_the_log_matches_the_live_skill_metrics(run, capsys):
     # bend) and the first with the most fluoroscopy time (switched on in the fluoroscopy test)
     pushed = max(logged, key=lambda m: m["max_wall_force"])
     imaged = max(logged, key=lambda m: m["fluoroscopy_time"])
-    assert pushed["max_wall_force"] > 1e-3 and pushed["wall_contacts"] >= 1 and imaged["fluoroscopy_time"] > 0.5
+    # the largest force depends on the path the earlier tests' wall-clock commands took (a starved machine
+    # covers less simulated time with them): 2.6 mN on an idle machine, 0.66 mN once with two CPU burners
+    assert pushed["max_wall_force"] > 1e-4 and pushed["wall_contacts"] >= 1 and imaged["fluoroscopy_time"] > 0.5
     for live in (logged[-1], pushed, imaged):
         scored = score_log(run["log_path"], target=TARGET, until=live["time"]).as_dict()
         assert set(scored) == set(live) - {"time"}
@@ -603,17 +614,21 @@ def test_help_prints_the_parameters_and_exits():
 
 
 def test_integer_for_a_float_parameter_is_accepted_and_a_misspelt_name_is_named(tmp_path):
+    from ros_harness import RELIABLE
+
     log_path = tmp_path / "int_rate"
+    obs = Observer("catheter_test_int")
+    ticks = []
+    obs.create("subscription", JointState, "/catheter_sim_int/joint_states", ticks.append, RELIABLE)
     proc = subprocess.Popen(node_command("rate:=50", "scen:=helix_tube", FAST_MESH, log_path=log_path) +
                             ["-r", "__node:=catheter_sim_int"], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     try:
-        end = time.monotonic() + 60
-        while not (log_path / "metadata.yaml").exists() and time.monotonic() < end and proc.poll() is None:
-            time.sleep(0.1)
-        time.sleep(2.0)
+        # Ctrl-C once it ticks (the set-up takes 2 s on an idle machine, longer on a busy one)
+        obs.wait_for(lambda: len(ticks) > 20 or proc.poll() is not None, 60.0, "the renamed node's joint states")
     finally:
         stop_node(proc, signal.SIGINT)
+        obs.close()
     out = proc.stdout.read()
     assert proc.returncode == 0, out
     assert "unknown parameter 'scen' ignored; did you mean 'scene'?" in out, out
@@ -621,6 +636,25 @@ def test_integer_for_a_float_parameter_is_accepted_and_a_misspelt_name_is_named(
     assert yaml.safe_load(reader.metadata["catheter_sim"]["parameters"])["rate"] == 50.0
     stamps = [m.log_time for m in reader.messages(["/catheter_sim_int/joint_states"])]
     assert len(stamps) > 10 and set(np.diff(stamps)) == {20_000_000}      # 50 Hz ticks
+
+
+def test_ctrl_c_during_start_up_exits_cleanly_and_keeps_a_readable_log(tmp_path):
+    """SIGINT while the scene is being set up (after the log is opened, before the first tick): exit status
+    0, no traceback, a finished (not truncated) log file."""
+    log_path = tmp_path / "interrupted"
+    proc = subprocess.Popen(node_command(FAST_MESH, log_path=log_path), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        line = ""
+        while "loading the solver's compiled kernels" not in line and proc.poll() is None:
+            line = proc.stdout.readline()
+    finally:
+        stop_node(proc, signal.SIGINT)
+    out = line + proc.stdout.read()
+    assert proc.returncode == 0, out
+    assert "Traceback" not in out and "interrupted during start-up" in out, out
+    reader = BagReader(log_path)
+    assert reader.complete, reader.error
 
 
 def test_existing_or_unwritable_log_path_is_refused(tmp_path):
@@ -748,7 +782,9 @@ def test_coaxial_instruments_are_commanded_and_published_each_on_their_own_and_v
         while time.monotonic() < end:
             wire_cmd.publish(Twist(linear=Vector3(x=0.01)))
             time.sleep(0.05)
-        time.sleep(0.8)                               # past cmd_timeout: the wire stops
+        # cmd_timeout (0.5 s) counts simulated time, which a loaded CI machine runs slower than the wall clock
+        # (0.8 s of wall time after the last command was not enough there): wait for the stop itself
+        obs.wait_for(lambda: obs.latest_joint()[2].velocity[2] == 0.0, 10.0, "the wire's cmd_timeout stop")
         j = obs.wait_joint_after(time.monotonic())[2]
         assert j.position[0] == pytest.approx(0.01) and j.velocity[2] == 0.0
         # 1 s of commands at 10 mm/s, then up to cmd_timeout (0.5 s): at most 16.5 mm. The advance itself is wall
