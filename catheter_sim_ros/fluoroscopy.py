@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .vessel_graph import project_polyline
+from .polylines import arc_length, project_polyline
 
 __all__ = ["CArm", "catheter_radii", "Fluoroscope", "FluoroscopySettings", "SOURCE_TO_IMAGE", "SOURCE_TO_ISOCENTRE",
            "FIELD_MARGIN",
@@ -336,7 +336,7 @@ class Fluoroscope:
         out = np.zeros((rows, cols))
         if P.shape[0] < 2:
             return out
-        arc = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))))
+        arc = arc_length(P)
         mid = 0.5 * (arc[1:] + arc[:-1])
         mu = np.where(arc[-1] - mid <= s.marker_length, s.marker_attenuation, s.catheter_attenuation)
         seg_r = 0.5 * (r[1:] + r[:-1])

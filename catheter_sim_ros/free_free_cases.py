@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .free_free import SHEATH_CLEARANCE, FreeFreeCollocation, PenaltyContact, PlaneWall
+from .polylines import polyline_at
 from .rod import RodModel
 
 __all__ = ["ImpactSolution", "ImpactRun", "impact_solution", "impact_rod", "run_impact", "impact_stiffness",
@@ -338,7 +339,6 @@ def compare_slow_insertion(scene: str, target: float, speed: float, hold: float 
         failed[key], ticks[key] = bad, float(np.median(walls))
     (sa, pa, L), (sb, pb, _) = shapes["scene"], shapes["dynamic"]
     grid = np.linspace(0.0, min(sa[-1], sb[-1]), 400)
-    A = np.stack([np.interp(grid, sa, pa[:, i]) for i in range(3)], axis=1)
-    B = np.stack([np.interp(grid, sb, pb[:, i]) for i in range(3)], axis=1)
+    A, B = polyline_at(sa, pa, grid), polyline_at(sb, pb, grid)
     d = float(np.linalg.norm(A - B, axis=1).max())
     return InsertionComparison(d, d / L, float(np.linalg.norm(pa[-1] - pb[-1])), L, failed, ticks)

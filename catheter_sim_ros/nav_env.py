@@ -31,6 +31,7 @@ from .fluoroscopy import Fluoroscope, FluoroscopySettings
 from .scene import Scene, load_scene
 from .simulation import Simulation
 from .skill_metrics import DEFAULT_FORCE_THRESHOLD, DEFAULT_GOAL_RADIUS, SkillMeter
+from .polylines import polyline_at
 from .vessel_graph import DEFAULT_TARGET_DEPTH, VesselGraph
 
 __all__ = ["CatheterNavEnv", "RewardWeights", "ENV_ID", "register", "TRACKING_POINTS", "TRACKING_SPACING"]
@@ -345,8 +346,7 @@ class CatheterNavEnv(gymnasium.Env):
     def _tracking(arc_length: np.ndarray, positions: np.ndarray) -> np.ndarray:
         """TRACKING_POINTS points (k, 3) along the catheter from the tip back, TRACKING_SPACING apart."""
         s = arc_length
-        want = np.clip(s[-1] - TRACKING_SPACING * np.arange(TRACKING_POINTS), s[0], s[-1])
-        return np.stack([np.interp(want, s, positions[:, i]) for i in range(3)], axis=1)
+        return polyline_at(s, positions, s[-1] - TRACKING_SPACING * np.arange(TRACKING_POINTS))
 
     def _observation(self, state) -> dict:
         if state.instruments:

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from . import surfaces
+from .polylines import arc_length
 from .resources import data_dirs
 from .vessel_graph import CentrelinePath
 
@@ -63,7 +64,7 @@ def real_case_centerline(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     """(points (n, 3) m, radii (n,) m, arc length (n,) m) of a case's centreline, from its inlet."""
     points, radii = surfaces.load_centerline_csv(_case_path(name))
     points, radii = points * MM, radii * MM
-    arc = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))))
+    arc = arc_length(points)
     return points, radii, arc
 
 

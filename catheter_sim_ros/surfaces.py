@@ -26,6 +26,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import _kernels
+from .polylines import arc_length, polyline_at
 
 __all__ = ["BlobSurface", "WallSample", "cauchy_profile", "sphere", "tube_from_centerline",
            "straight_tube", "curved_tube", "curved_tube_centerline", "helix_tube", "helix_centerline",
@@ -436,11 +437,9 @@ def threshold_for_radius(radius: float, width: float, spacing: float) -> float:
 
 
 def _resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
-    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    s = np.concatenate(([0.0], np.cumsum(seg)))
+    s = arc_length(points)
     n = max(int(np.ceil(s[-1] / spacing)), 1) + 1
-    t = np.linspace(0.0, s[-1], n)
-    return np.stack([np.interp(t, s, points[:, i]) for i in range(3)], axis=1)
+    return polyline_at(s, points, np.linspace(0.0, s[-1], n))
 
 
 def tube_from_centerline(centerline, radius: float, width: float | None = None,
@@ -503,7 +502,7 @@ def blob_row(points: np.ndarray, radii: np.ndarray, S: float, spacing_ratio: flo
     """Blob centres and widths marching along a centreline (points (n, 3), radii (n,)) at a spacing of
     ``spacing_ratio`` local widths, each width the straight-row inversion (``table`` =
     :func:`_profile_factor` over ``betas``) that puts the wall at the local radius for threshold S."""
-    arc = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))))
+    arc = arc_length(points)
     s_pos, widths = [0.0], []
     while True:
         r_here = float(np.interp(s_pos[-1], arc, radii))
@@ -516,7 +515,7 @@ def blob_row(points: np.ndarray, radii: np.ndarray, S: float, spacing_ratio: flo
         s_pos.append(arc[-1])
         widths.append(float(np.interp(S / radii[-1], table, betas)) * radii[-1])
     s_pos = np.asarray(s_pos)
-    centers = np.stack([np.interp(s_pos, arc, points[:, i]) for i in range(3)], axis=1)
+    centers = polyline_at(arc, points, s_pos)
     return centers, np.asarray(widths)
 
 
@@ -614,7 +613,7 @@ def helix_centerline(lead_in: float = 0.25, ramp: float = 0.1, helix_radius: flo
     radial = helix_radius * u ** 3 * (10.0 - 15.0 * u + 6.0 * u * u)
     theta = 2.0 * np.pi * np.maximum(x - lead_in, 0.0) / pitch
     pts = np.stack([x, radial * np.sin(theta), radial * np.cos(theta)], axis=1)
-    s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))))
+    s = arc_length(pts)
     s0 = np.interp(0.0, x, s)
     return pts[s - s0 <= length]
 

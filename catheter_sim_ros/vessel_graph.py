@@ -23,7 +23,10 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.csgraph import dijkstra
 
-__all__ = ["VesselGraph", "CentrelinePath", "BranchLocation", "scene_target", "project_polyline", "BRANCH_ALIASES",
+from .polylines import arc_length, polyline_at, project_polyline
+
+__all__ = ["VesselGraph", "CentrelinePath", "BranchLocation", "scene_target", "project_polyline", "polyline_at",
+           "BRANCH_ALIASES",
            "DEFAULT_TARGET_DEPTH",
            "JOIN_RADII", "INSIDE_RADII"]
 
@@ -60,22 +63,6 @@ class BranchLocation:
         return self.distance <= INSIDE_RADII * self.radius
 
 
-def project_polyline(points: np.ndarray, query: np.ndarray):
-    """Nearest points of the polyline ``points`` (n, d) to each of ``query`` (k, d), in any dimension d.
-
-    Returns (segment index (k,), fraction along it (k,) in [0, 1], point (k, d), distance (k,))."""
-    a, b = points[:-1], points[1:]
-    ab = b - a                                                   # (s, d)
-    den = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
-    t = np.einsum("kij,ij->ki", query[:, None, :] - a[None], ab) / den   # (k, s)
-    t = np.clip(t, 0.0, 1.0)
-    foot = a[None] + t[..., None] * ab[None]                     # (k, s, 3)
-    d2 = np.einsum("ksj,ksj->ks", foot - query[:, None, :], foot - query[:, None, :])
-    seg = np.argmin(d2, axis=1)
-    rows = np.arange(query.shape[0])
-    return seg, t[rows, seg], foot[rows, seg], np.sqrt(d2[rows, seg])
-
-
 class CentrelinePath:
     """A path along the centrelines: ``points`` (n, 3), cumulative ``arc`` (n,) from its start (m), the
     lumen ``radii`` (n,) and the ``branches`` it passes, in order."""
@@ -87,7 +74,7 @@ class CentrelinePath:
         if self.points.shape[0] == 1:                            # start on the target: a zero-length path
             self.points = np.vstack([self.points, self.points + 1e-9])
             self.radii = np.concatenate([self.radii, self.radii])
-        self.arc = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(self.points, axis=0), axis=1))))
+        self.arc = arc_length(self.points)
         self.branches = tuple(branches)
 
     @property
@@ -106,8 +93,7 @@ class CentrelinePath:
 
     def point_at(self, s: float) -> np.ndarray:
         """The path point at arc length ``s`` (m), clamped to the path."""
-        s = float(np.clip(s, 0.0, self.length))
-        return np.array([np.interp(s, self.arc, self.points[:, i]) for i in range(3)])
+        return polyline_at(self.arc, self.points, float(s))
 
     def direction_at(self, s: float) -> np.ndarray:
         """Unit tangent (3,) of the path at arc length ``s`` (m)."""
@@ -208,7 +194,7 @@ class VesselGraph:
         first, last = self._offsets[k], self._offsets[k + 1]
         parent_of_children = any(first <= node < last for j, node in self._parent.items() if j != k)
         s = float(depth) if depth <= arc[-1] else (0.5 * arc[-1] if parent_of_children else arc[-1])
-        return np.array([np.interp(s, arc, b.points[:, i]) for i in range(3)])
+        return polyline_at(arc, b.points, s)
 
     def path(self, start, goal) -> CentrelinePath:
         """Shortest path along the centrelines from the projection of ``start`` to that of ``goal`` (points

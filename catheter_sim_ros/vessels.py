@@ -23,6 +23,7 @@ from scipy.linalg import cho_factor, cho_solve
 from scipy.sparse.linalg import spsolve
 from scipy.spatial import cKDTree
 
+from .polylines import arc_length, polyline_at
 from .surfaces import BlobSurface, _cutoff_window, _profile_factor, ball_pairs, blob_row, cauchy_profile
 
 __all__ = ["Branch", "FitReport", "vessel_tree", "fit_blobs", "check_vessel", "ring_points",
@@ -67,13 +68,13 @@ class Branch:
 
     @property
     def arc(self) -> np.ndarray:
-        return np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(self.points, axis=0), axis=1))))
+        return arc_length(self.points)
 
     def sample(self, spacing: float):
         """Points, tangents and radii every ``spacing`` m of arc length (ends included)."""
         s = self.arc
         t = np.linspace(0.0, s[-1], max(int(math.ceil(s[-1] / spacing)), 1) + 1)
-        p = np.stack([np.interp(t, s, self.points[:, i]) for i in range(3)], axis=1)
+        p = polyline_at(s, self.points, t)
         tan = np.gradient(p, t, axis=0)
         tan /= np.linalg.norm(tan, axis=1, keepdims=True)
         return p, tan, np.interp(t, s, self.radii)
@@ -440,7 +441,7 @@ def carotid_bifurcation(back: float = 0.005):
     siphon = _arc(petrous[-1], _end_tangent(petrous), -ica_dir + 0.3 * z, 0.006, math.pi, 90)
     tail = _line(siphon[-1], _end_tangent(siphon), 0.012, 10)
     ica_pts = _polyline(cervical, bend, petrous, siphon, tail)
-    s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(ica_pts, axis=0), axis=1))))
+    s = arc_length(ica_pts)
     s_siphon = s[len(cervical) + len(bend) + len(petrous) - 3]
     ica_radius = np.interp(s, [0.0, s_siphon, s[-1]], [ica_r, 2.3e-3, 2.3e-3])
     ica = Branch("internal_carotid", ica_pts, ica_radius)
@@ -480,7 +481,7 @@ def carotid_siphon(tortuosity: float = 1.0, back: float = 0.005):
     pieces = (cervical, petrous_up, vertical, petrous_turn, horizontal, posterior, cavernous, anterior, rise,
               supraclinoid)
     pts = _polyline(*pieces)
-    s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))))
+    s = arc_length(pts)
     ends = np.cumsum([len(p) - 1 for p in pieces])               # index where each piece ends in pts
     knots = [0.0, s[ends[0]], s[ends[4]], s[ends[6]], s[-1]]     # cervical, petrous, cavernous, terminal
     radius = np.interp(s, knots, [2.45e-3, 2.45e-3, 2.2e-3, 1.9e-3, 1.7e-3])
@@ -516,7 +517,7 @@ def aortic_arch(arch_type: str = "II", back: float = 0.01):
     arch = _arc(desc[-1], [0, 0, 1], [1, 0, 0], R, math.pi, 120)
     asc = _line(arch[-1], [0, 0, -1], 0.05, 20)
     pts = _polyline(desc, arch, asc)
-    s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))))
+    s = arc_length(pts)
     aorta = Branch("aorta", pts, np.interp(s, [0.0, s[-1]], [0.5 * 23.9e-3, 0.5 * 31.8e-3]))
     centre = np.array([R, 0.0, rise])
     # angle from the arch top towards the ascending side; the BCT origin sits ARCH_DROP LCCA diameters

@@ -133,3 +133,17 @@ def test_siphon_scene_type_checks_its_tortuosity():
     cat = {"sections": [{"length": 0.05, "outer_radius": 2.8e-4, "youngs_modulus": 3e8}]}
     with pytest.raises(ValueError, match=r"vessel\.tortuosity: must be"):
         scene_from_dict({"catheter": cat, "vessel": {"type": "carotid_siphon", "tortuosity": 3}})
+
+
+def test_polyline_points_and_projections_on_a_bent_line():
+    """polylines: points at arc lengths (clamped, scalar or array) and nearest points, on an L of legs 3 and 4."""
+    from catheter_sim_ros.polylines import arc_length, polyline_at, project_polyline
+    pts = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [3.0, 4.0, 0.0]])
+    arc = arc_length(pts)
+    assert arc.tolist() == [0.0, 3.0, 7.0]
+    assert polyline_at(arc, pts, 5.0).tolist() == [3.0, 2.0, 0.0]
+    got = polyline_at(arc, pts, np.array([-1.0, 1.5, 9.0]))
+    assert got.shape == (3, 3) and got.tolist() == [[0.0, 0.0, 0.0], [1.5, 0.0, 0.0], [3.0, 4.0, 0.0]]
+    seg, t, foot, d = project_polyline(pts, np.array([[1.0, -2.0, 0.0], [5.0, 3.0, 0.0]]))
+    assert seg.tolist() == [0, 1] and np.allclose(t, [1 / 3, 0.75])
+    assert np.allclose(foot, [[1.0, 0.0, 0.0], [3.0, 3.0, 0.0]]) and np.allclose(d, [2.0, 2.0])
