@@ -80,6 +80,9 @@ class InsertionSettings:
     x axis is the direction (its z axis is the direction-orthogonal part of ``up``).
     initial_length / min_length: inserted length at start / lower clamp (m).
     max_speed (m/s), max_rotation_speed (rad/s): command limits. initial_rotation: rad.
+    max_force: N, > 0, or None: the drive slips (does not advance) while the catheter pushes back on it along
+    the insertion axis with more than this, as a hand or a robot's rollers do; None: a position-driven device
+    that pushes as hard as the advance takes.
     """
 
     point: np.ndarray
@@ -89,6 +92,7 @@ class InsertionSettings:
     max_speed: float
     max_rotation_speed: float
     initial_rotation: float = 0.0
+    max_force: float | None = None
 
     @property
     def direction(self) -> np.ndarray:
@@ -417,7 +421,7 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
 
     ins = _mapping(data.get("insertion"), "insertion")
     _check_keys(ins, ("point", "direction", "up", "initial_length", "min_length", "max_speed",
-                      "max_rotation_speed", "initial_rotation"), "insertion")
+                      "max_rotation_speed", "initial_rotation", "max_force"), "insertion")
     point = _vector(ins, "point", "insertion", [0.0, 0.0, 0.0])
     direction = _vector(ins, "direction", "insertion", [1.0, 0.0, 0.0], unit=True)
     up = _vector(ins, "up", "insertion", [0.0, 0.0, 1.0], unit=True)
@@ -437,7 +441,9 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
         max_speed=_number(ins, "max_speed", "insertion", default=0.05, low=0.0, high=10.0),
         max_rotation_speed=_number(ins, "max_rotation_speed", "insertion", default=2 * math.pi, low=0.0,
                                    high=1000.0),
-        initial_rotation=_number(ins, "initial_rotation", "insertion", default=0.0))
+        initial_rotation=_number(ins, "initial_rotation", "insertion", default=0.0),
+        max_force=(_number(ins, "max_force", "insertion", low=0.0, high=1000.0)
+                   if ins.get("max_force") is not None else None))
 
     con = _mapping(data.get("contact"), "contact")
     _check_keys(con, ("nodes", "stiffness", "activation", "friction", "slip_length", "surface", "grid", "law",
@@ -471,6 +477,8 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
         if contact.closest_point:
             _fail("contact.closest_point", "not with coaxial instruments yet (their radius steps add contact nodes "
                                            "the peak search does not know)")
+        if insertion.max_force is not None:
+            _fail("insertion.max_force", "not with coaxial instruments yet (each instrument has its own drive)")
         instruments = _parse_instruments(raw_instruments, rods, insertion)
         from .coaxial import bundle_rod
         rod = bundle_rod(instruments, [i.initial_length for i in instruments],

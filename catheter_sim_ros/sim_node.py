@@ -492,7 +492,7 @@ class CatheterSimNode(Node):
             self.get_logger().warning(f"step at t={self.session.time:.3f} s did not converge: {state.message}",
                                       throttle_duration_sec=1.0)
         self._window.append((state.wall_time, state.iterations, state.residual, state.converged or state.relaxing,
-                             state.relaxing))
+                             state.relaxing, state.drive_slipping))
 
     @_serialised
     def _on_reset(self, request, response):
@@ -555,10 +555,11 @@ class CatheterSimNode(Node):
             step_ms = np.array([w[0] for w in window]) * 1e3
             failed = sum(not w[3] for w in window)
             relaxing = sum(w[4] for w in window)
+            slipping = sum(w[5] for w in window)
             iters = float(np.mean([w[1] for w in window]))
             step_median, step_max = float(np.median(step_ms)), float(step_ms.max())
         else:
-            failed, relaxing, iters, step_median, step_max = 0, 0, 0.0, 0.0, 0.0
+            failed, relaxing, slipping, iters, step_median, step_max = 0, 0, 0, 0.0, 0.0, 0.0
         if self._paused:
             level, message = "ok", "paused"
         elif failed:
@@ -566,6 +567,9 @@ class CatheterSimNode(Node):
         elif relaxing:
             # a fold spread over several ticks: the device waits for the rod, each tick keeps its cost
             level, message = "ok", f"running; {relaxing} of {len(window)} steps relaxing through a fold"
+        elif slipping:
+            # insertion.max_force: the drive does not push harder, as a hand would not; not a fault
+            level, message = "ok", f"running; the drive slipped at its max_force in {slipping} of {len(window)} steps"
         else:
             level, message = "ok", "running"
         solver = convert.diagnostic_status(
@@ -574,7 +578,7 @@ class CatheterSimNode(Node):
                 "step_time_median_ms": f"{step_median:.3f}", "step_time_max_ms": f"{step_max:.3f}",
                 "real_time_factor": f"{rtf:.3f}", "iterations": f"{iters:.2f}",
                 "residual": f"{state.residual:.3e}", "converged": str(bool(state.converged)),
-                "relaxing": str(bool(state.relaxing)), "relaxing_steps": relaxing,
+                "relaxing": str(bool(state.relaxing)), "relaxing_steps": relaxing, "drive_slipping_steps": slipping,
                 "failed_steps_total": self._failed_total, "lag_drops_total": self._overruns,
                 "sim_time": f"{self.session.time:.3f}",
                 "inserted_length": f"{state.inserted_length:.6f}", "paused": str(self._paused)},

@@ -18,6 +18,14 @@ at the pose that equilibrium belongs to, so it never runs ahead of a frozen cath
 starts from there again, towards the commanded speed or target. A state with ``relaxing=True`` (also not
 converged) is a point of the damped flow toward the equilibrium at its pose, which the stepper spreads over
 several ticks of bounded cost (a fold); the device holds there too until the flow has settled.
+
+A scene with ``insertion.max_force`` has a drive that slips: it does not push the catheter in harder than that
+(the push is the catheter's force back on the device along the insertion axis, at the last equilibrium). A tick
+whose advance would pass the limit advances only as far as the force, extrapolated by the secant of the last
+advance, reaches it; past the limit (a contact begun within one tick) the drive gives way by as much
+(``State.drive_slipping``); a withdrawal command and rotation are never limited. Without it the device is
+position-driven, and a tip jammed head-on against a wall is pushed on whatever the penalty's stiffness (the 5 Fr
+preset in the carotid scene: 0.16 N at 1,000 N/m per node, 0.86 N at 10,000, 8-9 % of the radius deep either way).
 """
 from __future__ import annotations
 
@@ -46,6 +54,9 @@ def _finite_number(v) -> bool:
 #: A stepper's pose further than this (m, rad) from the requested one is a tick that fell short (rounding of
 #: the substeps' interpolation stays far below it).
 _POSE_TOLERANCE = 1e-12
+#: The slipping drive extrapolates its push by the secant of the last advance only over one longer than this (m):
+#: a shorter one (a rounding-sized step, a rotation alone) gives no slope worth extrapolating.
+DRIVE_SECANT_MIN_ADVANCE = 1e-9
 
 
 @dataclass
@@ -80,6 +91,8 @@ class State:
     #: coaxial scenes: name -> :class:`InstrumentState`, outermost first (the top-level device fields are the
     #: outermost instrument's, the arrays the bundle's); {} for one catheter
     instruments: dict = field(default_factory=dict, repr=False)
+    #: the drive slipped this tick (``insertion.max_force``): it advanced less than commanded, or not at all
+    drive_slipping: bool = False
 
     @property
     def tip_position(self) -> np.ndarray:
@@ -236,20 +249,22 @@ class Simulation:
                 max_time: float = 600.0, instrument: str | None = None) -> State:
         """Drive the device (of a coaxial scene: ``instrument``, default the outermost) to an absolute pose at the
         speed limits (position mode), stepping ``dt``, and return the state on arrival, once a relaxation there has
-        settled (or after ``max_time`` s of simulated time; a coaxial constraint that keeps it from the target ends
-        it too)."""
+        settled (or after ``max_time`` s of simulated time; a coaxial constraint or a drive held at its
+        ``insertion.max_force`` that keeps it from the target ends it too)."""
         self.command(insertion=insertion, rotation=rotation, instrument=instrument)
         index = self._instrument_index(instrument)
         state = self.state
         for _ in range(max(1, int(math.ceil(max_time / dt)))):
-            before = None if not self.scene.instruments else self._idevice[index].copy()
+            before = list(self._device) if not self.scene.instruments else self._idevice[index].copy()
             state = self.step(dt)
             if self.scene.instruments:
                 device, target = self._idevice[index], self._itargets[index]
                 stuck = (np.array_equal(before, device) and bool(state.instruments[self.instrument_names[index]]
                                                                  .clamped) and state.converged)
             else:
-                device, target, stuck = self._device, self._targets, False
+                device, target = self._device, self._targets
+                stuck = (state.drive_slipping and abs(device[0] - before[0]) < DRIVE_SECANT_MIN_ADVANCE
+                         and abs(device[1] - target[1]) < 1e-12)
             if (abs(device[0] - target[0]) < 1e-12 and abs(device[1] - target[1]) < 1e-12 or stuck) \
                     and not state.relaxing:
                 break
@@ -290,6 +305,7 @@ class Simulation:
         self._rates = [0.0, 0.0]
         self._device = [ins.initial_length, ins.initial_rotation]
         self._targets = [ins.initial_length, ins.initial_rotation]
+        self._drive_slope = 0.0                 # N/m: the push's secant slope over the last advance, >= 0
         if self.scene.instruments:
             return self._reset_instruments()
         outcome = self.stepper.reset(DevicePose(ins.initial_length, ins.initial_rotation))
@@ -312,6 +328,7 @@ class Simulation:
         start = time.perf_counter()
         reached = DevicePose(self.state.inserted_length, self.state.base_rotation)
         L, th, vL, vth = self._advance_device(dt)
+        L, vL, slipping = self._drive_limit(L, vL, dt)
         self._device = [L, th]
         self.time += dt
         try:
@@ -326,10 +343,43 @@ class Simulation:
             # pose also ends a tick short of the command)
             self._device = [outcome.pose.inserted_length, outcome.pose.rotation]
             vL = vth = 0.0
+        previous = self.state
         self.state = self._make_state(outcome, vL, vth, time.perf_counter() - start)
+        if self.scene.insertion.max_force is not None and previous.converged and self.state.converged:
+            moved = self.state.inserted_length - previous.inserted_length
+            if abs(moved) > DRIVE_SECANT_MIN_ADVANCE:      # else the last slope stands (a hold, a rotation)
+                self._drive_slope = max((self.push_force() - self.push_force(previous)) / moved, 0.0)
+        self.state.drive_slipping = slipping
         if self.stiffness:
             self.base_stiffness()
         return self.state
+
+    def push_force(self, state: State | None = None) -> float:
+        """The force (N) with which the catheter pushes back on the device along the insertion axis in
+        ``state`` (default: the current one): positive when the device pushes it in against a resistance."""
+        st = self.state if state is None else state
+        return -float(np.asarray(st.base_wrench[:3]) @ self.scene.insertion.direction)
+
+    def _drive_limit(self, L: float, vL: float, dt: float) -> tuple[float, float, bool]:
+        """The advance to ``L`` (m) at ``vL`` (m/s) that ``insertion.max_force`` allows from the current state:
+        (inserted length, rate, slipping). Only an equilibrium's push is trusted (a relaxing or failed state holds
+        the device anyway)."""
+        ins = self.scene.insertion
+        st = self.state
+        if ins.max_force is None or vL < 0.0 or not st.converged:
+            return L, vL, False
+        L0, push = st.inserted_length, self.push_force(st)
+        k = self._drive_slope
+        if push > ins.max_force:
+            # past the limit (contact begun within one tick's advance): the drive gives way, as far as the slope
+            # says brings the push back to the limit, and holds where it has none
+            back = L0 - (push - ins.max_force) / k if k > 0.0 else L0
+            back = min(max(back, ins.min_length), L0)
+            return back, (back - L0) / dt, True
+        if k > 0.0 and push + k * (L - L0) > ins.max_force:
+            reach = L0 + (ins.max_force - push) / k
+            return reach, (reach - L0) / dt, True
+        return L, vL, False
 
     def _failed(self, exc: Exception) -> StepOutcome:
         """The outcome of a stepper that raised: the previous state, not converged."""

@@ -742,7 +742,7 @@ def test_a_fold_is_reported_as_relaxing_not_as_failed(tmp_path):
         assert found is not None, "no solver status with relaxing steps in 20 s"
         values = {kv.key: kv.value for kv in found.values}
         assert found.level == found.OK and "relaxing through a fold" in found.message, found.message
-        assert values["failed_steps_total"] == "0"
+        assert values["failed_steps_total"] == "0" and values["drive_slipping_steps"] == "0"
     finally:
         stop_node(proc)
         obs.close()

@@ -371,3 +371,51 @@ def test_a_relaxation_is_deterministic():
     for (a, _), (b, _) in zip(first, second):
         assert a.relaxing == b.relaxing
         np.testing.assert_array_equal(a.positions, b.positions)
+
+
+def _push_run(max_force=None, ticks=300):
+    data = copy.deepcopy(BASE)
+    if max_force is not None:
+        data["insertion"]["max_force"] = max_force
+    sim = Simulation.from_dict(data)
+    sim.command(insertion_rate=0.02)
+    states = [sim.step(0.01) for _ in range(ticks)]
+    return sim, states, [sim.push_force(st) for st in states]
+
+
+def test_a_drive_with_max_force_slips_at_its_limit_and_withdraws_freely():
+    """``insertion.max_force``: the curved tube's bend resists the advance with up to 2.1 mN (the position-driven
+    device pushes through it); a drive limited to 1.5 mN stops where the push reaches it and stays there, within
+    2 % of the limit, while the command goes on; withdrawal is at the commanded speed."""
+    _, free, free_push = _push_run()
+    assert max(free_push) > 2.0e-3 and free[-1].inserted_length > 0.06 and not any(s.drive_slipping for s in free)
+    limit = 1.5e-3
+    sim, states, push = _push_run(limit)
+    assert all(st.converged for st in states)
+    first = next(i for i, st in enumerate(states) if st.drive_slipping)
+    # up to the first slip it is the free run, tick for tick
+    assert [st.inserted_length for st in states[:first]] == [st.inserted_length for st in free[:first]]
+    assert max(push) <= 1.02 * limit and abs(push[-1] - limit) <= 0.02 * limit
+    assert all(st.drive_slipping for st in states[first + 5:])          # held at the limit ever after
+    assert states[-1].inserted_length < free[first + 5].inserted_length
+    assert abs(states[-1].inserted_length - states[first + 5].inserted_length) < 1e-4
+    sim.command(insertion_rate=-0.02)
+    back = sim.step(0.01)
+    assert not back.drive_slipping and back.insertion_rate == pytest.approx(-0.02)
+
+
+@pytest.mark.parametrize("value, word", [(-1.0, "must be in"), (0.0, "must be in"), ("hard", "must be a number")])
+def test_max_force_is_checked(value, word):
+    data = copy.deepcopy(BASE)
+    data["insertion"]["max_force"] = value
+    with pytest.raises(ValueError, match=f"insertion.max_force: {word}"):
+        Simulation.from_dict(data)
+
+
+def test_move_to_ends_where_the_drive_holds_at_its_limit():
+    data = copy.deepcopy(BASE)
+    data["insertion"]["max_force"] = 1.5e-3
+    sim = Simulation.from_dict(data)
+    st = sim.move_to(insertion=0.08, dt=0.01)
+    assert st.drive_slipping and st.time < 5.0 and st.inserted_length < 0.045
+    assert sim.push_force() == pytest.approx(1.5e-3, rel=0.02)
