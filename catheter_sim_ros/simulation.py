@@ -57,6 +57,10 @@ _POSE_TOLERANCE = 1e-12
 #: The slipping drive extrapolates its push by the secant of the last advance only over one longer than this (m):
 #: a shorter one (a rounding-sized step, a rotation alone) gives no slope worth extrapolating.
 DRIVE_SECANT_MIN_ADVANCE = 1e-9
+#: A tick whose push passes ``insertion.max_force`` by more than this fraction is solved again, short of it: the 5 Fr
+#: tip meeting the carotid's wall head-on took the push from 0 to 3.9 times a 0.1 N limit within one 0.1 mm advance
+#: (3.2 % of the radius deep); a smaller excess is left to the next tick's give-way, saving the second solve.
+DRIVE_FORCE_TOLERANCE = 0.02
 
 
 @dataclass
@@ -331,10 +335,9 @@ class Simulation:
         L, vL, slipping = self._drive_limit(L, vL, dt)
         self._device = [L, th]
         self.time += dt
-        try:
-            outcome = self.stepper.advance(reached, DevicePose(L, th), dt)
-        except Exception as exc:  # noqa: BLE001 - steppers do not raise; this keeps a broken one from escaping
-            outcome = self._failed(exc)
+        outcome = self._advance_stepper(reached, DevicePose(L, th), dt)
+        if self.scene.insertion.max_force is not None:
+            outcome, L, vL, slipping = self._drive_give_way(outcome, reached, L, th, vL, slipping, dt)
         behind = (abs(outcome.pose.inserted_length - L) > _POSE_TOLERANCE
                   or abs(outcome.pose.rotation - th) > _POSE_TOLERANCE)
         if not outcome.converged or behind:
@@ -354,11 +357,38 @@ class Simulation:
             self.base_stiffness()
         return self.state
 
+    def _advance_stepper(self, start: DevicePose, end: DevicePose, dt: float) -> StepOutcome:
+        try:
+            return self.stepper.advance(start, end, dt)
+        except Exception as exc:  # noqa: BLE001 - steppers do not raise; this keeps a broken one from escaping
+            return self._failed(exc)
+
+    def _drive_give_way(self, outcome: StepOutcome, reached: DevicePose, L: float, th: float, vL: float,
+                        slipping: bool, dt: float):
+        """Within the tick: an advance whose equilibrium pushes back harder than ``insertion.max_force`` (by more
+        than DRIVE_FORCE_TOLERANCE; a contact begun within the tick, which the last slope could not foresee) is
+        taken back, from there, to where the secant of this tick's advance puts the push at the limit: one more
+        solve in such a tick. Returns (outcome, inserted length, rate, slipping)."""
+        limit = self.scene.insertion.max_force
+        advance = L - reached.inserted_length
+        if not (outcome.converged and self.state.converged and advance > DRIVE_SECANT_MIN_ADVANCE
+                and abs(outcome.pose.inserted_length - L) <= _POSE_TOLERANCE):
+            return outcome, L, vL, slipping
+        push0, push1 = self.push_force(self.state), self._push(outcome.base_wrench)
+        if push1 <= limit * (1.0 + DRIVE_FORCE_TOLERANCE) or push1 <= push0:
+            return outcome, L, vL, slipping
+        back = reached.inserted_length + max(limit - push0, 0.0) * advance / (push1 - push0)
+        self._device = [back, th]
+        outcome = self._advance_stepper(DevicePose(L, th), DevicePose(back, th), dt)
+        return outcome, back, (back - reached.inserted_length) / dt, True
+
+    def _push(self, base_wrench) -> float:
+        return -float(np.asarray(base_wrench[:3]) @ self.scene.insertion.direction)
+
     def push_force(self, state: State | None = None) -> float:
         """The force (N) with which the catheter pushes back on the device along the insertion axis in
         ``state`` (default: the current one): positive when the device pushes it in against a resistance."""
-        st = self.state if state is None else state
-        return -float(np.asarray(st.base_wrench[:3]) @ self.scene.insertion.direction)
+        return self._push((self.state if state is None else state).base_wrench)
 
     def _drive_limit(self, L: float, vL: float, dt: float) -> tuple[float, float, bool]:
         """The advance to ``L`` (m) at ``vL`` (m/s) that ``insertion.max_force`` allows from the current state:

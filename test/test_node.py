@@ -701,8 +701,11 @@ def test_own_clock_runs_faster_than_real_time(tmp_path):
     proc = start_node(tmp_path, FAST_MESH, "realtime:=false")
     try:
         obs.wait_for(lambda: len(obs.clock_ns) > 10, 60.0, "/clock")
-        t0, c0 = time.monotonic(), obs.clock_ns[-1]
+        # past its first second (the previous test's node may still be shutting down beside it), over 2 s: alone
+        # it runs at 1.8-2.8 times real time on the 2-core VM; the suite once measured 0.91 over its first second
         time.sleep(1.0)
+        t0, c0 = time.monotonic(), obs.clock_ns[-1]
+        time.sleep(2.0)
         with obs.lock:
             c1 = obs.clock_ns[-1]
             stamps = [j[1] for j in obs.joints[-20:]]
