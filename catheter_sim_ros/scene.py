@@ -32,12 +32,19 @@ from .resources import builtin_files
 from .steppers import parse_solver_settings
 from .rod import RodModel, Section, TipShape
 
-__all__ = ["Scene", "InsertionSettings", "load_scene", "scene_data", "scene_from_dict",
+__all__ = ["Scene", "InsertionSettings", "load_scene", "scene_data", "scene_from_dict", "default_contact_stiffness",
+           "DEFAULT_CONTACT_STIFFNESS",
            "builtin_scenes", "find_scene", "VESSEL_BUILDERS", "SOLVER_NAMES", "DEFAULT_SCENE"]
 
 #: The scene sim_node, ``python -m catheter_sim_ros`` and the demo use when none is named: the thesis
 #: catheter with a J tip in the carotid bifurcation (choose the branch by rotating the base).
 DEFAULT_SCENE = "carotid"
+#: ``contact.stiffness`` (N/m per node) where a scene leaves it out, for a device whose distal section bends no
+#: harder than REFERENCE_TIP_BENDING_STIFFNESS; a stiffer tip gets it in proportion (default_contact_stiffness).
+DEFAULT_CONTACT_STIFFNESS = 1000.0
+#: N m^2, just above the thesis catheter's EI (1.4482e-6: E 300 MPa, radius 0.28 mm), which the anatomy scenes'
+#: 1,000 N/m were tuned for: that catheter, and every preset tip softer than it, keeps 1,000 N/m exactly.
+REFERENCE_TIP_BENDING_STIFFNESS = 1.45e-6
 
 VESSEL_BUILDERS = {
     "sphere": surfaces.sphere,
@@ -338,6 +345,19 @@ def _parse_device(cat: dict, key: str, instrument: bool = False) -> RodModel:
     return RodModel(sections, tip)
 
 
+def default_contact_stiffness(rod) -> float:
+    """``contact.stiffness`` (N/m per node) where a scene leaves it out: DEFAULT_CONTACT_STIFFNESS, times the
+    ratio of the rod's distal bending stiffness to REFERENCE_TIP_BENDING_STIFFNESS where that is above 1.
+
+    Why the tip's: the wall's force straightens the distal curve (a J) that meets it, so the force, and the
+    penetration a penalty lets through (force / stiffness), grow with the tip's EI. The 5 Fr preset's tip (EI 18.6
+    times the thesis catheter's) sank 8.8-13.1 % of the radius at 1,000 N/m in the carotid and Y scenes, 1.3-1.9 %
+    at the 18,600 N/m this gives (with ``insertion.max_force``); the guidewires' stiff shafts (up to 1,016 times)
+    stayed within 0.02 % at 1,000 N/m, their tips soft."""
+    tip_bending = float(rod.hookean(np.array([rod.length]))[0, 1])
+    return DEFAULT_CONTACT_STIFFNESS * max(1.0, tip_bending / REFERENCE_TIP_BENDING_STIFFNESS)
+
+
 def _parse_instruments(raw: list, rods: list, insertion: InsertionSettings) -> tuple:
     """The coaxial instruments (:class:`~catheter_sim_ros.coaxial.Instrument`), outermost first, validated: unique
     names, each inner one fitting inside the lumen of the one around it and longer than it, and initial lengths
@@ -450,7 +470,8 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
                       "spacing", "closest_point"), "contact")
     contact = ContactParams(
         nodes=_number(con, "nodes", "contact", default=50, low=2, high=2000, low_open=False, integer=True),
-        stiffness=_number(con, "stiffness", "contact", default=1000.0, low=0.0),
+        stiffness=(_number(con, "stiffness", "contact", low=0.0) if con.get("stiffness") is not None
+                   else default_contact_stiffness(rod)),
         activation=_number(con, "activation", "contact", default=1e6, low=0.0),
         friction=_number(con, "friction", "contact", default=0.0, low=0.0, low_open=False, high=10.0),
         slip_length=_number(con, "slip_length", "contact", default=1e-5, low=0.0),
@@ -485,6 +506,8 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
                          [i.initial_rotation for i in instruments])
         insertion = dataclasses.replace(insertion, initial_length=instruments[0].initial_length,
                                         initial_rotation=instruments[0].initial_rotation)
+        if con.get("stiffness") is None:                # the bundle's tip is the innermost instrument's
+            contact = dataclasses.replace(contact, stiffness=default_contact_stiffness(rod))
     return Scene(name, rod, basis, wall, vessel, insertion, contact, loads, solver, data, max_segment_length,
                  centerlines, instruments)
 

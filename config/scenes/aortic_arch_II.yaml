@@ -11,6 +11,9 @@ catheter:
   tip: {shape: j, radius: 0.01, angle: 1.0}
 model: {strains: kirchhoff, modes: 10}
 vessel: {type: blobs, path: ../vessels/aortic_arch_II.blobs}
-insertion: {point: [0, 0, 0], direction: [0, 0, 1], up: [1, 0, 0], initial_length: 0.005, max_speed: 0.05}
-contact: {nodes: 60, stiffness: 1000.0, activation: 0.65e7, friction: 0.0, slip_length: 1.0e-5, surface: catheter, grid: fixed, spacing: 2.0e-3, law: softplus}
+# A hand pushes with at most 0.3 N (insertion.max_force: a 5 Fr J tip jammed head-on against the wall is
+# held there, not driven into it); contact.stiffness follows the device's tip (1,000 N/m for the thesis
+# catheter, scene.default_contact_stiffness).
+insertion: {point: [0, 0, 0], direction: [0, 0, 1], up: [1, 0, 0], initial_length: 0.005, max_speed: 0.05, max_force: 0.3}
+contact: {nodes: 60, activation: 0.65e7, friction: 0.0, slip_length: 1.0e-5, surface: catheter, grid: fixed, spacing: 2.0e-3, law: softplus}
 solver: {name: newton, max_iterations: 12, tolerance: 1.0e-8}

@@ -9,6 +9,9 @@ catheter:
   tip: {shape: j, radius: 0.008, angle: 0.8, plane_angle: 3.141592653589793}
 model: {strains: kirchhoff, modes: 8}
 vessel: {type: blobs, path: ../vessels/y_bifurcation.blobs}
-insertion: {point: [0, 0, 0], direction: [1, 0, 0], up: [0, 1, 0], initial_length: 0.005, max_speed: 0.05}
-contact: {nodes: 50, stiffness: 1000.0, activation: 0.65e7, friction: 0.0, slip_length: 1.0e-5, surface: catheter, grid: fixed, spacing: 2.0e-3, law: softplus}
+# A hand pushes with at most 0.3 N (insertion.max_force: a 5 Fr J tip jammed head-on against the wall is
+# held there, not driven into it); contact.stiffness follows the device's tip (1,000 N/m for the thesis
+# catheter, scene.default_contact_stiffness).
+insertion: {point: [0, 0, 0], direction: [1, 0, 0], up: [0, 1, 0], initial_length: 0.005, max_speed: 0.05, max_force: 0.3}
+contact: {nodes: 50, activation: 0.65e7, friction: 0.0, slip_length: 1.0e-5, surface: catheter, grid: fixed, spacing: 2.0e-3, law: softplus}
 solver: {name: newton, max_iterations: 12, tolerance: 1.0e-8}
