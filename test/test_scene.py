@@ -147,3 +147,27 @@ def test_the_default_scene_is_the_carotid_with_a_j_tip_and_steps():
     states = [sim.step(0.01) for _ in range(100)]
     assert all(s.converged for s in states)
     assert states[-1].inserted_length == pytest.approx(0.015)
+
+
+def test_contact_stiffness_follows_the_device_tip_where_a_scene_leaves_it_out():
+    """scene.default_contact_stiffness: 1,000 N/m per node for the thesis catheter and softer tips, in proportion
+    to the tip's bending stiffness above it (the 5 Fr preset's soft tip: 18.6 times); a scene's own value stands."""
+    import numpy as np
+
+    from catheter_sim_ros.scene import DEFAULT_CONTACT_STIFFNESS
+    base = scene_data("catheter_tube")
+    del base["contact"]["stiffness"]
+    got = {}
+    for preset in ("thesis_catheter", "diagnostic_5fr", "guidewire_0014"):
+        data = copy.deepcopy(base)
+        data["catheter"] = {"preset": preset}
+        scene = scene_from_dict(data)
+        got[preset] = scene.contact.stiffness
+        tip = scene.rod.hookean(np.array([scene.rod.length]))[0, 1]
+        assert got[preset] == pytest.approx(DEFAULT_CONTACT_STIFFNESS * max(1.0, tip / 1.45e-6), rel=1e-12)
+    assert got["thesis_catheter"] == DEFAULT_CONTACT_STIFFNESS == got["guidewire_0014"]
+    assert 18_000 < got["diagnostic_5fr"] < 19_000
+    data = copy.deepcopy(base)
+    data["catheter"] = {"preset": "diagnostic_5fr"}
+    data["contact"]["stiffness"] = 1234.0
+    assert scene_from_dict(data).contact.stiffness == 1234.0

@@ -36,28 +36,34 @@ def _run(scene_name: str, preset: str, surface: str, advance: float, radius_of):
     sim = Simulation.from_dict(data, base_dir=find_scene(scene_name).parent)
     n = int(round(advance / SPEED / DT))
     rod, wall = sim.scene.rod, sim.scene.wall
-    worst, conv, times = -np.inf, 0, []
+    worst, conv, times, slipping, push = -np.inf, 0, [], 0, 0.0
     for _ in range(n):
         sim.command(insertion_rate=SPEED)
         st = sim.step(DT)
         conv += st.converged or st.relaxing           # a tick relaxing through a fold has not failed
+        slipping += st.drive_slipping
+        push = max(push, sim.push_force())
         times.append(st.wall_time)
         # penetration of the catheter's surface at every node, whichever gap the contact law used
         _, surface_gap = surface_penetration(wall, rod, st.arc_length, st.positions, st.inserted_length)
         worst = max(worst, float(np.max(surface_gap / radius_of(st.positions))))
     return dict(worst=worst, converged=conv, ticks=n, median_ms=float(np.median(times) * 1e3),
-                p99_ms=float(np.percentile(times, 99) * 1e3), inserted=float(st.inserted_length))
+                p99_ms=float(np.percentile(times, 99) * 1e3), inserted=float(st.inserted_length),
+                slipping=slipping, push=push, stiffness=sim.scene.contact.stiffness)
 
 
 def run(quick: bool = False) -> dict:
-    """Each preset (straight device, the scene's tip shape kept) advanced 60 mm (quick: 15 mm) at 10 mm/s through
-    each anatomy with contact at the catheter surface; the largest surface penetration relative to the local
-    vessel radius (bound 2 %), and the same with the thesis' centreline gap for comparison."""
+    """Each preset (straight device, the scene's tip shape kept) commanded 60 mm (quick: 15 mm) at 10 mm/s through
+    each anatomy with contact at the catheter surface, with the scene's drive (``insertion.max_force``: it holds a
+    device whose tip has jammed, short of 60 mm: the inserted length and the ticks it slipped are reported) and the
+    contact stiffness that follows the device's tip; the largest surface penetration relative to the local vessel
+    radius (bound 2 %), and the same with the thesis' centreline gap for comparison."""
     advance = 0.015 if quick else 0.06
     presets = list(DEVICE_PRESETS)
     metrics, ok = {}, True
     start = time.perf_counter()
-    print(f"{'anatomy':16} {'preset':20} {'surface':>10} {'worst %r':>9} {'conv':>9} {'median':>8} {'p99':>8}")
+    print(f"{'anatomy':16} {'preset':20} {'surface':>10} {'worst %r':>9} {'conv':>9} {'median':>8} {'p99':>8} "
+          f"{'inserted':>9} {'slipped':>7} {'push':>8} {'lambda':>7}")
     for scene_name, anatomy in ANATOMIES.items():
         radius_of = _local_radius(named_branches(anatomy))
         for preset in presets:
@@ -65,10 +71,13 @@ def run(quick: bool = False) -> dict:
                 r = _run(scene_name, preset, surface, advance, radius_of)
                 key = f"{scene_name}_{preset}_{surface}"
                 print(f"{scene_name:16} {preset:20} {surface:>10} {100 * r['worst']:8.2f}% "
-                      f"{r['converged']:4d}/{r['ticks']:<4d} {r['median_ms']:7.2f}ms {r['p99_ms']:7.2f}ms")
+                      f"{r['converged']:4d}/{r['ticks']:<4d} {r['median_ms']:7.2f}ms {r['p99_ms']:7.2f}ms "
+                      f"{r['inserted'] * 1e3:7.1f}mm {r['slipping']:7d} {r['push']:7.3f}N {r['stiffness']:7.0f}")
                 metrics.update({f"{key}_worst_penetration_pct": 100 * r["worst"],
                                 f"{key}_converged": r["converged"], f"{key}_ticks": r["ticks"],
-                                f"{key}_median_ms": r["median_ms"], f"{key}_p99_ms": r["p99_ms"]})
+                                f"{key}_median_ms": r["median_ms"], f"{key}_p99_ms": r["p99_ms"],
+                                f"{key}_inserted_m": r["inserted"], f"{key}_drive_slipping_ticks": r["slipping"],
+                                f"{key}_max_push_N": r["push"]})
                 if surface == "catheter":
                     ok = ok and r["worst"] <= PENETRATION_BOUND
     worst = max(v for k, v in metrics.items() if k.endswith("_catheter_worst_penetration_pct"))
