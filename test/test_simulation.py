@@ -419,3 +419,23 @@ def test_move_to_ends_where_the_drive_holds_at_its_limit():
     st = sim.move_to(insertion=0.08, dt=0.01)
     assert st.drive_slipping and st.time < 5.0 and st.inserted_length < 0.045
     assert sim.push_force() == pytest.approx(1.5e-3, rel=0.02)
+
+
+def test_a_tip_meeting_the_wall_head_on_within_a_tick_is_taken_back_to_the_drive_limit():
+    """The 5 Fr preset's J tip meets the carotid's wall head-on past the fork at 48.5 mm: within one 0.1 mm
+    advance the push jumps from nothing to 0.41 N, past the scene's 0.3 N drive; the tick is solved again short
+    of it (``DRIVE_FORCE_TOLERANCE``), so no tick pushes harder than 2 % over the limit, and the drive holds."""
+    from catheter_sim_ros.scene import find_scene
+    data = scene_data("carotid")
+    data["catheter"] = {"preset": "diagnostic_5fr", "tip": data["catheter"]["tip"]}
+    sim = Simulation.from_dict(data, base_dir=find_scene("carotid").parent)
+    limit = sim.scene.insertion.max_force
+    assert limit == 0.3
+    sim.command(insertion_rate=0.01)
+    pushes, states = [], []
+    for _ in range(480):
+        states.append(sim.step(0.01))
+        pushes.append(sim.push_force())
+    assert all(st.converged for st in states)
+    assert limit < max(pushes) <= 1.02 * limit
+    assert states[-1].drive_slipping and 0.045 < states[-1].inserted_length < 0.05
