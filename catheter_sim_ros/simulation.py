@@ -21,9 +21,11 @@ several ticks of bounded cost (a fold); the device holds there too until the flo
 
 A scene with ``insertion.max_force`` has a drive that slips: it does not push the catheter in harder than that
 (the push is the catheter's force back on the device along the insertion axis, at the last equilibrium). A tick
-whose advance would pass the limit advances only as far as the force, extrapolated by the secant of the last
-advance, reaches it; past the limit (a contact begun within one tick) the drive gives way by as much
-(``State.drive_slipping``); a withdrawal command and rotation are never limited. Without it the device is
+whose advance would pass the limit advances only as far as the push, extrapolated by the secant of the last
+advance, reaches it; a tick that still ends past it by more than DRIVE_FORCE_TOLERANCE (a contact begun within
+the tick) is solved again, back to where this tick's secant puts the limit; a state left past it gives way the
+next tick (``State.drive_slipping`` in all three); a withdrawal command and rotation are never limited. Without
+it the device is
 position-driven, and a tip jammed head-on against a wall is pushed on whatever the penalty's stiffness (the 5 Fr
 preset in the carotid scene: 0.16 N at 1,000 N/m per node, 0.86 N at 10,000, 8-9 % of the radius deep either way).
 """
