@@ -25,9 +25,9 @@ whose advance would pass the limit advances only as far as the push, extrapolate
 advance, reaches it; a tick that still ends past it by more than DRIVE_FORCE_TOLERANCE (a contact begun within
 the tick) is solved again, back to where this tick's secant puts the limit; a state left past it gives way the
 next tick (``State.drive_slipping`` in all three); a withdrawal command and rotation are never limited. Without
-it the device is
-position-driven, and a tip jammed head-on against a wall is pushed on whatever the penalty's stiffness (the 5 Fr
-preset in the carotid scene: 0.16 N at 1,000 N/m per node, 0.86 N at 10,000, 8-9 % of the radius deep either way).
+it the device is position-driven, and a tip jammed head-on against a wall is pushed on whatever the penalty's
+stiffness (the 5 Fr preset in the carotid scene: 0.16 N at 1,000 N/m per node, 0.86 N at 10,000, 8-9 % of the
+radius deep either way).
 """
 from __future__ import annotations
 
