@@ -28,10 +28,10 @@ from gymnasium import spaces
 
 from . import _register_gymnasium_env
 from .fluoroscopy import Fluoroscope, FluoroscopySettings
+from .polylines import polyline_at
 from .scene import Scene, load_scene
 from .simulation import Simulation
 from .skill_metrics import DEFAULT_FORCE_THRESHOLD, DEFAULT_GOAL_RADIUS, SkillMeter
-from .polylines import polyline_at
 from .vessel_graph import DEFAULT_TARGET_DEPTH, VesselGraph
 
 __all__ = ["CatheterNavEnv", "RewardWeights", "ENV_ID", "register", "TRACKING_POINTS", "TRACKING_SPACING"]

@@ -1,7 +1,7 @@
 """Polylines (n, d) with their cumulative arc length: points at given arc lengths and nearest points.
 
-The centrelines, the catheter's node chains and the blob placement all walk polylines; these two functions are
-the one implementation of each, vectorised over the query points.
+The centrelines, the catheter's node chains and the blob placement all walk polylines; these three functions
+are the one implementation of each, vectorised over the query points.
 """
 from __future__ import annotations
 

@@ -352,7 +352,7 @@ def default_contact_stiffness(rod) -> float:
     Why the tip's: the wall's force straightens the distal curve (a J) that meets it, so the force, and the
     penetration a penalty lets through (force / stiffness), grow with the tip's EI. The 5 Fr preset's tip (EI 18.6
     times the thesis catheter's) sank 8.8-13.1 % of the radius at 1,000 N/m in the carotid and Y scenes, 1.3-1.9 %
-    at the 18,600 N/m this gives (with ``insertion.max_force``); the guidewires' stiff shafts (up to 1,016 times)
+    at the 18,547 N/m this gives (with ``insertion.max_force``); the guidewires' stiff shafts (up to 1,016 times)
     stayed within 0.02 % at 1,000 N/m, their tips soft."""
     tip_bending = float(rod.hookean(np.array([rod.length]))[0, 1])
     return DEFAULT_CONTACT_STIFFNESS * max(1.0, tip_bending / REFERENCE_TIP_BENDING_STIFFNESS)

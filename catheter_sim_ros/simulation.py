@@ -403,8 +403,8 @@ class Simulation:
         L0, push = st.inserted_length, self.push_force(st)
         k = self._drive_slope
         if push > ins.max_force:
-            # past the limit (contact begun within one tick's advance): the drive gives way, as far as the slope
-            # says brings the push back to the limit, and holds where it has none
+            # left past the limit (within DRIVE_FORCE_TOLERANCE of the in-tick re-solve, or pushed there by a
+            # rotation): the drive gives way as far as the slope says brings the push back, and holds without one
             back = L0 - (push - ins.max_force) / k if k > 0.0 else L0
             back = min(max(back, ins.min_length), L0)
             return back, (back - L0) / dt, True

@@ -25,8 +25,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from .polylines import arc_length, polyline_at, project_polyline
 
-__all__ = ["VesselGraph", "CentrelinePath", "BranchLocation", "scene_target", "project_polyline", "polyline_at",
-           "BRANCH_ALIASES",
+__all__ = ["VesselGraph", "CentrelinePath", "BranchLocation", "scene_target", "project_polyline", "BRANCH_ALIASES",
            "DEFAULT_TARGET_DEPTH",
            "JOIN_RADII", "INSIDE_RADII"]
 
