@@ -50,12 +50,16 @@ if TYPE_CHECKING:
 
 __all__ = ["BaseMotion", "FreeFreeState", "ProximalWrench", "ProximalHand", "PlaneWall", "BlobWall", "SheathedWall",
            "PenaltyContact",
-           "FreeFreeCollocation", "FreeFreeStep", "right_jacobian_so3", "FRICTION_SLIP_SPEED"]
+           "FreeFreeCollocation", "FreeFreeStep", "right_jacobian_so3", "FRICTION_SLIP_SPEED", "FRICTION_LAWS"]
 
 #: Slip speed (m/s) below which the implicit friction force falls linearly to zero instead of jumping between
 #: +-mu |n|: the exact Coulomb law (4.37) has no derivative at zero slip. 0.1 mm/s is a hundredth of the slowest
 #: insertion speed the node commands, so sliding contact is Coulomb to 0.5 % and a held rod creeps at most at it.
 FRICTION_SLIP_SPEED = 1e-4
+#: Friction laws of :class:`PenaltyContact`: the thesis' sliding Coulomb law and the quasi-static path's stick-slip.
+FRICTION_LAWS = ("sliding", "stick_slip")
+#: Default elastic slip (m) of the stick-slip law: the quasi-static scenes' ``contact.slip_length``.
+STICK_SLIP_LENGTH = 1e-5
 #: A query point farther than this from the origin (m) is a diverged line-search trial, not a catheter: its distance
 #: is NaN (the neighbour search overflows on such points).
 WILD_TRIAL = 1e6
@@ -133,11 +137,13 @@ def _point_velocities(velocity: np.ndarray, points: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class FreeFreeState:
     """A time step's state: the stress unknowns with their Newmark rates (``stress.x = vec(Lambda_m)``, with
-    Lambda(tau_1) too), the proximal section's motion and the time (s)."""
+    Lambda(tau_1) too), the proximal section's motion, the time (s) and the friction anchors."""
 
     stress: NewmarkState
     base: BaseMotion
     time: float = 0.0
+    #: the stick-slip friction's anchors (k, 3) m at the contact points, or None (none yet, or not that law)
+    anchors: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -243,7 +249,7 @@ class BlobWall:
 
 @dataclass(frozen=True)
 class PenaltyContact:
-    """Penalty contact with Coulomb sliding friction (4.35)-(4.39) on ``nodes`` equidistant contact nodes (4.44).
+    """Penalty contact with Coulomb friction (4.35)-(4.39) on ``nodes`` equidistant contact nodes (4.44).
 
     Args:
         wall: a :class:`PlaneWall` or :class:`BlobWall` (anything with ``distance(points, derivatives)``).
@@ -251,6 +257,12 @@ class PenaltyContact:
         friction: Coulomb coefficient mu, >= 0.
         nodes: m_c >= 2: the ends carry concentrated forces, the m_c - 1 segments one force each at their centre.
         mode: ``"thesis"`` (Algorithm 2) or ``"implicit"`` (see the module docstring).
+        friction_law: ``"sliding"`` (the thesis' (4.37)-(4.39): mu |n| against the slip velocity) or
+            ``"stick_slip"`` (the quasi-static path's elastic-plastic law of :mod:`catheter_sim_ros.contact`: the
+            node sticks to an anchor on a stiff spring up to ``slip_length`` of tangential displacement, then
+            slides at exactly mu |n|; the anchors travel in :class:`FreeFreeState`). The sliding law cannot hold a
+            node: below :data:`FRICTION_SLIP_SPEED` its force falls to zero, so a rod resting on a slope creeps.
+        slip_length: the stick-slip law's elastic slip (m), > 0.
     """
 
     wall: object
@@ -258,6 +270,8 @@ class PenaltyContact:
     friction: float = 0.0
     nodes: int = 100
     mode: str = "thesis"
+    friction_law: str = "sliding"
+    slip_length: float = STICK_SLIP_LENGTH
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.stiffness) and self.stiffness > 0):
@@ -268,11 +282,26 @@ class PenaltyContact:
             raise ValueError(f"contact.nodes: must be an integer >= 2 (got {self.nodes!r})")
         if self.mode not in ("thesis", "implicit"):
             raise ValueError(f"contact.mode: must be 'thesis' or 'implicit' (got {self.mode!r})")
+        if self.friction_law not in FRICTION_LAWS:
+            raise ValueError(f"contact friction_law: must be one of {', '.join(FRICTION_LAWS)} "
+                             f"(got {self.friction_law!r})")
+        if not (isinstance(self.slip_length, (int, float)) and math.isfinite(self.slip_length)
+                and self.slip_length > 0):
+            raise ValueError(f"contact.slip_length: must be a finite number > 0 m (got {self.slip_length!r})")
 
-    def forces(self, points: np.ndarray, velocities: np.ndarray, derivatives: bool = False):
+    @property
+    def anchored(self) -> bool:
+        """Whether friction needs anchors (the stick-slip law with mu > 0)."""
+        return self.friction_law == "stick_slip" and self.friction > 0.0
+
+    def forces(self, points: np.ndarray, velocities: np.ndarray, derivatives: bool = False,
+               anchors: np.ndarray | None = None):
         """The world contact force on each of the points (k, 3) moving at the velocities (k, 3): (k, 3) in N; with
-        ``derivatives`` also d f / d r and d f / d r_dot (k, 3, 3). The thesis mode uses the exact Coulomb
-        direction (zero force along a zero slip), the implicit one the regularised one."""
+        ``derivatives`` also d f / d r and d f / d r_dot (k, 3, 3). The sliding law: the thesis mode uses the exact
+        Coulomb direction (zero force along a zero slip), the implicit one the regularised one. The stick-slip law
+        measures the slip from ``anchors`` (k, 3) m (None: no friction, as at a node's first touch)."""
+        if self.friction_law == "stick_slip":
+            return self._stick_slip_forces(points, derivatives, anchors)
         phi, w, dphi, dw = self.wall.distance(points, derivatives)
         lam, mu = self.stiffness, self.friction
         depth = np.maximum(phi, 0.0)
@@ -301,6 +330,54 @@ class PenaltyContact:
                                             + depth[:, None, None] * (du @ d_slip_dr))
         d_force_drdot = -mu * lam * depth[:, None, None] * (du @ P)
         return force, d_force_dr, d_force_drdot
+
+    def _stick_slip_forces(self, points, derivatives, anchors):
+        """The normal force (4.35) and the elastic-plastic friction ``-mu lambda max(phi, 0) h(|u|) u / |u|`` with
+        the tangential slip ``u = P_t (r - a)`` from the anchors (:func:`catheter_sim_ros.contact.friction_profile`):
+        a function of the positions only, so d f / d r_dot is zero."""
+        from .contact import friction_profile
+
+        phi, w, dphi, dw = self.wall.distance(points, derivatives)
+        lam, mu = self.stiffness, self.friction
+        depth = np.maximum(phi, 0.0)
+        force = lam * depth[:, None] * w                                                    # (4.35)
+        k = len(phi)
+        use_friction = mu > 0.0 and anchors is not None
+        if use_friction:
+            delta = np.asarray(points, dtype=float) - np.asarray(anchors, dtype=float)
+            wd = np.einsum("ki,ki->k", w, delta)
+            u = delta - wd[:, None] * w
+            slip = np.sqrt(np.einsum("ki,ki->k", u, u))
+            ratio, dratio = friction_profile(slip, self.slip_length)
+            force = force - mu * lam * (depth * ratio)[:, None] * u
+        if not derivatives:
+            return force, None, None
+        on = (phi > 0).astype(float)
+        d_depth = on[:, None] * dphi
+        d_force_dr = lam * (w[:, :, None] * d_depth[:, None, :] + depth[:, None, None] * dw)
+        if use_friction:
+            I3 = np.eye(3)
+            P = I3 - w[:, :, None] * w[:, None, :]
+            du = P - (wd[:, None, None] * I3 + w[:, :, None] * delta[:, None, :]) @ dw
+            unit = u / np.maximum(slip, 1e-300)[:, None]
+            d_ratio_u = ratio[:, None, None] * I3 + dratio[:, None, None] * u[:, :, None] * unit[:, None, :]
+            d_force_dr = d_force_dr - mu * lam * ((ratio[:, None] * u)[:, :, None] * d_depth[:, None, :]
+                                                  + depth[:, None, None] * (d_ratio_u @ du))
+        return force, d_force_dr, np.zeros((k, 3, 3))
+
+    def next_anchors(self, points: np.ndarray, anchors: np.ndarray | None) -> np.ndarray | None:
+        """Anchors for the next step from a converged step's contact points (k, 3): the return mapping of
+        :func:`catheter_sim_ros.contact.return_map` (the elastic slip kept, the plastic part forgotten, a node off
+        the wall anchored where it is). None where friction needs no anchors."""
+        from .contact import return_map
+
+        if not self.anchored:
+            return None
+        points = np.asarray(points, dtype=float)
+        if anchors is None:
+            return points.copy()
+        phi, w, _, _ = self.wall.distance(points, False)
+        return return_map(points, np.asarray(anchors, dtype=float), w, phi, self.slip_length)
 
 
 @dataclass(frozen=True)
@@ -547,7 +624,8 @@ class FreeFreeCollocation(DynamicCollocation):
         # the base contact (4.41) depends on r_0 and its rate only: known before the kinematics
         d_base_force = None
         if implicit_contact and self.contact is not None:
-            f0, dfr, dfv = self.contact.forces(r0[None], base.r_dot[None], derivatives=jacobian)
+            f0, dfr, dfv = self.contact.forces(r0[None], base.r_dot[None], derivatives=jacobian,
+                                               anchors=None if state.anchors is None else state.anchors[:1])
             base_force = f0[0]
             if jacobian:
                 d_base_force = np.zeros((3, 6))
@@ -611,7 +689,7 @@ class FreeFreeCollocation(DynamicCollocation):
             vel = mo.velocity[ci]
             if implicit_contact:
                 rdot = _point_velocities(vel, pts)
-                forces, dfr, dfv = self.contact.forces(pts, rdot, derivatives=jacobian)
+                forces, dfr, dfv = self.contact.forces(pts, rdot, derivatives=jacobian, anchors=state.anchors)
                 if jacobian:
                     Jc = Jext[ci]
                     dr = Jc[:, 3:] - hat3(pts) @ Jc[:, :3]                     # delta r = zeta_v + zeta_w x r
@@ -732,16 +810,17 @@ class FreeFreeCollocation(DynamicCollocation):
                 reuse.lu = None
         return result
 
-    def contact_state(self, ev: FreeFreeEvaluation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def contact_state(self, ev: FreeFreeEvaluation, anchors: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Points (k, 3), velocities (k, 3) and contact forces (k, 3) (world; N) at the contact points of an
-        evaluated state (forces zero without contact)."""
+        evaluated state (forces zero without contact); ``anchors``: the stick-slip law's (k, 3)."""
         ci = self._contact_index
         pts = ev.poses[ci, :3, 3]
         vel = ev.velocities[ci]
         rdot = _point_velocities(vel, pts)
         if self.contact is None:
             return pts, rdot, np.zeros_like(pts)
-        return pts, rdot, self.contact.forces(pts, rdot)[0]
+        return pts, rdot, self.contact.forces(pts, rdot, anchors=anchors)[0]
 
     def advance(self, state: FreeFreeState, loads: CollocationLoads | None = None, tolerance: float = 1e-10,
                 max_iterations: int = 50, guesses: dict | None = None, reuse: bool = False,
@@ -785,6 +864,9 @@ class FreeFreeCollocation(DynamicCollocation):
             return guesses.setdefault(f"{stage}_jacobian", JacobianReuse()) if reuse else None
         start = self.unknowns(state)
         mode = None if self.contact is None else self.contact.mode
+        if self.contact is not None and self.contact.anchored and state.anchors is None:
+            # the first step of the stick-slip law: anchored where the contact points start
+            state = replace(state, anchors=self.poses(state)[self._contact_index, :3, 3].copy())
         iterations = 0
         forces = None
         if mode == "implicit":
@@ -801,7 +883,7 @@ class FreeFreeCollocation(DynamicCollocation):
             if result.converged:
                 guesses["free"] = result.x
                 if mode == "thesis":
-                    _, _, forces = self.contact_state(result.evaluation)
+                    _, _, forces = self.contact_state(result.evaluation, state.anchors)
                     if np.any(forces != 0):
                         result = self._solve_stage(state, guesses.get("constrained", result.x), loads, forces,
                                                    False, tolerance, max_iterations, kept("constrained"), prox, hand)
@@ -814,7 +896,9 @@ class FreeFreeCollocation(DynamicCollocation):
         if not result.converged:
             return FreeFreeStep(state, result, forces, pts, iterations)
         ev = result.evaluation
-        new = FreeFreeState(self.newmark.advance(state.stress, ev.stress_x), ev.base, state.time + self.time_step)
+        anchors = None if self.contact is None else self.contact.next_anchors(pts, state.anchors)
+        new = FreeFreeState(self.newmark.advance(state.stress, ev.stress_x), ev.base, state.time + self.time_step,
+                            anchors)
         return FreeFreeStep(new, result, forces, pts, iterations)
 
     # -- observables ----------------------------------------------------------------------------------------------
@@ -884,6 +968,8 @@ class DynamicSettings:
         gamma: Newmark gamma in [1/2, 1] (beta = (gamma + 1/2)^2 / 4): see :data:`NODE_GAMMA`.
         contact: ``implicit`` (default) or ``thesis`` (Algorithm 2).
         distance: ``taubin`` or ``iterative`` (only with the thesis' contact).
+        friction_law: ``sliding`` (default, the thesis' Coulomb law against the slip velocity) or ``stick_slip``
+            (the quasi-static solvers' law, with the scene's ``contact.slip_length``): see :class:`PenaltyContact`.
         hand_stiffness / hand_damping: the hand on the hub (N/m, N s/m); damping None: critical for the
             catheter's mass.
         hand_rotational_stiffness / hand_rotational_damping: N m/rad, N m s/rad; damping None: critical for the
@@ -900,6 +986,7 @@ class DynamicSettings:
     gamma: float = NODE_GAMMA
     contact: str = "implicit"
     distance: str = "taubin"
+    friction_law: str = "sliding"
     hand_stiffness: float = 1000.0
     hand_damping: float | None = None
     hand_rotational_stiffness: float = 1e-3
@@ -914,11 +1001,13 @@ def parse_settings(name: str, raw: dict) -> DynamicSettings:
     from .collocation import MAX_POINTS
     from .config_checks import check_keys, choice, number
 
-    keys = ("name", "points", "time_step", "gamma", "contact", "distance", "hand_stiffness", "hand_damping",
-            "hand_rotational_stiffness", "hand_rotational_damping", "sheath_clearance", "tolerance", "max_iterations")
+    keys = ("name", "points", "time_step", "gamma", "contact", "distance", "friction_law", "hand_stiffness",
+            "hand_damping", "hand_rotational_stiffness", "hand_rotational_damping", "sheath_clearance", "tolerance",
+            "max_iterations")
     check_keys(raw, keys, "solver")
     contact = choice(raw, "contact", "solver", ("implicit", "thesis"), "implicit")
     distance = choice(raw, "distance", "solver", ("taubin", "iterative"), "taubin")
+    friction_law = choice(raw, "friction_law", "solver", FRICTION_LAWS, "sliding")
     if contact == "implicit" and distance != "taubin":
         raise ValueError("solver.distance: the implicit contact needs 'taubin' (the iterative distance of (4.32) has "
                          "no derivative)")
@@ -926,7 +1015,7 @@ def parse_settings(name: str, raw: dict) -> DynamicSettings:
     def optional(key, low):
         return number(raw, key, "solver", low=low, low_open=False) if raw.get(key) is not None else None
     return DynamicSettings(
-        name=name, contact=contact, distance=distance,
+        name=name, contact=contact, distance=distance, friction_law=friction_law,
         points=number(raw, "points", "solver", default=16, low=2, high=MAX_POINTS, low_open=False, integer=True),
         time_step=number(raw, "time_step", "solver", default=1e-3, low=0.0, high=0.1),
         gamma=number(raw, "gamma", "solver", default=NODE_GAMMA, low=0.5, high=1.0, low_open=False),
@@ -980,7 +1069,8 @@ class FreeFreeStepper:
         offset = radius if scene.contact.surface == "catheter" else 0.0
         self._wall = SheathedWall(vessel, ins.point, ins.direction, sheath, offset)
         self._contact = PenaltyContact(self._wall, scene.contact.stiffness, scene.contact.friction,
-                                       nodes=int(scene.contact.nodes), mode=s.contact)
+                                       nodes=int(scene.contact.nodes), mode=s.contact, friction_law=s.friction_law,
+                                       slip_length=scene.contact.slip_length)
         edges = np.unique(np.concatenate(([0.0], rod.breakpoints(), [rod.length])))
         mids, widths = 0.5 * (edges[:-1] + edges[1:]), np.diff(edges)
         mass = float(np.sum(rod.linear_density(mids) * widths))

@@ -3,6 +3,7 @@
 solution, the contact law and bad input."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -75,7 +76,8 @@ def _moving_state(solver, rng, turn=(0.2, -0.4, 0.3), size=2e-4):
     return state, y
 
 
-@pytest.mark.parametrize("case", ["free", "fixed_forces", "implicit_plane", "implicit_tube", "hand_in_sheath"])
+@pytest.mark.parametrize("case", ["free", "fixed_forces", "implicit_plane", "implicit_tube", "hand_in_sheath",
+                                  "implicit_stick_slip"])
 def test_free_free_jacobian_matches_central_differences(case, rng):
     """(3.21) with the first six columns (4.13)-(4.19): to 1e-6 of the largest entry, on a rod of three pieces with
     a follower and a world proximal wrench, gravity, world tip loads and, by case, contact forces held (Algorithm 2's
@@ -85,9 +87,11 @@ def test_free_free_jacobian_matches_central_differences(case, rng):
                              follower_tip_wrench=(1e-5, 0.0, 2e-5, 0.0, 1e-4, 0.0))
     prox = ProximalWrench(follower=(1e-4, 2e-4, -1e-4, 0.03, 0.005, 0.002), world=(0.0, 1e-4, 0.0, 0.0, 0.01, -0.005))
     contact = None
-    if case in ("fixed_forces", "implicit_plane"):
+    if case in ("fixed_forces", "implicit_plane", "implicit_stick_slip"):
         contact = PenaltyContact(PlaneWall((0.0, 0.0, -1e-3), (0.0, 0.0, -1.0)), 6000.0, 0.2, nodes=7,
-                                 mode="thesis" if case == "fixed_forces" else "implicit")
+                                 mode="thesis" if case == "fixed_forces" else "implicit",
+                                 friction_law="stick_slip" if case == "implicit_stick_slip" else "sliding",
+                                 slip_length=1e-4)
     elif case == "implicit_tube":
         wall = BlobWall(straight_tube((-0.05, 0.0, 0.0), (1.0, 0.0, 0.0), 0.45, radius=3e-3), "taubin")
         contact = PenaltyContact(wall, 300.0, 0.1, nodes=9, mode="implicit")
@@ -116,6 +120,13 @@ def test_free_free_jacobian_matches_central_differences(case, rng):
         # the base and the rod near it pressed into the wall (the sheath's radius is 1.5 mm)
         y[3:6] = (0.0, 1.6e-3, -1.2e-3) if case == "hand_in_sheath" else (0.0, 2.2e-3, -2.2e-3)
     implicit = case.startswith("implicit") or case == "hand_in_sheath"
+    if case == "implicit_stick_slip":
+        # anchors that leave some nodes sticking (slip below the slip length) and the others sliding
+        pts = solver.evaluate_free(y, state, jacobian=False).poses[solver._contact_index, :3, 3]
+        offset = rng.normal(size=pts.shape)
+        offset[:, 2] = 0.0
+        offset *= (np.arange(len(pts)) % 2 * 2.0 + 0.4)[:, None] * 1e-4 / np.linalg.norm(offset, axis=1)[:, None]
+        state = replace(state, anchors=pts + offset)
 
     def residual(z):
         return solver.evaluate_free(z, state, fixed_forces=fixed, implicit_contact=implicit, jacobian=False,
@@ -151,6 +162,78 @@ def test_contact_force_law_penalty_and_sliding_friction():
                                    rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose((ci.forces(p0, v0 + e)[0] - ci.forces(p0, v0 - e)[0])[0] / 2e-7, dfv[0, :, k],
                                    rtol=1e-6, atol=1e-6)
+
+
+def test_stick_slip_law_sticks_elastically_then_slides_at_the_coulomb_limit():
+    """The quasi-static path's elastic-plastic friction in the dynamic contact: a node displaced along the wall from
+    its anchor by less than the slip length is held by a spring, beyond it by exactly mu |n|; no anchors, no
+    friction; the velocity plays no part; the return mapping keeps the elastic slip and forgets a node off the wall;
+    the derivatives against differences."""
+    wall = PlaneWall((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+    eps = 1e-5
+    c = PenaltyContact(wall, 1000.0, 0.3, nodes=2, mode="implicit", friction_law="stick_slip", slip_length=eps)
+    pts = np.array([[0.0, 0.0, 2e-3], [0.0, 0.0, 2e-3], [0.0, 0.0, -1e-3]])
+    anchors = pts - np.array([[0.25 * eps, 0.0, 0.0], [0.0, 5.0 * eps, 0.0], [3.0 * eps, 0.0, 0.0]])
+    vel = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    f, _, _ = c.forces(pts, vel, anchors=anchors)
+    h = 2 * 0.25 - 0.25 ** 2                                           # h(s) of contact.py at s = eps / 4
+    np.testing.assert_allclose(f[0], [-0.3 * 2.0 * h, 0.0, -2.0])      # sticking: against the slip, not the motion
+    np.testing.assert_allclose(f[1], [0.0, -0.3 * 2.0, -2.0])          # sliding: exactly mu |n|
+    np.testing.assert_allclose(f[2], 0.0)                              # off the wall
+    np.testing.assert_allclose(c.forces(pts, vel)[0][:2], [[0.0, 0.0, -2.0]] * 2)
+    new = c.next_anchors(pts, anchors)
+    np.testing.assert_allclose(new[0], anchors[0])                     # elastic slip kept
+    np.testing.assert_allclose(pts[1] - new[1], [0.0, eps, 0.0])       # plastic slip forgotten
+    np.testing.assert_allclose(new[2], pts[2])                         # off the wall: anchored where it is
+    assert PenaltyContact(wall, 1000.0, 0.0, friction_law="stick_slip").next_anchors(pts, anchors) is None
+    p0, a0 = np.array([[0.01, 0.0, 2e-3], [0.0, 0.0, 1e-3]]), np.array([[0.01 - 3e-6, 2e-6, 0.0], [2e-5, -1e-5, 0.0]])
+    _, dfr, dfv = c.forces(p0, None, derivatives=True, anchors=a0)
+    np.testing.assert_array_equal(dfv, 0.0)
+    for k in range(3):
+        e = np.zeros((2, 3))
+        e[:, k] = 1e-9
+        diff = (c.forces(p0 + e, None, anchors=a0)[0] - c.forces(p0 - e, None, anchors=a0)[0]) / 2e-9
+        np.testing.assert_allclose(diff, dfr[:, :, k], rtol=1e-6, atol=1e-6)
+    with pytest.raises(ValueError, match="friction_law: must be one of sliding, stick_slip"):
+        PenaltyContact(wall, 1000.0, 0.3, friction_law="viscous")
+    with pytest.raises(ValueError, match="contact.slip_length: must be a finite number > 0 m"):
+        PenaltyContact(wall, 1000.0, 0.3, friction_law="stick_slip", slip_length=0.0)
+
+
+def _rod_on_a_slope(friction_law: str, tilt: float, steps: int):
+    """A free rod (0.1 m) lying on a plane with gravity tilted along it by ``tilt`` times what mu = 0.2 holds;
+    returns the base's x (m) and the mean velocity along the slope (m/s) after each step, 2 ms apart."""
+    mu, g = 0.2, 9.81
+    rod = RodModel.uniform(0.1, outer_radius=1e-3, youngs_modulus=1e8, density=1500.0)
+    contact = PenaltyContact(PlaneWall((0.0, 0.0, 0.0), (0.0, 0.0, -1.0)), 1000.0, mu, nodes=11, mode="implicit",
+                             friction_law=friction_law)
+    solver = FreeFreeCollocation(rod, 6, CollocationLoads(gravity=(tilt * mu * g, 0.0, -g)), time_step=2e-3,
+                                 contact=contact, gamma=0.6, beta=1.1 ** 2 / 4)
+    mass = float(rod.linear_density(np.array([0.05]))[0]) * 0.1
+    state, guesses, x, v = solver.rest_state(), {}, [], []
+    for _ in range(steps):
+        step = solver.advance(state, guesses=guesses, reuse=True)
+        assert step.converged, step.result.message
+        state = step.state
+        x.append(state.base.r[0])
+        v.append(solver.momentum(state)[3] / mass)
+    return np.array(x), np.array(v)
+
+
+def test_stick_slip_friction_holds_a_rod_on_a_slope_that_the_sliding_law_lets_creep():
+    """Half the load that mu |n| holds: the thesis' sliding law creeps at the speed where its regularised force
+    balances the load (FRICTION_SLIP_SPEED / sqrt(3)), the stick-slip law holds the rod still (its drift over the
+    second 0.3 s is rounding); twice that load: both slide with the acceleration g (sin - mu cos) to 1 %."""
+    x, _ = _rod_on_a_slope("sliding", 0.5, 300)
+    creep = (x[-1] - x[149]) / (150 * 2e-3)
+    assert creep == pytest.approx(1e-4 / math.sqrt(3.0), rel=0.02)
+    x, _ = _rod_on_a_slope("stick_slip", 0.5, 300)
+    assert abs(x[-1] - x[149]) < 1e-8, x[-1] - x[149]
+    assert 0.0 < x[-1] < 1e-5                    # the elastic part of the stick, within a slip length
+    for law in ("sliding", "stick_slip"):
+        _, v = _rod_on_a_slope(law, 2.0, 150)
+        accel = (v[-1] - v[49]) / (100 * 2e-3)
+        assert accel == pytest.approx(0.2 * 9.81, rel=0.01), (law, accel)
 
 
 def test_iterative_distance_of_the_thesis_lands_on_the_wall():
@@ -294,6 +377,31 @@ def test_dynamic_stepper_pushes_and_turns_the_catheter_through_its_hand():
     np.testing.assert_allclose(again.positions, start.positions, atol=1e-12)
 
 
+def test_dynamic_stepper_with_stick_slip_friction_advances_and_replays_bit_for_bit():
+    """``solver.friction_law: stick_slip`` behind the facade: the thesis catheter entering the curved tube along its
+    wall, pressed into it (mu = 0.2), advances with every tick converged and the wall touching, and a reset replays
+    the same run exactly (the anchors start afresh)."""
+    from catheter_sim_ros import Simulation
+    from catheter_sim_ros.scene import scene_data
+
+    data = scene_data("catheter_tube")
+    data["contact"] = dict(data["contact"], friction=0.2)
+    data["insertion"] = dict(data["insertion"], point=[0.0, 0.0, -1.9e-3], direction=[1.0, 0.0, -0.1])
+    data["solver"] = {"name": "dynamic", "friction_law": "stick_slip"}
+    sim = Simulation.from_dict(data)
+
+    def run():
+        sim.reset()
+        sim.command(insertion_rate=0.01)
+        states = [sim.step(0.01) for _ in range(4)]
+        assert all(st.converged for st in states), [st.message for st in states if not st.converged]
+        return states[-1]
+    first = run()
+    assert len(first.contact_forces) > 0
+    assert first.inserted_length == pytest.approx(sim.scene.insertion.initial_length + 4e-4, abs=1e-9)
+    np.testing.assert_array_equal(run().positions, first.positions)
+
+
 def test_contact_at_the_catheter_surface_offsets_the_vessel_only():
     """``contact.surface: catheter`` with the dynamic solver: the vessel's distance grows by the catheter's outer
     radius (contact begins when the surface, not the centreline, reaches the wall), the sheath's clearance stays
@@ -331,6 +439,10 @@ def test_dynamic_settings_are_validated_with_the_key_named():
         parse_settings("dynamic", {"contact": "soft"})
     with pytest.raises(ValueError, match="solver.distance: the implicit contact needs 'taubin'"):
         parse_settings("dynamic", {"distance": "iterative"})
+    assert parse_settings("dynamic", {}).friction_law == "sliding"
+    assert parse_settings("dynamic", {"friction_law": "stick_slip"}).friction_law == "stick_slip"
+    with pytest.raises(ValueError, match="solver.friction_law: must be one of sliding, stick_slip"):
+        parse_settings("dynamic", {"friction_law": "viscous"})
     with pytest.raises(ValueError, match="solver.relax: unknown key"):
         parse_settings("dynamic", {"relax": 3})
     with pytest.raises(ValueError, match="hand stiffness: must be a finite number >= 0"):
