@@ -51,14 +51,19 @@ class JacobianReuse:
 
 def newton(evaluate, x: np.ndarray, row_scale: np.ndarray, tolerance: float, max_iterations: int,
            outcome=NewtonOutcome):
-    """Newton's method with a backtracking (Armijo) line search on |row_scale * R| from x."""
-    ev = evaluate(x)
+    """Newton's method with a backtracking (Armijo) line search on |row_scale * R| from x. The Jacobian is
+    evaluated only at the iterates an iteration starts from: line-search trials and the converged iterate need the
+    residual alone (at m = 300 a free-free Jacobian costs about twenty residuals, and the full Newton of a step in
+    contact took 7-12 iterations)."""
+    ev = evaluate(x, jacobian=False)
     norm = float(np.linalg.norm(ev.residual * row_scale))
     it, message = 0, ""
     if not math.isfinite(norm):
         return outcome(x, ev, False, 0, norm, "non-finite residual at the initial guess")
     while norm > tolerance and it < max_iterations:
         it += 1
+        if ev.jacobian is None:
+            ev = evaluate(x, jacobian=True)
         if not np.all(np.isfinite(ev.jacobian)):
             message = "non-finite Jacobian"
             break
@@ -69,7 +74,7 @@ def newton(evaluate, x: np.ndarray, row_scale: np.ndarray, tolerance: float, max
             break
         step, accepted = 1.0, False
         for _ in range(30):
-            trial = evaluate(x + step * dx)
+            trial = evaluate(x + step * dx, jacobian=False)
             tnorm = float(np.linalg.norm(trial.residual * row_scale))
             if math.isfinite(tnorm) and tnorm <= (1.0 - 1e-4 * step) * norm:
                 accepted = True
