@@ -33,7 +33,12 @@ import numpy as np
 
 from .lie import Ad, Ad_inv, ad, coad_matrix
 
-__all__ = ["EndBasis", "Motion", "rod_motion", "inertial_wrench"]
+__all__ = ["EndBasis", "Motion", "rod_motion", "inertial_wrench", "MOTION_BLOCK_BYTES"]
+
+#: The derivatives are built a few segments at a time, so that the largest intermediate, (segments, 2, 24, N) floats,
+#: is about this many bytes and stays in cache: at m = 300 (N = 1806) the whole-rod products were 275 MB each and a
+#: free-free Jacobian took 1.7 s, most of it moving memory.
+MOTION_BLOCK_BYTES = 4 << 20
 
 
 @dataclass(frozen=True)
@@ -75,10 +80,10 @@ class EndBasis:
         """``P @ y`` (or ``P' @ y``) at both ends of every segment: (N,) -> (n, 2, 6)."""
         return ((self.slope if slope else self.value) * y) @ self._one_hot
 
-    def times(self, M: np.ndarray, slope: bool = False) -> np.ndarray:
+    def times(self, M: np.ndarray, slope: bool = False, segments: slice = slice(None)) -> np.ndarray:
         """``M @ P`` (or ``M @ P'``) for matrices M (n, 2, r, 6) at the segment ends: (n, 2, r, N), by a gather
-        (P has one non-zero per column)."""
-        w = self.slope if slope else self.value
+        (P has one non-zero per column); with ``segments``, M holds those segments only and so does the result."""
+        w = (self.slope if slope else self.value)[segments]
         n, r = w.shape[0], M.shape[2]
         layout = self._layout
         if layout is None:
@@ -167,7 +172,6 @@ def rod_motion(g: np.ndarray, J: np.ndarray | None, basis: EndBasis, x: np.ndarr
         acc += base[1]
     if not derivatives:
         return Motion(v, acc)
-    Z = J[ends]                                                                # (n, 2, 6, N)
     ad_f, ad_df = ad(f), ad(df)
     # delta f  = -ad_f zeta + c_v Ad_g P
     # delta f' = -ad_f' zeta + Ad_g (-ad_{xi_dot} + c_v ad_xi) P + c_v Ad_g P'
@@ -176,23 +180,47 @@ def rod_motion(g: np.ndarray, J: np.ndarray | None, basis: EndBasis, x: np.ndarr
     # delta a' = -(ad_v ad_f' + ad_u') zeta - ad_f' delta v + [ad_v Ad_g (-ad_{xi_dot} + c_v ad_xi)
     #            + Ad_g (-ad_{xi_ddot} + c_a ad_xi)] P + (c_v ad_v + c_a) Ad_g P'
     # (the 6 x 6 factors first, then one stacked product with zeta and one with delta v)
-    left = np.concatenate((ad_f, ad_df, ad_v @ ad_f + ad(u), ad_v @ ad_df + ad(du)), axis=2)
-    LZ = left @ Z                                                              # (n, 2, 24, N)
+    left = np.concatenate((ad_f, ad_df, ad_v @ ad_f + ad(u), ad_v @ ad_df + ad(du)), axis=2)     # (n, 2, 24, 6)
+    right = np.concatenate((ad_f, ad_df), axis=2)                                                 # (n, 2, 12, 6)
     Bv = A @ (c_v * ad_xi - ad(xi_d))
-    d_f = -LZ[:, :, 0:6] + basis.times(c_v * A)
-    d_df = -LZ[:, :, 6:12] + basis.times(Bv) + basis.times(c_v * A, slope=True)
-    d_v = _corrected_trapezoid(h, d_f, d_df)
-    if base is not None:
-        d_v += base[2]
-    FV = np.concatenate((ad_f, ad_df), axis=2) @ d_v[ends]                     # (n, 2, 12, N)
     VA = c_v * (ad_v @ A) + c_a * A
-    d_a = -LZ[:, :, 12:18] - FV[:, :, 0:6] + basis.times(VA)
-    d_da = -LZ[:, :, 18:24] - FV[:, :, 6:12] + basis.times(ad_v @ Bv + A @ (c_a * ad_xi - ad(xi_dd))) + \
-        basis.times(VA, slope=True)
-    d_acc = _corrected_trapezoid(h, d_a, d_da)
-    if base is not None:
-        d_acc += base[3]
+    Ca = ad_v @ Bv + A @ (c_a * ad_xi - ad(xi_dd))
+    N = J.shape[2]
+    d_v = np.empty((h.size + 1, 6, N))
+    d_acc = np.empty((h.size + 1, 6, N))
+    d_v[0] = 0.0 if base is None else base[2]
+    d_acc[0] = 0.0 if base is None else base[3]
+    block = max(1, MOTION_BLOCK_BYTES // (2 * 24 * max(N, 1) * 8))
+    for first in range(0, h.size, block):
+        # a few segments at a time, so that the (segments, 2, 24, N) products stay in cache; the integrals carry
+        # over from the block before
+        seg = slice(first, min(first + block, h.size))
+        LZ = left[seg] @ J[ends[seg]]                                          # (b, 2, 24, N)
+        d_f = basis.times(c_v * A[seg], segments=seg)
+        d_f -= LZ[:, :, 0:6]
+        d_df = basis.times(Bv[seg], segments=seg)
+        d_df += basis.times(c_v * A[seg], slope=True, segments=seg)
+        d_df -= LZ[:, :, 6:12]
+        _integrate_into(d_v, seg, h[seg], d_f, d_df)
+        FV = right[seg] @ d_v[ends[seg]]                                       # (b, 2, 12, N)
+        d_a = basis.times(VA[seg], segments=seg)
+        d_a -= LZ[:, :, 12:18]
+        d_a -= FV[:, :, 0:6]
+        d_da = basis.times(Ca[seg], segments=seg)
+        d_da += basis.times(VA[seg], slope=True, segments=seg)
+        d_da -= LZ[:, :, 18:24]
+        d_da -= FV[:, :, 6:12]
+        _integrate_into(d_acc, seg, h[seg], d_a, d_da)
     return Motion(v, acc, d_v, d_acc)
+
+
+def _integrate_into(out: np.ndarray, segments: slice, h: np.ndarray, f: np.ndarray, df: np.ndarray) -> None:
+    """:func:`_corrected_trapezoid` over the ``segments`` of ``out`` (n+1, ...), from ``out`` at their first node:
+    fills the nodes after each of them."""
+    hh = h.reshape((-1,) + (1,) * (f.ndim - 2))
+    inc = 0.5 * hh * (f[:, 0] + f[:, 1]) + (hh * hh / 12.0) * (df[:, 0] - df[:, 1])
+    inc[0] += out[segments.start]
+    np.cumsum(inc, axis=0, out=out[segments.start + 1:segments.stop + 1])
 
 
 def inertial_wrench(inertia: np.ndarray, eta: np.ndarray, eta_dot: np.ndarray, d_eta=None, d_eta_dot=None):

@@ -26,7 +26,12 @@ def _random_state(rng, size):
     return NewmarkState(rng.normal(size=size) * 2e-4, rng.normal(size=size) * 1e-2, rng.normal(size=size) * 1.0)
 
 
-def test_dynamic_jacobian_matches_central_differences(rng):
+@pytest.mark.parametrize("block_bytes", [None, 1])
+def test_dynamic_jacobian_matches_central_differences(rng, monkeypatch, block_bytes):
+    """(3.21) against central differences; with ``block_bytes`` 1 the section motion's derivatives are built one
+    segment at a time (``rod_motion.MOTION_BLOCK_BYTES``), as a large m does, instead of in one block."""
+    if block_bytes is not None:
+        monkeypatch.setattr("catheter_sim_ros.rod_motion.MOTION_BLOCK_BYTES", block_bytes)
     loads = CollocationLoads(gravity=(0.0, 0.0, -9.81), tip_force=(0.0, 2e-3, -1e-3), tip_moment=(0.0, 1e-4, 0.0),
                              follower_tip_wrench=(1e-5, 0.0, 2e-5, 0.0, 1e-4, 0.0),
                              distributed_wrench=(2e-4, 0.0, -1e-4, 0.0, 3e-3, 1e-3))
@@ -49,6 +54,29 @@ def test_dynamic_jacobian_matches_central_differences(rng):
     # and the inertial term is really there: the static Jacobian differs
     static = solver.evaluate(x).jacobian
     assert np.abs(static - ev.jacobian).max() > 1e3 * np.abs(ev.jacobian - J).max()
+
+
+def test_section_motion_derivatives_do_not_depend_on_how_the_segments_are_blocked(rng, monkeypatch):
+    """The derivatives of the section motion built in blocks of one, two and every segment agree to rounding (the
+    integrals carry over from block to block), and so do the values."""
+    import catheter_sim_ros.rod_motion as motion
+
+    solver = DynamicCollocation(_three_pieces(), 5, time_step=1e-3)
+    state = _random_state(rng, solver.size)
+    kin = forward(state.x, solver.grid, solver.base)
+    N = solver.size
+    base = (rng.normal(size=6), rng.normal(size=6), rng.normal(size=(6, N)), rng.normal(size=(6, N)))
+    out = {}
+    for segments in (1, 2, None):
+        monkeypatch.setattr(motion, "MOTION_BLOCK_BYTES", 1 << 40 if segments is None else segments * 2 * 24 * N * 8)
+        out[segments] = rod_motion(kin.g, kin.J, solver._end_basis, state.x, state.xdot, state.xddot, 2e3, 4e6,
+                                   base=base)
+    assert solver._end_basis.h.size > 4
+    ref = out[None]
+    for segments in (1, 2):
+        for name in ("velocity", "acceleration", "d_velocity", "d_acceleration"):
+            a, b = getattr(out[segments], name), getattr(ref, name)
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.abs(b).max())
 
 
 def _motion(solver, x, x_dot, x_ddot):
@@ -88,6 +116,7 @@ def test_end_basis_products_match_the_dense_basis(rng, component):
     P[:, :, component, np.arange(N)] = basis.value
     M = rng.normal(size=(n, 2, 4, 6))
     np.testing.assert_allclose(basis.times(M), M @ P, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(basis.times(M[1:], segments=slice(1, 3)), (M @ P)[1:], rtol=0, atol=1e-14)
     y = rng.normal(size=N)
     np.testing.assert_allclose(basis.apply(y), P @ y, rtol=0, atol=1e-14)
 
