@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -186,6 +186,8 @@ class HelixRun:
     tube_end_x: float
     failed: int | None = None
     message: str = ""
+    #: wall time (s) of every step, converged or not
+    step_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def helix_wall():
@@ -195,9 +197,10 @@ def helix_wall():
 
 
 def run_helix(points: int, friction: float, time_step: float | None = None, duration: float | None = None,
-              mode: str = "thesis", wall=None, gamma: float = 0.5, reuse: bool = True) -> HelixRun:
+              mode: str = "thesis", wall=None, gamma: float = 0.5, reuse: bool = True,
+              friction_law: str = "sliding") -> HelixRun:
     """Push the rubber rod into the helical tube with friction ``friction`` (see :data:`HELIX`); ``gamma`` > 1/2
-    damps the Newmark scheme (beta = (gamma + 1/2)^2 / 4)."""
+    damps the Newmark scheme (beta = (gamma + 1/2)^2 / 4); ``friction_law`` as :class:`PenaltyContact`'s."""
     from .free_free import BlobWall, ProximalWrench
     from .surfaces import helix_centerline
 
@@ -211,7 +214,8 @@ def run_helix(points: int, friction: float, time_step: float | None = None, dura
     base[0, 3] = h["lead_in"] - h["length"]
     # the implicit contact needs the derivatives of the distance, which only the Taubin estimate has
     estimate = "taubin" if mode == "implicit" else "iterative"
-    contact = PenaltyContact(BlobWall(wall, estimate), h["stiffness"], friction, nodes=h["contact_nodes"], mode=mode)
+    contact = PenaltyContact(BlobWall(wall, estimate), h["stiffness"], friction, nodes=h["contact_nodes"], mode=mode,
+                             friction_law=friction_law)
     solver = FreeFreeCollocation(rod, points=points, time_step=dt, base=base, contact=contact,
                                  proximal=ProximalWrench(follower=(0.0, 0.0, 0.0, h["push"], 0.0, 0.0)),
                                  gamma=gamma, beta=(gamma + 0.5) ** 2 / 4)
@@ -224,7 +228,7 @@ def run_helix(points: int, friction: float, time_step: float | None = None, dura
     t, tips, depth = (list(col) for col in zip(*run.records)) if run.records else ([], [], [])
     end_x = float(helix_centerline()[-1, 0])
     return HelixRun(np.array(t), np.array(tips).reshape(-1, 3), np.array(depth), run.per_step_s,
-                    run.mean_iterations, end_x, run.failed, run.message)
+                    run.mean_iterations, end_x, run.failed, run.message, np.array(run.walls))
 
 
 # -- catheter insertion into a carotid artery (§4.7.3) ------------------------------------------------------------
@@ -255,6 +259,8 @@ class PushRun:
     iterations: float
     failed: int | None = None
     message: str = ""
+    #: wall time (s) of every step, converged or not
+    step_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def run_carotid_push(points: int, scene: str = "carotid", time_step: float | None = None,
@@ -292,7 +298,7 @@ def run_carotid_push(points: int, scene: str = "carotid", time_step: float | Non
     run = _time_steps(solver, state, int(round(T / dt)), record, split=SPLIT)
     t, tips, depth = (list(col) for col in zip(*run.records)) if run.records else ([], [], [])
     return PushRun(np.array(t), np.array(tips).reshape(-1, 3), np.array(depth), run.per_step_s,
-                   run.mean_iterations, run.failed, run.message)
+                   run.mean_iterations, run.failed, run.message, np.array(run.walls))
 
 
 @dataclass

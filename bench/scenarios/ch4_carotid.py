@@ -7,8 +7,15 @@ import numpy as np
 
 from catheter_sim_ros.free_free_cases import CAROTID, compare_slow_insertion, run_carotid_push
 
+from .ch4_helical_friction import step_times
+
 #: Per time step in the thesis: 1.49 min at m = 300 (Xeon W-2245 at 3.9 GHz).
 THESIS_PER_STEP_S = 1.49 * 60.0
+#: ... at this many collocation points (full mode reruns the push there, for the speed at the same m and dt).
+THESIS_POINTS = 300
+#: That run stops here (s): the tip meets the wall at about 0.018 s, so this times some 30 steps in contact besides
+#: those before (the whole 0.025 s at m = 300 would take most of an hour here).
+SAME_M_DURATION = 0.0195
 
 
 def run(quick: bool = False) -> dict:
@@ -16,7 +23,8 @@ def run(quick: bool = False) -> dict:
     in the carotid scene's vessel, free-free with the implicit contact at m = 24 (quick: m = 16, 0.01 s): the
     catheter advances and its centreline stays within a catheter radius of the wall. (2) A slow insertion of the
     carotid scene's catheter to 30 mm at 5 mm/s (quick: 20 mm at 10 mm/s), held 1 s, by the quasi-static solver and
-    by ``dynamic``: the final shapes must agree within 2 % of the inserted length."""
+    by ``dynamic``: the final shapes must agree within 2 % of the inserted length. (3) Full mode: the push again at
+    the thesis' m = 300 to :data:`SAME_M_DURATION`, for the time per step at the same m and dt, in contact and out."""
     points = 16 if quick else 24
     duration = 0.01 if quick else CAROTID["duration"]
     start = time.perf_counter()
@@ -27,6 +35,8 @@ def run(quick: bool = False) -> dict:
     lumen = run_carotid_push(points, duration=duration, surface=True)
     lumen_advance = float(lumen.tip[-1, 0] - lumen.tip[0, 0]) if len(lumen.t) else 0.0
     lumen_depth = float(np.max(lumen.penetration)) if len(lumen.t) else float("nan")
+    # the speed goal is per step at the thesis' own m and dt (issue 11): the same push there, the whole run
+    same_m = None if quick else run_carotid_push(THESIS_POINTS, duration=SAME_M_DURATION)
     target, speed = (0.02, 0.01) if quick else (0.03, 0.005)
     cmp_ = compare_slow_insertion("carotid", target, speed)
     wall = time.perf_counter() - start
@@ -37,6 +47,14 @@ def run(quick: bool = False) -> dict:
           f"deepest centreline penetration {depth * 1e3:.3f} mm (catheter radius {CAROTID['radius'] * 1e3:g} mm); "
           f"{push.per_step_s * 1e3:.2f} ms/step median, {push.iterations:.2f} iterations/step, "
           f"thesis/ours {THESIS_PER_STEP_S / max(push.per_step_s, 1e-12):.0f} (thesis at m = 300)")
+    if same_m is not None:
+        tm = step_times(same_m)
+        print(f"the same push at the thesis' m = {THESIS_POINTS} to {SAME_M_DURATION:g} s: "
+              f"{'completed' if same_m.failed is None else f'failed at step {same_m.failed}: {same_m.message}'}; "
+              f"{same_m.iterations:.2f} iterations/step; s per step: median {tm['median']:.3f} (thesis/ours "
+              f"{THESIS_PER_STEP_S / max(tm['median'], 1e-12):.0f}), in contact {tm['contact_median']:.3f} over "
+              f"{tm['contact_steps']} steps ({THESIS_PER_STEP_S / max(tm['contact_median'], 1e-12):.0f}), mean "
+              f"{tm['mean']:.3f} ({THESIS_PER_STEP_S / max(tm['mean'], 1e-12):.0f})")
     radius = CAROTID["radius"]
     print(f"the same push, contact at the catheter's surface: "
           f"{'completed' if lumen.failed is None else f'failed at step {lumen.failed}: {lumen.message}'}; the tip "
@@ -58,9 +76,15 @@ def run(quick: bool = False) -> dict:
                "slow_insertion_max_difference_percent": 100 * cmp_.max_difference_relative,
                "slow_insertion_tip_distance_m": cmp_.tip_distance_m,
                "slow_insertion_failed_ticks": cmp_.failed_ticks, "tick_s": cmp_.tick_s}
+    if same_m is not None:
+        tm = step_times(same_m)
+        tag = f"m{THESIS_POINTS}_dt{CAROTID['time_step']:g}"
+        metrics.update({f"per_step_s_{tag}": tm["median"], f"per_step_s_in_contact_{tag}": tm["contact_median"],
+                        f"mean_step_s_{tag}": tm["mean"], f"push_completed_m{THESIS_POINTS}": same_m.failed is None})
     passed = push.failed is None and inside and advance > 0.01 and cmp_.max_difference_relative <= 0.02
     return {"scenario": "ch4_carotid", "solver": "dynamic (free-free collocation) vs newton",
-            "params": dict(CAROTID, points=points, duration=duration, slow_target=target, slow_speed=speed),
+            "params": dict(CAROTID, points=points, duration=duration, slow_target=target, slow_speed=speed,
+                           thesis_points=THESIS_POINTS, same_m_duration=SAME_M_DURATION),
             "wall_time_s": wall, "sim_time_s": duration, "steps": int(len(push.t)),
             "samples": {"t": push.t.tolist(), "tip": push.tip.tolist()}, "metrics": metrics,
             "passed": bool(passed)}
