@@ -68,7 +68,8 @@ from .surfaces import BlobSurface, WallSample, select_pairs
 
 __all__ = ["ContactParams", "ContactResponse", "SegmentPeaks", "segment_peaks", "hermite_basis", "taubin_gradient",
            "taubin_hessian", "SURFACES", "GRIDS", "LAWS", "node_spacing", "activation", "silu", "softplus",
-           "contact_forces", "contact_response", "friction_profile", "return_map", "surface_penetration"]
+           "contact_forces", "contact_response", "anchored_friction", "friction_profile", "return_map",
+           "surface_penetration"]
 
 #: A (1, 3, 3) placeholder for the kernel's frame argument when there is no friction in twist.
 _IDENTITY_FRAMES = np.eye(3)[None]
@@ -352,48 +353,67 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
     moment = np.zeros_like(force)
     mu = params.friction
     use_friction = mu > 0.0 and anchors is not None
+    eye = np.eye(3)
+    if derivatives:
+        Hn = sample.hessian / gnorm[:, None, None]                    # Hessian / |grad|
+        dphi = taubin_gradient(sample.zeta, sample.gradient, sample.hessian)   # the offset is constant
+        ww = w[:, :, None] * w[:, None, :]
+        dw = (ww - eye) @ Hn                                          # (5.31), row i = d w_i / dr
     if use_friction:
         a_plus, da_plus = _friction_activation(phi, a, da, params.activation, params.law)
         delta = _slip(r, anchors, w, ARt, lever if twist else None)
-        wd = np.einsum("mi,mi->m", w, delta)
-        u = delta - wd[:, None] * w
-        rho = np.sqrt(np.einsum("mi,mi->m", u, u))
-        ratio, dratio = friction_profile(rho, params.slip_length)
-        t = ratio[:, None] * u                      # h(|u|) u/|u|: |t| <= 1
-        friction = -(mu * lam) * a_plus[:, None] * t
+        ddelta = None
+        if derivatives:
+            ddelta = eye - lever[:, None, None] * ((eye - ARt) @ dw) if twist else eye
+        friction, Df, dT = anchored_friction(delta, w, a_plus, mu * lam, params.slip_length,
+                                             *((dw, da_plus, dphi, ddelta) if derivatives else ()))
         force += friction
         if twist:
             moment = -lever[:, None] * cross(w, friction)      # at c = r - lever w
     if not derivatives:
         return ContactResponse(force, moment, phi)
-    Hn = sample.hessian / gnorm[:, None, None]                        # Hessian / |grad|
-    eye = np.eye(3)
-    dphi = taubin_gradient(sample.zeta, sample.gradient, sample.hessian)   # the offset is constant
-    ww = w[:, :, None] * w[:, None, :]
-    dw = (ww - eye) @ Hn                                              # (5.31), row i = d w_i / dr
     D = lam * (da[:, None, None] * w[:, :, None] * dphi[:, None, :] + a[:, None, None] * dw)
     out = ContactResponse(force, moment, phi, D=D, dgap=dphi)
     if use_friction:
-        P = eye - ww
-        ddelta = eye
-        if twist:
-            ddelta = eye - lever[:, None, None] * ((eye - ARt) @ dw)
-        du = P @ ddelta - wd[:, None, None] * dw - w[:, :, None] * np.einsum("mji,mj->mi", dw, delta)[:, None, :]
-        # d(ratio u)/du = ratio I + ratio'(|u|) u u^T / |u|  (-> ratio I at u = 0)
-        uu = (u[:, :, None] * u[:, None, :]) / np.maximum(rho, 1e-300)[:, None, None]
-        dT = ratio[:, None, None] * eye + dratio[:, None, None] * uu
-        Df = -(mu * lam) * (da_plus[:, None, None] * t[:, :, None] * dphi[:, None, :]
-                            + a_plus[:, None, None] * (dT @ du))
         out.D = D + Df
         if twist:
             # a section rotation theta slips the surface point: d delta / d theta = lever A R^T hat(w)
             hw = hat3(w)
-            du_rot = P @ (lever[:, None, None] * (ARt @ hw))
+            du_rot = (eye - ww) @ (lever[:, None, None] * (ARt @ hw))
             out.D_rot = -(mu * lam) * a_plus[:, None, None] * (dT @ du_rot)
             lw = lever[:, None, None] * hw
             out.M_r = -lw @ Df + lever[:, None, None] * (hat3(friction) @ dw)
             out.M_rot = -lw @ out.D_rot
     return out
+
+
+def anchored_friction(delta: np.ndarray, w: np.ndarray, a_plus: np.ndarray, mu_lambda: float, slip_length: float,
+                      dw: np.ndarray | None = None, da_plus: np.ndarray | None = None, dphi: np.ndarray | None = None,
+                      ddelta: np.ndarray | None = None):
+    """The elastic-plastic friction ``-mu lambda a+ h(|u|) u / |u|`` (module docstring) of M contacts.
+
+    delta (M, 3) m: the material point's displacement since its anchor, before the tangential projection
+    ``u = P_t delta``; w (M, 3): the wall normals; a_plus (M,) m: the activation that carries friction;
+    mu_lambda: mu times the penalty (N/m). With the derivatives of w, a+ and the gap with respect to the node
+    position, dw (M, 3, 3), da_plus (M,), dphi (M, 3), and of delta, ddelta ((M, 3, 3) or the identity), also
+    d friction / d r. Returns (friction (M, 3) N, its derivative (M, 3, 3) or None, ``d(h u/|u|)/du`` (M, 3, 3) or
+    None: the chain for any other variable delta depends on)."""
+    wd = np.einsum("mi,mi->m", w, delta)
+    u = delta - wd[:, None] * w
+    rho = np.sqrt(np.einsum("mi,mi->m", u, u))
+    ratio, dratio = friction_profile(rho, slip_length)
+    t = ratio[:, None] * u                      # h(|u|) u/|u|: |t| <= 1
+    friction = -mu_lambda * a_plus[:, None] * t
+    if dw is None:
+        return friction, None, None
+    eye = np.eye(3)
+    P = eye - w[:, :, None] * w[:, None, :]
+    du = P @ ddelta - wd[:, None, None] * dw - w[:, :, None] * np.einsum("mji,mj->mi", dw, delta)[:, None, :]
+    # d(ratio u)/du = ratio I + ratio'(|u|) u u^T / |u|  (-> ratio I at u = 0)
+    uu = (u[:, :, None] * u[:, None, :]) / np.maximum(rho, 1e-300)[:, None, None]
+    dT = ratio[:, None, None] * eye + dratio[:, None, None] * uu
+    Df = -mu_lambda * (da_plus[:, None, None] * t[:, :, None] * dphi[:, None, :] + a_plus[:, None, None] * (dT @ du))
+    return friction, Df, dT
 
 
 #: Segments with an end closer than this to the wall (m) are searched for a deeper point between their nodes: a

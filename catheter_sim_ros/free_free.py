@@ -283,7 +283,7 @@ class PenaltyContact:
         if self.mode not in ("thesis", "implicit"):
             raise ValueError(f"contact.mode: must be 'thesis' or 'implicit' (got {self.mode!r})")
         if self.friction_law not in FRICTION_LAWS:
-            raise ValueError(f"contact friction_law: must be one of {', '.join(FRICTION_LAWS)} "
+            raise ValueError(f"contact.friction_law: must be one of {', '.join(FRICTION_LAWS)} "
                              f"(got {self.friction_law!r})")
         if not (isinstance(self.slip_length, (int, float)) and math.isfinite(self.slip_length)
                 and self.slip_length > 0):
@@ -332,38 +332,31 @@ class PenaltyContact:
         return force, d_force_dr, d_force_drdot
 
     def _stick_slip_forces(self, points, derivatives, anchors):
-        """The normal force (4.35) and the elastic-plastic friction ``-mu lambda max(phi, 0) h(|u|) u / |u|`` with
-        the tangential slip ``u = P_t (r - a)`` from the anchors (:func:`catheter_sim_ros.contact.friction_profile`):
-        a function of the positions only, so d f / d r_dot is zero."""
-        from .contact import friction_profile
+        """The normal force (4.35) and the elastic-plastic friction of
+        :func:`catheter_sim_ros.contact.anchored_friction` on the activation ``max(phi, 0)``, with the slip from the
+        anchors: a function of the positions only, so d f / d r_dot is zero."""
+        from .contact import anchored_friction
 
         phi, w, dphi, dw = self.wall.distance(points, derivatives)
         lam, mu = self.stiffness, self.friction
         depth = np.maximum(phi, 0.0)
         force = lam * depth[:, None] * w                                                    # (4.35)
-        k = len(phi)
         use_friction = mu > 0.0 and anchors is not None
+        d_depth = d_force_dr = None
+        if derivatives:
+            on = (phi > 0).astype(float)
+            d_depth = on[:, None] * dphi
+            d_force_dr = lam * (w[:, :, None] * d_depth[:, None, :] + depth[:, None, None] * dw)
         if use_friction:
             delta = np.asarray(points, dtype=float) - np.asarray(anchors, dtype=float)
-            wd = np.einsum("ki,ki->k", w, delta)
-            u = delta - wd[:, None] * w
-            slip = np.sqrt(np.einsum("ki,ki->k", u, u))
-            ratio, dratio = friction_profile(slip, self.slip_length)
-            force = force - mu * lam * (depth * ratio)[:, None] * u
+            chain = (dw, (phi > 0).astype(float), dphi, np.eye(3)) if derivatives else ()
+            friction, d_friction, _ = anchored_friction(delta, w, depth, mu * lam, self.slip_length, *chain)
+            force = force + friction
+            if derivatives:
+                d_force_dr = d_force_dr + d_friction
         if not derivatives:
             return force, None, None
-        on = (phi > 0).astype(float)
-        d_depth = on[:, None] * dphi
-        d_force_dr = lam * (w[:, :, None] * d_depth[:, None, :] + depth[:, None, None] * dw)
-        if use_friction:
-            I3 = np.eye(3)
-            P = I3 - w[:, :, None] * w[:, None, :]
-            du = P - (wd[:, None, None] * I3 + w[:, :, None] * delta[:, None, :]) @ dw
-            unit = u / np.maximum(slip, 1e-300)[:, None]
-            d_ratio_u = ratio[:, None, None] * I3 + dratio[:, None, None] * u[:, :, None] * unit[:, None, :]
-            d_force_dr = d_force_dr - mu * lam * ((ratio[:, None] * u)[:, :, None] * d_depth[:, None, :]
-                                                  + depth[:, None, None] * (d_ratio_u @ du))
-        return force, d_force_dr, np.zeros((k, 3, 3))
+        return force, d_force_dr, np.zeros((len(phi), 3, 3))
 
     def next_anchors(self, points: np.ndarray, anchors: np.ndarray | None) -> np.ndarray | None:
         """Anchors for the next step from a converged step's contact points (k, 3): the return mapping of
