@@ -120,11 +120,17 @@ class Motion:
         return eta, eta_dot, d_eta, d_eta_dot
 
 
+def _segment_integrals(h: np.ndarray, f: np.ndarray, df: np.ndarray) -> np.ndarray:
+    """Each segment's integral (n, ...) by the end-corrected trapezoid rule, from values f (n, 2, ...) and
+    X-derivatives df at both ends."""
+    hh = h.reshape((-1,) + (1,) * (f.ndim - 2))
+    return 0.5 * hh * (f[:, 0] + f[:, 1]) + (hh * hh / 12.0) * (df[:, 0] - df[:, 1])
+
+
 def _corrected_trapezoid(h: np.ndarray, f: np.ndarray, df: np.ndarray) -> np.ndarray:
     """Cumulative integral over the segments from values f (n, 2, ...) and X-derivatives df at both ends:
     (n+1, ...), starting at 0."""
-    hh = h.reshape((-1,) + (1,) * (f.ndim - 2))
-    inc = 0.5 * hh * (f[:, 0] + f[:, 1]) + (hh * hh / 12.0) * (df[:, 0] - df[:, 1])
+    inc = _segment_integrals(h, f, df)
     out = np.zeros((inc.shape[0] + 1,) + inc.shape[1:])
     np.cumsum(inc, axis=0, out=out[1:])
     return out
@@ -217,8 +223,7 @@ def rod_motion(g: np.ndarray, J: np.ndarray | None, basis: EndBasis, x: np.ndarr
 def _integrate_into(out: np.ndarray, segments: slice, h: np.ndarray, f: np.ndarray, df: np.ndarray) -> None:
     """:func:`_corrected_trapezoid` over the ``segments`` of ``out`` (n+1, ...), from ``out`` at their first node:
     fills the nodes after each of them."""
-    hh = h.reshape((-1,) + (1,) * (f.ndim - 2))
-    inc = 0.5 * hh * (f[:, 0] + f[:, 1]) + (hh * hh / 12.0) * (df[:, 0] - df[:, 1])
+    inc = _segment_integrals(h, f, df)
     inc[0] += out[segments.start]
     np.cumsum(inc, axis=0, out=out[segments.start + 1:segments.stop + 1])
 
