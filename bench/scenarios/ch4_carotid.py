@@ -35,8 +35,9 @@ def run(quick: bool = False) -> dict:
     lumen = run_carotid_push(points, duration=duration, surface=True)
     lumen_advance = float(lumen.tip[-1, 0] - lumen.tip[0, 0]) if len(lumen.t) else 0.0
     lumen_depth = float(np.max(lumen.penetration)) if len(lumen.t) else float("nan")
-    # the speed goal is per step at the thesis' own m and dt (issue 11): the same push there, the whole run
+    # the speed goal is per step at the thesis' own m and dt (issue 11): the same push there, to SAME_M_DURATION
     same_m = None if quick else run_carotid_push(THESIS_POINTS, duration=SAME_M_DURATION)
+    tm = None if same_m is None else step_times(same_m)
     target, speed = (0.02, 0.01) if quick else (0.03, 0.005)
     cmp_ = compare_slow_insertion("carotid", target, speed)
     wall = time.perf_counter() - start
@@ -48,7 +49,6 @@ def run(quick: bool = False) -> dict:
           f"{push.per_step_s * 1e3:.2f} ms/step median, {push.iterations:.2f} iterations/step, "
           f"thesis/ours {THESIS_PER_STEP_S / max(push.per_step_s, 1e-12):.0f} (thesis at m = 300)")
     if same_m is not None:
-        tm = step_times(same_m)
         print(f"the same push at the thesis' m = {THESIS_POINTS} to {SAME_M_DURATION:g} s: "
               f"{'completed' if same_m.failed is None else f'failed at step {same_m.failed}: {same_m.message}'}; "
               f"{same_m.iterations:.2f} iterations/step; s per step: median {tm['median']:.3f} (thesis/ours "
@@ -77,7 +77,6 @@ def run(quick: bool = False) -> dict:
                "slow_insertion_tip_distance_m": cmp_.tip_distance_m,
                "slow_insertion_failed_ticks": cmp_.failed_ticks, "tick_s": cmp_.tick_s}
     if same_m is not None:
-        tm = step_times(same_m)
         tag = f"m{THESIS_POINTS}_dt{CAROTID['time_step']:g}"
         metrics.update({f"per_step_s_{tag}": tm["median"], f"per_step_s_in_contact_{tag}": tm["contact_median"],
                         f"mean_step_s_{tag}": tm["mean"], f"push_completed_m{THESIS_POINTS}": same_m.failed is None})

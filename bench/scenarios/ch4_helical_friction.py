@@ -72,13 +72,13 @@ def run(quick: bool = False) -> dict:
             samples[tag] = {"t": r.t.tolist(), "tip": r.tip.tolist()}
     same_m = []
     if not quick:
-        # the speed goal is per step at the thesis' own m and dt (issue 11): our configuration there, whole runs
+        # the speed goal is per step at the thesis' own m and dt (issue 11): our configuration there, to SAME_M_DURATION
         for mu in SAME_M_FRICTIONS:
             m = THESIS_POINTS[mu]
             r = run_helix(m, mu, duration=SAME_M_DURATION, **ROBUST)
-            same_m.append((mu, m, r))
-            tag = f"implicit_mu{mu:g}"
             times = step_times(r)
+            same_m.append((mu, m, r, times))
+            tag = f"implicit_mu{mu:g}"
             dt_tag = f"dt{HELIX['time_step'] * 1e3:g}ms"
             metrics[f"per_step_s_m{m}_{dt_tag}_{tag}"] = times["median"]
             metrics[f"per_step_s_in_contact_m{m}_{dt_tag}_{tag}"] = times["contact_median"]
@@ -96,9 +96,8 @@ def run(quick: bool = False) -> dict:
         print(f"{label:>10} {mu:4.1f} {r.t[-1] if len(r.t) else 0:9.4f} {_progress(r):8.4f} {depth:9.3f} "
               f"{r.iterations:5.1f} {r.per_step_s * 1e3:8.1f} {THESIS_PER_STEP_S[mu] / max(r.per_step_s, 1e-12):11.0f}"
               f"  {note}")
-    for mu, m, r in same_m:
+    for mu, m, r, tm in same_m:
         note = f"; failed at step {r.failed}: {r.message}" if r.failed is not None else ""
-        tm = step_times(r)
         print(f"at the thesis' m = {m}, mu = {mu:g}, to {SAME_M_DURATION:g} s: ran to {r.t[-1] if len(r.t) else 0:.4f} "
               f"s, {r.iterations:.1f} iterations/step; s per step: median {tm['median']:.3f} (thesis/ours "
               f"{THESIS_PER_STEP_S[mu] / max(tm['median'], 1e-12):.0f}), in contact {tm['contact_median']:.3f} over "
