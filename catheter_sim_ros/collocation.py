@@ -32,7 +32,7 @@ from .lie import Ad_inv, ad, coad_matrix, hat3
 from .newmark import Newmark, NewmarkState
 from .newton import JacobianReuse, NewtonOutcome, newton, simplified_newton
 from .rod import RodModel
-from .rod_motion import EndBasis, inertial_wrench, rod_motion
+from .rod_motion import EndBasis, fluid_drag, inertial_wrench, rod_motion
 
 __all__ = ["CollocationLoads", "StaticCollocation", "DynamicCollocation", "CollocationEvaluation",
            "CollocationResult", "CollocationSettings",
@@ -290,7 +290,8 @@ class StaticCollocation:
             x_dot, x_ddot, c_v, c_a = motion
             mo = rod_motion(kin.g, kin.J, self._end_basis, x, x_dot, x_ddot, c_v, c_a, derivatives=jacobian)
             eta, eta_dot, d_eta, d_eta_dot = mo.body(kin.g[idx], None if kin.J is None else kin.J[idx], idx)
-            inertial, d_inertial = inertial_wrench(self._node_inertia, eta, eta_dot, d_eta, d_eta_dot)
+            inertial, d_inertial = inertial_wrench(self._node_inertia, eta, eta_dot, d_eta, d_eta_dot,
+                                                   self._node_drag)
             res += inertial
         tip_world = np.concatenate((np.asarray(loads.tip_moment, dtype=float), np.asarray(loads.tip_force, float)))
         Rl = R[-1]
@@ -373,11 +374,15 @@ class DynamicCollocation(StaticCollocation):
     Args (beyond :class:`StaticCollocation`'s):
         time_step: Delta t (s), > 0.
         beta, gamma: Newmark parameters (default 1/4, 1/2: no numerical damping, the thesis' choice).
+        fluid_viscosity: dynamic viscosity (Pa s, >= 0) of a still fluid round the rod, whose slender-body drag
+            (:func:`catheter_sim_ros.rod_motion.fluid_drag`) joins the inertial term; 0 (the thesis' rod): none.
+            Blood: :data:`catheter_sim_ros.rod_motion.BLOOD_VISCOSITY`.
     """
 
     time_step: float = 1e-3
     beta: float = 0.25
     gamma: float = 0.5
+    fluid_viscosity: float = 0.0
     newmark: Newmark = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -386,6 +391,12 @@ class DynamicCollocation(StaticCollocation):
         m = int(self.points)
         mids = np.repeat([a + 0.5 * cheb.length for a, cheb in self.pieces], m)
         object.__setattr__(self, "_node_inertia", self.rod.inertia(mids))
+        if not (math.isfinite(self.fluid_viscosity) and self.fluid_viscosity >= 0):
+            raise ValueError(f"fluid_viscosity: must be a finite number >= 0 Pa s (got {self.fluid_viscosity!r})")
+        drag = None
+        if self.fluid_viscosity > 0:
+            drag = fluid_drag(self.rod.contact_radius_at(mids), self.rod.length, self.fluid_viscosity)
+        object.__setattr__(self, "_node_drag", drag)
         # the strain basis at both ends of every kinematic segment, with the segment's own piece and material
         X, h = self.grid.X, self.grid.h
         ends = np.array([a for a, _ in self.pieces[1:]])

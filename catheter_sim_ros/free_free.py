@@ -43,14 +43,15 @@ from .kinematics import forward
 from .lie import Ad, Ad_inv, ad, coad_matrix, cross, exp_so3, hat3, vee3
 from .newmark import NewmarkState
 from .newton import JacobianReuse, newton, simplified_newton
-from .rod_motion import EndBasis, inertial_wrench, rod_motion
+from .rod_motion import BLOOD_VISCOSITY, EndBasis, inertial_wrench, rod_motion
 
 if TYPE_CHECKING:
     from .steppers import StepOutcome
 
 __all__ = ["BaseMotion", "FreeFreeState", "ProximalWrench", "ProximalHand", "PlaneWall", "BlobWall", "SheathedWall",
            "PenaltyContact",
-           "FreeFreeCollocation", "FreeFreeStep", "right_jacobian_so3", "FRICTION_SLIP_SPEED", "FRICTION_LAWS"]
+           "FreeFreeCollocation", "FreeFreeStep", "right_jacobian_so3", "FRICTION_SLIP_SPEED", "FRICTION_LAWS",
+           "NODE_CONTACT_DAMPING"]
 
 #: Slip speed (m/s) below which the implicit friction force falls linearly to zero instead of jumping between
 #: +-mu |n|: the exact Coulomb law (4.37) has no derivative at zero slip. 0.1 mm/s is a hundredth of the slowest
@@ -263,6 +264,10 @@ class PenaltyContact:
             slides at exactly mu |n|; the anchors travel in :class:`FreeFreeState`). The sliding law cannot hold a
             node: below :data:`FRICTION_SLIP_SPEED` its force falls to zero, so a rod resting on a slope creeps.
         slip_length: the stick-slip law's elastic slip (m), > 0.
+        damping: Hunt-Crossley's alpha (s/m), >= 0: the normal force becomes ``lambda depth max(1 + alpha
+            depth_rate, 0)``, larger while the node goes in than while it comes out, so a contact loses energy (a
+            restitution below 1, about ``1 - 2/3 alpha v_in`` for small ``alpha v_in``) yet stays continuous where
+            it begins and never pulls. Friction's bound stays mu lambda depth. 0 (the thesis' (4.35)): elastic contact.
     """
 
     wall: object
@@ -272,6 +277,7 @@ class PenaltyContact:
     mode: str = "thesis"
     friction_law: str = "sliding"
     slip_length: float = STICK_SLIP_LENGTH
+    damping: float = 0.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.stiffness) and self.stiffness > 0):
@@ -288,6 +294,8 @@ class PenaltyContact:
         if not (isinstance(self.slip_length, (int, float)) and math.isfinite(self.slip_length)
                 and self.slip_length > 0):
             raise ValueError(f"contact.slip_length: must be a finite number > 0 m (got {self.slip_length!r})")
+        if not (isinstance(self.damping, (int, float)) and math.isfinite(self.damping) and self.damping >= 0):
+            raise ValueError(f"contact.damping: must be a finite number >= 0 s/m (got {self.damping!r})")
 
     @property
     def anchored(self) -> bool:
@@ -301,12 +309,12 @@ class PenaltyContact:
         Coulomb direction (zero force along a zero slip), the implicit one the regularised one. The stick-slip law
         measures the slip from ``anchors`` (k, 3) m (None: no friction, as at a node's first touch)."""
         if self.friction_law == "stick_slip":
-            return self._stick_slip_forces(points, derivatives, anchors)
+            return self._stick_slip_forces(points, velocities, derivatives, anchors)
         phi, w, dphi, dw = self.wall.distance(points, derivatives)
         lam, mu = self.stiffness, self.friction
         depth = np.maximum(phi, 0.0)
-        normal = lam * depth[:, None] * w                                                   # (4.35)
         rd = np.asarray(velocities, dtype=float)
+        normal, d_normal, d_normal_drdot = self._normal(phi, w, dphi, dw, rd, derivatives)
         wr = np.einsum("ki,ki->k", w, rd)
         slip = rd - wr[:, None] * w                                                         # (4.38)
         speed = np.sqrt(np.einsum("ki,ki->k", slip, slip))
@@ -320,7 +328,6 @@ class PenaltyContact:
             return force, None, None
         on = (phi > 0).astype(float)
         d_depth = on[:, None] * dphi                                                        # (k, 3)
-        d_normal = lam * (w[:, :, None] * d_depth[:, None, :] + depth[:, None, None] * dw)
         I3 = np.eye(3)
         P = I3 - w[:, :, None] * w[:, None, :]
         # d slip = P d r_dot - (w r_dot^T + (w . r_dot) I) dw dr
@@ -328,25 +335,49 @@ class PenaltyContact:
         du = I3 / s[:, None, None] - slip[:, :, None] * slip[:, None, :] / s[:, None, None] ** 3
         d_force_dr = d_normal - mu * lam * (u[:, :, None] * d_depth[:, None, :]
                                             + depth[:, None, None] * (du @ d_slip_dr))
-        d_force_drdot = -mu * lam * depth[:, None, None] * (du @ P)
+        d_force_drdot = d_normal_drdot - mu * lam * depth[:, None, None] * (du @ P)
         return force, d_force_dr, d_force_drdot
 
-    def _stick_slip_forces(self, points, derivatives, anchors):
+    def _normal(self, phi, w, dphi, dw, velocities, derivatives):
+        """The normal force (4.35), with Hunt-Crossley's factor ``h = max(1 - alpha w . r_dot, 0)`` (w points into
+        the lumen, so -w . r_dot is the depth's rate): (k, 3), and with ``derivatives`` d/dr and d/dr_dot (k, 3, 3)."""
+        lam, alpha = self.stiffness, self.damping
+        depth = np.maximum(phi, 0.0)
+        h = on_h = None
+        if alpha > 0.0:
+            wr = np.einsum("ki,ki->k", w, velocities)
+            h = np.maximum(1.0 - alpha * wr, 0.0)
+            on_h = (h > 0).astype(float)
+            scale = depth * h
+        else:
+            scale = depth
+        normal = lam * scale[:, None] * w
+        if not derivatives:
+            return normal, None, None
+        d_scale = (phi > 0).astype(float)[:, None] * dphi                                  # d depth / dr
+        d_scale_drdot = np.zeros_like(d_scale)
+        if h is not None:
+            # d (w . r_dot) / dr = r_dot^T dw
+            d_h_dr = -alpha * on_h[:, None] * np.einsum("ki,kij->kj", velocities, dw)
+            d_scale = h[:, None] * d_scale + depth[:, None] * d_h_dr
+            d_scale_drdot = -alpha * (depth * on_h)[:, None] * w
+        d_normal = lam * (w[:, :, None] * d_scale[:, None, :] + scale[:, None, None] * dw)
+        d_normal_drdot = lam * w[:, :, None] * d_scale_drdot[:, None, :]
+        return normal, d_normal, d_normal_drdot
+
+    def _stick_slip_forces(self, points, velocities, derivatives, anchors):
         """The normal force (4.35) and the elastic-plastic friction of
         :func:`catheter_sim_ros.contact.anchored_friction` on the activation ``max(phi, 0)``, with the slip from the
-        anchors: a function of the positions only, so d f / d r_dot is zero."""
+        anchors: friction depends on the positions only; only the normal force's damping, if any, on the
+        velocities."""
         from .contact import anchored_friction
 
         phi, w, dphi, dw = self.wall.distance(points, derivatives)
         lam, mu = self.stiffness, self.friction
         depth = np.maximum(phi, 0.0)
-        force = lam * depth[:, None] * w                                                    # (4.35)
+        force, d_force_dr, d_force_drdot = self._normal(phi, w, dphi, dw, np.asarray(velocities, dtype=float),
+                                                        derivatives)
         use_friction = mu > 0.0 and anchors is not None
-        d_depth = d_force_dr = None
-        if derivatives:
-            on = (phi > 0).astype(float)
-            d_depth = on[:, None] * dphi
-            d_force_dr = lam * (w[:, :, None] * d_depth[:, None, :] + depth[:, None, None] * dw)
         if use_friction:
             delta = np.asarray(points, dtype=float) - np.asarray(anchors, dtype=float)
             chain = (dw, (phi > 0).astype(float), dphi, np.eye(3)) if derivatives else ()
@@ -356,7 +387,7 @@ class PenaltyContact:
                 d_force_dr = d_force_dr + d_friction
         if not derivatives:
             return force, None, None
-        return force, d_force_dr, np.zeros((len(phi), 3, 3))
+        return force, d_force_dr, d_force_drdot
 
     def next_anchors(self, points: np.ndarray, anchors: np.ndarray | None) -> np.ndarray | None:
         """Anchors for the next step from a converged step's contact points (k, 3): the return mapping of
@@ -699,7 +730,8 @@ class FreeFreeCollocation(DynamicCollocation):
         Fbar[:, :3] += np.einsum("kji,j->ki", R, dist[:3])
         res = np.einsum("kji,kj->ki", ad(xi), lam) - Fbar - (lam.T @ self._differentiation).T
         eta, eta_dot, d_eta, d_eta_dot = mo.body(kin.g[idx], None if Jext is None else Jext[idx], idx)
-        inertial, d_inertial = inertial_wrench(self._node_inertia, eta, eta_dot, d_eta, d_eta_dot)
+        inertial, d_inertial = inertial_wrench(self._node_inertia, eta, eta_dot, d_eta, d_eta_dot,
+                                               self._node_drag)
         res += inertial
         Rl = R[-1]
         F_plus = np.asarray(loads.follower_tip_wrench, dtype=float) + np.concatenate(
@@ -949,6 +981,16 @@ SHEATH_CLEARANCE = 0.1
 #: Halvings of a Newmark step that fails before the tick is reported as failed (a contact that switches on
 #: between two steps is the usual cause).
 STEP_SPLITS = 3
+#: The largest ``solver.fluid_viscosity`` accepted (Pa s): glycerol's 1.4 Pa s is a thousand times blood's; a
+#: larger value is a unit error (mPa s given as Pa s).
+MAX_FLUID_VISCOSITY = 2.0
+#: The largest ``solver.contact_damping`` accepted (s/m): at 1e3 s/m a node meeting the wall at 1 mm/s already loses
+#: all its rebound; more only stiffens the step.
+MAX_CONTACT_DAMPING = 1e3
+#: The node's contact damping (Hunt-Crossley alpha, s/m): an elastic penalty lets the catheter rattle in the introducer
+#: sheath and bounce between walls (in ``catheter_tube``, pressed into the wall, its tip crossed the 4 mm tube in a
+#: tick); 1 s/m stops it, with a restitution of about 0.93 at 0.1 m/s and 0.99 or more at insertion speeds.
+NODE_CONTACT_DAMPING = 1.0
 
 
 @dataclass(frozen=True)
@@ -970,6 +1012,11 @@ class DynamicSettings:
         sheath_clearance: how far (m) the catheter's centreline can move off the insertion axis in the introducer
             sheath (the sheath's inner radius less the catheter's); None: :data:`SHEATH_CLEARANCE` of the
             catheter's outer radius.
+        contact_damping: Hunt-Crossley's alpha (s/m) on the normal contact force (:class:`PenaltyContact`'s
+            ``damping``); default :data:`NODE_CONTACT_DAMPING`, 0: the thesis' elastic penalty.
+        fluid_viscosity: viscosity (Pa s) of the still blood round the catheter, whose slender-body drag damps its
+            motion (:func:`catheter_sim_ros.rod_motion.fluid_drag`); default blood's
+            (:data:`catheter_sim_ros.rod_motion.BLOOD_VISCOSITY`), 0: none, the thesis' rod in vacuo.
         tolerance / max_iterations: Newton's, on the dimensionless residual.
     """
 
@@ -985,6 +1032,8 @@ class DynamicSettings:
     hand_rotational_stiffness: float = 1e-3
     hand_rotational_damping: float | None = None
     sheath_clearance: float | None = None
+    contact_damping: float = NODE_CONTACT_DAMPING
+    fluid_viscosity: float = BLOOD_VISCOSITY
     tolerance: float = 1e-8
     max_iterations: int = 30
 
@@ -995,8 +1044,8 @@ def parse_settings(name: str, raw: dict) -> DynamicSettings:
     from .config_checks import check_keys, choice, number
 
     keys = ("name", "points", "time_step", "gamma", "contact", "distance", "friction_law", "hand_stiffness",
-            "hand_damping", "hand_rotational_stiffness", "hand_rotational_damping", "sheath_clearance", "tolerance",
-            "max_iterations")
+            "hand_damping", "hand_rotational_stiffness", "hand_rotational_damping", "sheath_clearance",
+            "contact_damping", "fluid_viscosity", "tolerance", "max_iterations")
     check_keys(raw, keys, "solver")
     contact = choice(raw, "contact", "solver", ("implicit", "thesis"), "implicit")
     distance = choice(raw, "distance", "solver", ("taubin", "iterative"), "taubin")
@@ -1018,6 +1067,10 @@ def parse_settings(name: str, raw: dict) -> DynamicSettings:
         hand_rotational_damping=optional("hand_rotational_damping", 0.0),
         sheath_clearance=number(raw, "sheath_clearance", "solver", low=0.0) if raw.get("sheath_clearance") is not None
         else None,
+        contact_damping=number(raw, "contact_damping", "solver", default=NODE_CONTACT_DAMPING, low=0.0,
+                               high=MAX_CONTACT_DAMPING, low_open=False),
+        fluid_viscosity=number(raw, "fluid_viscosity", "solver", default=BLOOD_VISCOSITY, low=0.0,
+                               high=MAX_FLUID_VISCOSITY, low_open=False),
         tolerance=number(raw, "tolerance", "solver", default=1e-8, low=0.0, high=1e-2),
         max_iterations=number(raw, "max_iterations", "solver", default=30, low=1, high=1000, low_open=False,
                               integer=True))
@@ -1063,7 +1116,7 @@ class FreeFreeStepper:
         self._wall = SheathedWall(vessel, ins.point, ins.direction, sheath, offset)
         self._contact = PenaltyContact(self._wall, scene.contact.stiffness, scene.contact.friction,
                                        nodes=int(scene.contact.nodes), mode=s.contact, friction_law=s.friction_law,
-                                       slip_length=scene.contact.slip_length)
+                                       slip_length=scene.contact.slip_length, damping=s.contact_damping)
         edges = np.unique(np.concatenate(([0.0], rod.breakpoints(), [rod.length])))
         mids, widths = 0.5 * (edges[:-1] + edges[1:]), np.diff(edges)
         mass = float(np.sum(rod.linear_density(mids) * widths))
@@ -1094,7 +1147,7 @@ class FreeFreeStepper:
             solver = FreeFreeCollocation(self._scene.rod, s.points, self._loads,
                                          np.eye(4) if base is None else base, self._scene.max_segment_length,
                                          time_step=h, gamma=s.gamma, beta=(s.gamma + 0.5) ** 2 / 4,
-                                         contact=self._contact)
+                                         fluid_viscosity=s.fluid_viscosity, contact=self._contact)
             if len(self._solvers) >= self._CACHE:
                 self._solvers.pop(next(iter(self._solvers)))
             self._solvers[key] = solver

@@ -27,13 +27,15 @@ the Newmark factors, ``d x_dot / dx = c_v`` and ``d x_ddot / dx = c_a`` ((3.30):
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .lie import Ad, Ad_inv, ad, coad_matrix
 
-__all__ = ["EndBasis", "Motion", "rod_motion", "inertial_wrench", "MOTION_BLOCK_BYTES"]
+__all__ = ["EndBasis", "Motion", "rod_motion", "inertial_wrench", "fluid_drag", "MOTION_BLOCK_BYTES",
+           "BLOOD_VISCOSITY"]
 
 #: The derivatives are built a few segments at a time, so that the largest intermediate, (segments, 2, 24, N) floats,
 #: is about this many bytes and stays in cache: at m = 300 (N = 1806) the whole-rod products were 275 MB each and a
@@ -228,14 +230,49 @@ def _integrate_into(out: np.ndarray, segments: slice, h: np.ndarray, f: np.ndarr
     np.cumsum(inc, axis=0, out=out[segments.start + 1:segments.stop + 1])
 
 
-def inertial_wrench(inertia: np.ndarray, eta: np.ndarray, eta_dot: np.ndarray, d_eta=None, d_eta_dot=None):
+#: Dynamic viscosity of whole blood at the high shear rates round a moving catheter (Pa s): 3-4 mPa s
+#: (Newtonian above ~100 /s; plasma alone is 1.2 mPa s).
+BLOOD_VISCOSITY = 3.5e-3
+
+
+def fluid_drag(radius, length: float, viscosity: float) -> np.ndarray:
+    """Viscous drag of a still fluid on a slender rod, per unit length: the diagonal ``C`` (k, 6) such that the
+    fluid's wrench on a section is ``-C eta`` in the section's frame (eta = (omega, v), the body twist).
+
+    Resistive-force theory for a cylinder of radius a (k,) m and length L m (Gray & Hancock 1955, the slender-body
+    limit ln(L/a) >> 1): sideways c_n = 4 pi mu / (ln(L/a) + 1/2), along the axis c_t = 2 pi mu / (ln(L/a) - 1/2)
+    (N s/m^2), and the exact Stokes torque on a spinning cylinder, 4 pi mu a^2 (N s) about the axis; turning a
+    section about a lateral axis meets drag through the translation of its neighbours only. Linear in the velocity,
+    so valid at small Reynolds numbers (a 0.6 mm catheter moving sideways at 0.1 m/s in blood: Re ~ 17, where
+    the true drag is somewhat larger). ``viscosity`` mu (Pa s) >= 0; 0 gives no drag (the thesis' rod)."""
+    a = np.atleast_1d(np.asarray(radius, dtype=float))
+    drag = np.zeros(a.shape + (6,))
+    if viscosity == 0.0:
+        return drag
+    log = np.log(float(length) / a)
+    if np.any(log <= 1.0):
+        raise ValueError(f"fluid drag needs a slender rod, ln(length / radius) > 1 (got {log.min():.2f})")
+    drag[:, 0] = 4.0 * math.pi * viscosity * a * a
+    drag[:, 3] = 2.0 * math.pi * viscosity / (log - 0.5)
+    drag[:, 4:] = (4.0 * math.pi * viscosity / (log + 0.5))[:, None]
+    return drag
+
+
+def inertial_wrench(inertia: np.ndarray, eta: np.ndarray, eta_dot: np.ndarray, d_eta=None, d_eta_dot=None,
+                    drag: np.ndarray | None = None):
     """The inertial term of (2.8), ``M eta_dot - ad_eta^T M eta`` (k, 6) per unit length, for the diagonal
     inertia ``inertia`` (k, 6); with the derivatives of eta and eta_dot (k, 6, N) also its derivative (k, 6, N)
-    (``delta(ad_eta^T p) = M(p) delta eta + ad_eta^T delta p``, :func:`catheter_sim_ros.lie.coad_matrix`)."""
+    (``delta(ad_eta^T p) = M(p) delta eta + ad_eta^T delta p``, :func:`catheter_sim_ros.lie.coad_matrix`).
+    ``drag``: the diagonal of :func:`fluid_drag` (k, 6), whose ``C eta`` joins the term (the fluid's wrench moved
+    to the inertial side of (2.8))."""
     p = inertia * eta
     w = inertia * eta_dot - (np.swapaxes(ad(eta), -1, -2) @ p[..., None])[..., 0]
+    if drag is not None:
+        w = w + drag * eta
     if d_eta is None:
         return w, None
     dw = inertia[..., None] * d_eta_dot - coad_matrix(p) @ d_eta - \
         np.swapaxes(ad(eta), -1, -2) @ (inertia[..., None] * d_eta)
+    if drag is not None:
+        dw += drag[..., None] * d_eta
     return w, dw

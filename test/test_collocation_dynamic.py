@@ -26,10 +26,11 @@ def _random_state(rng, size):
     return NewmarkState(rng.normal(size=size) * 2e-4, rng.normal(size=size) * 1e-2, rng.normal(size=size) * 1.0)
 
 
-@pytest.mark.parametrize("block_bytes", [None, 1])
-def test_dynamic_jacobian_matches_central_differences(rng, monkeypatch, block_bytes):
+@pytest.mark.parametrize("block_bytes, viscosity", [(None, 0.0), (1, 0.0), (None, 50.0)])
+def test_dynamic_jacobian_matches_central_differences(rng, monkeypatch, block_bytes, viscosity):
     """(3.21) against central differences; with ``block_bytes`` 1 the section motion's derivatives are built one
-    segment at a time (``rod_motion.MOTION_BLOCK_BYTES``), as a large m does, instead of in one block."""
+    segment at a time (``rod_motion.MOTION_BLOCK_BYTES``), as a large m does, instead of in one block; with a
+    ``viscosity`` (Pa s, far above blood's so that it counts) the fluid's drag joins the inertial term."""
     if block_bytes is not None:
         monkeypatch.setattr("catheter_sim_ros.rod_motion.MOTION_BLOCK_BYTES", block_bytes)
     loads = CollocationLoads(gravity=(0.0, 0.0, -9.81), tip_force=(0.0, 2e-3, -1e-3), tip_moment=(0.0, 1e-4, 0.0),
@@ -37,7 +38,7 @@ def test_dynamic_jacobian_matches_central_differences(rng, monkeypatch, block_by
                              distributed_wrench=(2e-4, 0.0, -1e-4, 0.0, 3e-3, 1e-3))
     base = np.eye(4)
     base[:3, :3] = exp_so3(np.array([0.2, -0.4, 0.3]))
-    solver = DynamicCollocation(_three_pieces(), 5, loads, base=base, time_step=1e-3)
+    solver = DynamicCollocation(_three_pieces(), 5, loads, base=base, time_step=1e-3, fluid_viscosity=viscosity)
     assert len(solver.pieces) == 3
     state = _random_state(rng, solver.size)
     x = state.x + rng.normal(size=solver.size) * 1e-5

@@ -9,13 +9,14 @@ import numpy as np
 import pytest
 
 from catheter_sim_ros.collocation import CollocationLoads
-from catheter_sim_ros.free_free import (BaseMotion, BlobWall, FreeFreeCollocation, FreeFreeState, PenaltyContact,
-                                        PlaneWall, ProximalHand, ProximalWrench, SheathedWall, parse_settings,
-                                        right_jacobian_so3)
+from catheter_sim_ros.free_free import (NODE_CONTACT_DAMPING, BaseMotion, BlobWall, FreeFreeCollocation,
+                                        FreeFreeState, PenaltyContact, PlaneWall, ProximalHand, ProximalWrench,
+                                        SheathedWall, parse_settings, right_jacobian_so3)
 from catheter_sim_ros.free_free_cases import IMPACT, impact_solution, run_impact
 from catheter_sim_ros.lie import exp_so3, hat3, vee3
 from catheter_sim_ros.newmark import NewmarkState
 from catheter_sim_ros.rod import RodModel, Section, TipShape
+from catheter_sim_ros.rod_motion import BLOOD_VISCOSITY
 from catheter_sim_ros.surfaces import straight_tube
 
 RUBBER = dict(shape="square", side=0.005, youngs_modulus=5e6, poissons_ratio=0.5, density=1100.0)
@@ -77,24 +78,27 @@ def _moving_state(solver, rng, turn=(0.2, -0.4, 0.3), size=2e-4):
 
 
 @pytest.mark.parametrize("case", ["free", "fixed_forces", "implicit_plane", "implicit_tube", "hand_in_sheath",
-                                  "implicit_stick_slip"])
+                                  "implicit_stick_slip", "damped_tube_in_fluid", "damped_stick_slip"])
 def test_free_free_jacobian_matches_central_differences(case, rng):
     """(3.21) with the first six columns (4.13)-(4.19): to 1e-6 of the largest entry, on a rod of three pieces with
     a follower and a world proximal wrench, gravity, world tip loads and, by case, contact forces held (Algorithm 2's
     constrained stage) or as functions of the unknowns with Coulomb friction (a plane, a blobby tube, and the
-    node's set-up: an introducer sheath joined to the tube and a spring-damper hand on the hub)."""
+    node's set-up: an introducer sheath joined to the tube and a spring-damper hand on the hub), and with the
+    Hunt-Crossley contact damping and a fluid's drag (a viscosity far above blood's, so that the drag counts)."""
     loads = CollocationLoads(gravity=(0.0, 0.0, -9.81), tip_force=(0.0, 2e-3, -1e-3), tip_moment=(0.0, 1e-4, 0.0),
                              follower_tip_wrench=(1e-5, 0.0, 2e-5, 0.0, 1e-4, 0.0))
     prox = ProximalWrench(follower=(1e-4, 2e-4, -1e-4, 0.03, 0.005, 0.002), world=(0.0, 1e-4, 0.0, 0.0, 0.01, -0.005))
     contact = None
-    if case in ("fixed_forces", "implicit_plane", "implicit_stick_slip"):
+    damping = 30.0 if case.startswith("damped") else 0.0
+    viscosity = 50.0 if case == "damped_tube_in_fluid" else 0.0
+    if case in ("fixed_forces", "implicit_plane", "implicit_stick_slip", "damped_stick_slip"):
         contact = PenaltyContact(PlaneWall((0.0, 0.0, -1e-3), (0.0, 0.0, -1.0)), 6000.0, 0.2, nodes=7,
                                  mode="thesis" if case == "fixed_forces" else "implicit",
-                                 friction_law="stick_slip" if case == "implicit_stick_slip" else "sliding",
-                                 slip_length=1e-4)
-    elif case == "implicit_tube":
+                                 friction_law="stick_slip" if case.endswith("stick_slip") else "sliding",
+                                 slip_length=1e-4, damping=damping)
+    elif case in ("implicit_tube", "damped_tube_in_fluid"):
         wall = BlobWall(straight_tube((-0.05, 0.0, 0.0), (1.0, 0.0, 0.0), 0.45, radius=3e-3), "taubin")
-        contact = PenaltyContact(wall, 300.0, 0.1, nodes=9, mode="implicit")
+        contact = PenaltyContact(wall, 300.0, 0.1, nodes=9, mode="implicit", damping=damping)
     elif case == "hand_in_sheath":
         # the node's set-up: a sheath behind x = 0.1, the vessel ahead, a hand on the hub near its command
         tube = BlobWall(straight_tube((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.45, radius=3e-3), "taubin")
@@ -108,10 +112,12 @@ def test_free_free_jacobian_matches_central_differences(case, rng):
         pose[:3, :3] = exp_so3(np.array([0.01, 0.02, -0.01]))
         pose[:3, 3] = (1e-5, 1.6e-3, -1.21e-3)
         hand = ProximalHand(pose, 1000.0, 2.0, 0.01, 1e-4, velocity=(0.01, 0.0, 0.0), angular_velocity=(1.0, 0, 0))
-    solver = FreeFreeCollocation(rod, 5, loads, time_step=1e-3, proximal=prox, contact=contact)
+    solver = FreeFreeCollocation(rod, 5, loads, time_step=1e-3, proximal=prox, contact=contact,
+                                 fluid_viscosity=viscosity)
     # in the tube the rod lies along its axis, nearly straight (a rod leaving the blobs' reach has no distance)
-    tube = case in ("implicit_tube", "hand_in_sheath")
-    turn = (0.0, 0.0, 0.05) if case == "implicit_tube" else (0.0, 0.0, 0.0) if tube else (0.2, -0.4, 0.3)
+    tube = case in ("implicit_tube", "hand_in_sheath", "damped_tube_in_fluid")
+    turn = (0.0, 0.0, 0.05) if case.endswith("tube") or case.endswith("fluid") else (0.0, 0.0, 0.0) if tube \
+        else (0.2, -0.4, 0.3)
     state, y = _moving_state(solver, rng, turn, 2e-6 if tube else 2e-4)
     fixed = None
     if case == "fixed_forces":
@@ -119,8 +125,8 @@ def test_free_free_jacobian_matches_central_differences(case, rng):
     if contact is not None and case != "fixed_forces":
         # the base and the rod near it pressed into the wall (the sheath's radius is 1.5 mm)
         y[3:6] = (0.0, 1.6e-3, -1.2e-3) if case == "hand_in_sheath" else (0.0, 2.2e-3, -2.2e-3)
-    implicit = case.startswith("implicit") or case == "hand_in_sheath"
-    if case == "implicit_stick_slip":
+    implicit = case.startswith("implicit") or case.startswith("damped") or case == "hand_in_sheath"
+    if case.endswith("stick_slip"):
         # anchors that leave some nodes sticking (slip below the slip length) and the others sliding
         pts = solver.evaluate_free(y, state, jacobian=False).poses[solver._contact_index, :3, 3]
         offset = rng.normal(size=pts.shape)
@@ -264,6 +270,86 @@ def test_rigid_motion_of_an_unloaded_rod_is_exact():
     np.testing.assert_allclose(solver.momentum(state), p0, atol=1e-12)
 
 
+def test_fluid_drag_slows_a_rigid_rod_as_slender_body_theory_says():
+    """A rod moving sideways, along its axis or spinning about it in a still fluid stays rigid and unstressed, and
+    each speed decays as v' = -(c / m) v with resistive-force theory's c (sideways c_n, along c_t, spinning
+    4 pi mu a^2 over rho J): exactly as the undamped Newmark scheme (the trapezoid) integrates it from the rest
+    state's zero acceleration, and as the exponential to O(k dt), that start's error."""
+    from catheter_sim_ros.rod_motion import fluid_drag
+
+    radius, length, mu = 5e-4, 0.5, 0.01
+    rod = RodModel.uniform(length, outer_radius=radius, youngs_modulus=1e8, density=1000.0)
+    c = fluid_drag(radius, length, mu)[0]
+    inertia = rod.inertia(np.array([0.1]))[0]
+    assert c[4] == pytest.approx(4 * math.pi * mu / (math.log(length / radius) + 0.5))
+    assert c[3] == pytest.approx(c[4] / 2, rel=0.2) and c[1] == c[2] == 0.0    # along: about half the sideways drag
+    # (velocity, spin, component, step, steps): the spin decays 15 times faster (8 mu / (rho a^2) = 320 1/s)
+    for velocity, spin, component, dt, steps in (((0.0, 0.1, 0.0), 0.0, 4, 1e-3, 40),
+                                                 ((0.1, 0.0, 0.0), 0.0, 3, 1e-3, 40),
+                                                 ((0.0, 0.0, 0.0), 5.0, 0, 1e-4, 30)):
+        solver = FreeFreeCollocation(rod, 6, time_step=dt, fluid_viscosity=mu)
+        state = solver.rest_state(velocity=velocity, angular_velocity=(spin, 0.0, 0.0))
+
+        def rate(st):
+            return st.base.omega[0] if component == 0 else st.base.r_dot[component - 3]
+        start = rate(state)
+        for _ in range(steps):
+            step = solver.advance(state, tolerance=1e-12)
+            assert step.converged, step.result.message
+            state = step.state
+        k = c[component] / inertia[component]
+        # the first step starts from a = 0: v_1 (1 + k dt / 2) = v_0; then the trapezoid's factor per step
+        trapezoid = ((1 - 0.5 * k * dt) / (1 + 0.5 * k * dt)) ** (steps - 1) / (1 + 0.5 * k * dt)
+        assert rate(state) / start == pytest.approx(trapezoid, rel=1e-7), component
+        assert rate(state) / start == pytest.approx(math.exp(-k * dt * steps), rel=k * dt)
+        assert 0.2 < rate(state) / start < 0.9                      # the drag counts over the run
+        assert np.abs(state.stress.x).max() < 1e-9
+    assert not np.any(fluid_drag(radius, length, 0.0))
+    with pytest.raises(ValueError, match="fluid_viscosity"):
+        FreeFreeCollocation(rod, 6, time_step=1e-3, fluid_viscosity=-1.0)
+    with pytest.raises(ValueError, match="slender"):
+        fluid_drag(0.2, length, mu)
+
+
+def _drop_on_a_plane(damping: float, speed: float = 0.5) -> float:
+    """A short, stiff steel rod (3 cm, nearly rigid beside the contact) falling flat at ``speed`` onto a plane; its
+    restitution (rebound over impact speed of the centre of mass)."""
+    rod = RodModel.uniform(0.03, outer_radius=1e-3, youngs_modulus=2e11, density=7800.0)
+    contact = PenaltyContact(PlaneWall((0.0, -1e-5, 0.0), (0.0, -1.0, 0.0)), 550.0, 0.0, nodes=11, mode="implicit",
+                             damping=damping)
+    solver = FreeFreeCollocation(rod, 6, time_step=2e-5, contact=contact)
+    mass = float(rod.linear_density(np.array([0.01]))[0]) * 0.03
+    state, guesses = solver.rest_state(velocity=(0.0, -speed, 0.0)), {}
+    for _ in range(150):                                 # about 1 ms in contact, then free again
+        step = solver.advance(state, guesses=guesses, reuse=True)
+        assert step.converged, step.result.message
+        state = step.state
+    assert not np.any(step.contact_forces), "still in contact"
+    return float(solver.momentum(state)[4] / mass) / speed
+
+
+def test_hunt_crossley_contact_damping_gives_the_restitution_of_its_ode():
+    """``PenaltyContact(damping=alpha)``: the normal force lambda depth max(1 + alpha depth_rate, 0). A flat rigid
+    drop's restitution depends on alpha v only, m x'' = -k x max(1 + alpha x', 0) solved accurately gives it; the
+    elastic penalty (alpha = 0) gives 1."""
+    from scipy.integrate import solve_ivp
+
+    speed, alpha = 0.5, 1.2
+
+    def ode(t, y):
+        return [y[1], -y[0] * max(1.0 + alpha * y[1], 0.0)]
+    # unit mass and stiffness: the restitution does not depend on either; the contact ends where x = 0 again
+    leave = lambda t, y: y[0] - 1e-12 * (t < 0.1)       # noqa: E731
+    leave.terminal, leave.direction = True, -1
+    sol = solve_ivp(ode, (0.0, 10.0), [0.0, speed], events=leave, rtol=1e-11, atol=1e-13)
+    expected = -sol.y_events[0][0][1] / speed
+    assert 0.6 < expected < 0.8                          # a real loss, far from either end
+    assert _drop_on_a_plane(0.0, speed) == pytest.approx(1.0, abs=0.005)
+    assert _drop_on_a_plane(alpha, speed) == pytest.approx(expected, rel=0.005)
+    with pytest.raises(ValueError, match="contact.damping"):
+        PenaltyContact(PlaneWall((0.0, 0.0, 0.0), (0.0, 0.0, 1.0)), 1.0, damping=-1.0)
+
+
 def test_free_floating_rod_keeps_its_momentum_after_a_push():
     """A world wrench at the base ramped on and off smoothly (so the start is consistent) gives the rod exactly its
     impulse, linear and angular about the origin; released, the rod keeps both while it bends and swings."""
@@ -402,6 +488,37 @@ def test_dynamic_stepper_with_stick_slip_friction_advances_and_replays_bit_for_b
     np.testing.assert_array_equal(run().positions, first.positions)
 
 
+def _tube_tip_jumps(solver: dict, ticks: int) -> np.ndarray:
+    """The thesis catheter entering the curved tube pressed into its wall (mu = 0.2, the sliding law) at 10 mm/s
+    behind the facade: the tip's displacement (m) in each 10 ms tick."""
+    from catheter_sim_ros import Simulation
+    from catheter_sim_ros.scene import scene_data
+
+    data = scene_data("catheter_tube")
+    data["contact"] = dict(data["contact"], friction=0.2)
+    data["insertion"] = dict(data["insertion"], point=[0.0, 0.0, -1.9e-3], direction=[1.0, 0.0, -0.1])
+    data["solver"] = dict(solver, name="dynamic")
+    sim = Simulation.from_dict(data)
+    tips = [sim.reset().positions[-1]]
+    sim.command(insertion_rate=0.01)
+    for _ in range(ticks):
+        state = sim.step(0.01)
+        assert state.converged, state.message
+        tips.append(state.positions[-1])
+    return np.linalg.norm(np.diff(tips, axis=0), axis=1)
+
+
+def test_the_node_default_damping_stops_the_catheter_rattling_between_sheath_and_wall():
+    """With the thesis' elastic penalty in vacuo the tip, pressed into the wall and pivoting in the introducer
+    sheath, bounces off it: 0.9 mm in one tick against the 0.1 mm the device moves. The node's defaults (Hunt-Crossley
+    contact damping and blood's drag) keep it sliding along the wall with the device. (The first tick is the J
+    settling onto the wall from the reset's stress-free shape.)"""
+    elastic = _tube_tip_jumps({"contact_damping": 0.0, "fluid_viscosity": 0.0}, 3)
+    assert elastic[1:].max() > 5e-4, elastic
+    damped = _tube_tip_jumps({}, 4)
+    assert damped[1:].max() < 1.5e-4, damped
+
+
 def test_contact_at_the_catheter_surface_offsets_the_vessel_only():
     """``contact.surface: catheter`` with the dynamic solver: the vessel's distance grows by the catheter's outer
     radius (contact begins when the surface, not the centreline, reaches the wall), the sheath's clearance stays
@@ -445,5 +562,12 @@ def test_dynamic_settings_are_validated_with_the_key_named():
         parse_settings("dynamic", {"friction_law": "viscous"})
     with pytest.raises(ValueError, match="solver.relax: unknown key"):
         parse_settings("dynamic", {"relax": 3})
+    defaults = parse_settings("dynamic", {})
+    assert (defaults.contact_damping, defaults.fluid_viscosity) == (NODE_CONTACT_DAMPING, BLOOD_VISCOSITY)
+    assert parse_settings("dynamic", {"contact_damping": 0, "fluid_viscosity": 0}).fluid_viscosity == 0.0
+    with pytest.raises(ValueError, match="solver.contact_damping"):
+        parse_settings("dynamic", {"contact_damping": -1.0})
+    with pytest.raises(ValueError, match="solver.fluid_viscosity"):
+        parse_settings("dynamic", {"fluid_viscosity": 3.5})             # mPa s given as Pa s
     with pytest.raises(ValueError, match="hand stiffness: must be a finite number >= 0"):
         ProximalHand(np.eye(4), -1.0, 0.0, 0.0, 0.0)
