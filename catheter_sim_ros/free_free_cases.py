@@ -15,12 +15,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .free_free import SHEATH_CLEARANCE, FreeFreeCollocation, PenaltyContact, PlaneWall
-from .polylines import polyline_at
 from .rod import RodModel
 
 __all__ = ["ImpactSolution", "ImpactRun", "impact_solution", "impact_rod", "run_impact", "impact_stiffness",
            "HelixRun", "helix_wall", "run_helix", "PushRun", "run_carotid_push", "InsertionComparison",
-           "compare_slow_insertion"]
+           "compare_slow_insertion", "centreline_at"]
 
 #: The thesis' impact (§4.7.1): l = 1 m, E = 4e5 Pa, A = 0.1 m^2, rho = 1000 kg/m^3, V_0 = 5 m/s, the plane 1 m
 #: ahead of the tip.
@@ -338,13 +337,29 @@ def compare_slow_insertion(scene: str, target: float, speed: float, hold: float 
             st = sim.step(tick)
             walls.append(time.perf_counter() - t0)
             bad += not st.converged and not st.relaxing
-        s = np.asarray(st.arc_length)
-        inside = s >= 0.0
         key = solver or "scene"
-        shapes[key] = (s[inside], st.positions[inside], float(st.inserted_length))
+        shapes[key] = (np.asarray(st.arc_length), st.positions, st.rotations, float(st.inserted_length))
         failed[key], ticks[key] = bad, float(np.median(walls))
-    (sa, pa, L), (sb, pb, _) = shapes["scene"], shapes["dynamic"]
+    (sa, pa, ra, L), (sb, pb, rb, _) = shapes["scene"], shapes["dynamic"]
     grid = np.linspace(0.0, min(sa[-1], sb[-1]), 400)
-    A, B = polyline_at(sa, pa, grid), polyline_at(sb, pb, grid)
+    A, B = centreline_at(sa, pa, ra, grid), centreline_at(sb, pb, rb, grid)
     d = float(np.linalg.norm(A - B, axis=1).max())
     return InsertionComparison(d, d / L, float(np.linalg.norm(pa[-1] - pb[-1])), L, failed, ticks)
+
+
+def centreline_at(arc: np.ndarray, points: np.ndarray, rotations: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Points (k, 3) at arc lengths ``s`` (k,) m of a rod given at its nodes (arc (n,) m, points (n, 3) m, section
+    rotations (n, 3, 3), the first axis the centreline's tangent): the cubic Hermite curve through the nodes with
+    their tangents, clamped to the ends. Its error is O(h^4 kappa^3) on segments of length h where a polyline's is
+    h^2 kappa / 8: 0.1 mm on the 2 mm segments of a quasi-static J tip, which a comparison would count as a
+    difference in shape."""
+    from .contact import hermite_basis
+
+    s = np.clip(np.asarray(s, dtype=float), arc[0], arc[-1])
+    i = np.clip(np.searchsorted(arc, s, side="right") - 1, 0, arc.size - 2)
+    length = arc[i + 1] - arc[i]
+    sigma = np.divide(s - arc[i], length, out=np.zeros_like(s), where=length > 0)
+    tangent = rotations[:, :, 0] / np.linalg.norm(rotations[:, :, 0], axis=1)[:, None]
+    b = hermite_basis(sigma, length)[:, 0, :]
+    return (b[:, 0, None] * points[i] + b[:, 1, None] * tangent[i] + b[:, 2, None] * points[i + 1]
+            + b[:, 3, None] * tangent[i + 1])

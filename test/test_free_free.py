@@ -12,7 +12,7 @@ from catheter_sim_ros.collocation import CollocationLoads
 from catheter_sim_ros.free_free import (NODE_CONTACT_DAMPING, BaseMotion, BlobWall, FreeFreeCollocation,
                                         FreeFreeState, PenaltyContact, PlaneWall, ProximalHand, ProximalWrench,
                                         SheathedWall, parse_settings, right_jacobian_so3)
-from catheter_sim_ros.free_free_cases import IMPACT, impact_solution, run_impact
+from catheter_sim_ros.free_free_cases import IMPACT, centreline_at, impact_solution, run_impact
 from catheter_sim_ros.lie import exp_so3, hat3, vee3
 from catheter_sim_ros.newmark import NewmarkState
 from catheter_sim_ros.rod import RodModel, Section, TipShape
@@ -145,6 +145,28 @@ def test_free_free_jacobian_matches_central_differences(case, rng):
     assert err < 1e-6, err
     # the base columns alone (they are the free-free part) at the same precision
     assert np.abs(ev.jacobian[:, :6] - numeric[:, :6]).max() / np.abs(numeric[:, :6]).max() < 1e-6
+
+
+def test_centreline_between_nodes_follows_the_rod_not_its_chords():
+    """The shapes that ``compare_slow_insertion`` compares: a J of 5 mm radius given at nodes 2 mm apart, behind
+    and ahead of s = 0, is found between its nodes to 10 um by the Hermite curve through the nodes and their
+    tangents (4 um on the segment across the kink where the J begins, 0.3 um beyond it), where the chords miss it
+    by h^2 / (8 r) = 0.1 mm; s = 0 lies between two nodes."""
+    from catheter_sim_ros.polylines import polyline_at
+
+    radius = 5e-3
+    arc = np.arange(-3e-3, 1.6e-2, 2e-3)
+    angle = np.maximum(arc, 0.0) / radius
+    points = np.stack((np.where(arc < 0, arc, radius * np.sin(angle)), radius * (1 - np.cos(angle)),
+                       np.zeros_like(arc)), axis=1)
+    rotations = np.stack([exp_so3(np.array([0.0, 0.0, a])) for a in angle])
+    s = np.linspace(0.0, arc[-1], 301)
+    a = np.maximum(s, 0.0) / radius
+    exact = np.stack((radius * np.sin(a), radius * (1 - np.cos(a)), np.zeros_like(s)), axis=1)
+    err = np.linalg.norm(centreline_at(arc, points, rotations, s) - exact, axis=1)
+    chords = np.linalg.norm(polyline_at(arc, points, s) - exact, axis=1).max()
+    assert err.max() < 1e-5 and err[s > 1e-3].max() < 1e-6 and chords > 5e-5, (err.max(), chords)
+    np.testing.assert_allclose(centreline_at(arc, points, rotations, np.array([0.0])), [[0.0, 0.0, 0.0]], atol=1e-5)
 
 
 def test_contact_force_law_penalty_and_sliding_friction():

@@ -16,14 +16,18 @@ THESIS_POINTS = 300
 #: That run stops here (s): the tip meets the wall at about 0.018 s, so this times some 30 steps in contact besides
 #: those before (the whole 0.025 s at m = 300 would take most of an hour here).
 SAME_M_DURATION = 0.0195
+#: The slow insertion goes this far (m): the catheter first touches the wall at 72.4 mm inserted, and short of that
+#: both solvers only reproduce the stress-free J (they agreed to below a micrometre at 20 and 30 mm).
+SLOW_TARGET = 0.08
 
 
 def run(quick: bool = False) -> dict:
     """(1) The thesis' catheter, contact and numerical settings (0.01 N follower push, Delta t = 5e-5 s, 0.025 s)
     in the carotid scene's vessel, free-free with the implicit contact at m = 24 (quick: m = 16, 0.01 s): the
     catheter advances and its centreline stays within a catheter radius of the wall. (2) A slow insertion of the
-    carotid scene's catheter to 30 mm at 5 mm/s (quick: 20 mm at 10 mm/s), held 1 s, by the quasi-static solver and
-    by ``dynamic``: the final shapes must agree within 2 % of the inserted length. (3) Full mode: the push again at
+    carotid scene's catheter to :data:`SLOW_TARGET` at 10 mm/s, held 1 s, by the quasi-static solver and by
+    ``dynamic``: the final shapes must agree within 2 % of the inserted length (quick: 20 mm, in free space, where
+    only the stress-free shape is compared). (3) Full mode: the push again at
     the thesis' m = 300 to :data:`SAME_M_DURATION`, for the time per step at the same m and dt, in contact and out."""
     points = 16 if quick else 24
     duration = 0.01 if quick else CAROTID["duration"]
@@ -38,7 +42,7 @@ def run(quick: bool = False) -> dict:
     # the speed goal is per step at the thesis' own m and dt (issue 11): the same push there, to SAME_M_DURATION
     same_m = None if quick else run_carotid_push(THESIS_POINTS, duration=SAME_M_DURATION)
     tm = None if same_m is None else step_times(same_m)
-    target, speed = (0.02, 0.01) if quick else (0.03, 0.005)
+    target, speed = (0.02, 0.01) if quick else (SLOW_TARGET, 0.01)
     cmp_ = compare_slow_insertion("carotid", target, speed)
     wall = time.perf_counter() - start
     inside = bool(depth < CAROTID["radius"])
