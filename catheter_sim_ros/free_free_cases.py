@@ -264,10 +264,11 @@ class PushRun:
 
 def run_carotid_push(points: int, scene: str = "carotid", time_step: float | None = None,
                      duration: float | None = None, gamma: float = 0.6, mode: str = "implicit",
-                     surface: bool = False) -> PushRun:
+                     surface: bool = False, contact_damping: float = 0.0, fluid_viscosity: float = 0.0) -> PushRun:
     """Push the thesis' catheter into a scene's vessel (see :data:`CAROTID`) with the free-free rod; with
     ``surface`` the contact is at the catheter's surface (the quasi-static solver's lumen gap), else at its
-    centreline as in the thesis. ``penetration`` is the centreline's in either case."""
+    centreline as in the thesis. ``penetration`` is the centreline's in either case. ``contact_damping`` (s/m) and
+    ``fluid_viscosity`` (Pa s): the node's Hunt-Crossley damping and blood's drag; 0 (the thesis): neither."""
     from .free_free import BlobWall, ProximalWrench, SheathedWall
     from .kinematics import base_pose
     from .scene import load_scene
@@ -282,11 +283,12 @@ def run_carotid_push(points: int, scene: str = "carotid", time_step: float | Non
     vessel = BlobWall(sc.wall, "taubin" if mode == "implicit" else "iterative")
     wall = SheathedWall(vessel, ins.point, ins.direction, SHEATH_CLEARANCE * c["radius"],
                         c["radius"] if surface else 0.0)
-    contact = PenaltyContact(wall, c["stiffness"], c["friction"], nodes=c["contact_nodes"], mode=mode)
+    contact = PenaltyContact(wall, c["stiffness"], c["friction"], nodes=c["contact_nodes"], mode=mode,
+                             damping=contact_damping)
     base = base_pose(np.asarray(ins.point) + (c["initial_length"] - c["length"]) * ins.direction, ins.frame, 0.0)
     solver = FreeFreeCollocation(rod, points=points, time_step=dt, base=base, contact=contact,
                                  proximal=ProximalWrench(follower=(0.0, 0.0, 0.0, c["push"], 0.0, 0.0)),
-                                 gamma=gamma, beta=(gamma + 0.5) ** 2 / 4)
+                                 gamma=gamma, beta=(gamma + 0.5) ** 2 / 4, fluid_viscosity=fluid_viscosity)
     state = solver.rest_state()
 
     def record(step):

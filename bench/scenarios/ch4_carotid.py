@@ -14,7 +14,8 @@ THESIS_PER_STEP_S = 1.49 * 60.0
 #: ... at this many collocation points (full mode reruns the push there, for the speed at the same m and dt).
 THESIS_POINTS = 300
 #: That run stops here (s): the tip meets the wall at about 0.018 s, so this times some 30 steps in contact besides
-#: those before (the whole 0.025 s at m = 300 would take most of an hour here).
+#: those before. The whole 0.025 s at m = 300 took 18 min here (2026-12-21), most of it in the last 111 steps,
+#: which cost far more (mean 8.6 s): this run times the entry only.
 SAME_M_DURATION = 0.0195
 #: The slow insertion goes this far (m): the catheter first touches the wall at 72.4 mm inserted, and short of that
 #: both solvers only reproduce the stress-free J (they agreed to below a micrometre at 20 and 30 mm).
