@@ -485,18 +485,24 @@ def test_dynamic_stepper_pushes_and_turns_the_catheter_through_its_hand():
     np.testing.assert_allclose(again.positions, start.positions, atol=1e-12)
 
 
-def test_dynamic_stepper_with_stick_slip_friction_advances_and_replays_bit_for_bit():
-    """``solver.friction_law: stick_slip`` behind the facade: the thesis catheter entering the curved tube along its
-    wall, pressed into it (mu = 0.2), advances with every tick converged and the wall touching, and a reset replays
-    the same run exactly (the anchors start afresh)."""
+def _pressed_into_tube_wall(solver: dict):
+    """The node's dynamic solver (``solver`` settings besides the name) on ``catheter_tube`` with mu = 0.2, the
+    thesis catheter entering along the tube's wall and pressed into it."""
     from catheter_sim_ros import Simulation
     from catheter_sim_ros.scene import scene_data
 
     data = scene_data("catheter_tube")
     data["contact"] = dict(data["contact"], friction=0.2)
     data["insertion"] = dict(data["insertion"], point=[0.0, 0.0, -1.9e-3], direction=[1.0, 0.0, -0.1])
-    data["solver"] = {"name": "dynamic", "friction_law": "stick_slip"}
-    sim = Simulation.from_dict(data)
+    data["solver"] = dict(solver, name="dynamic")
+    return Simulation.from_dict(data)
+
+
+def test_dynamic_stepper_with_stick_slip_friction_advances_and_replays_bit_for_bit():
+    """``solver.friction_law: stick_slip`` behind the facade: the thesis catheter entering the curved tube along its
+    wall, pressed into it (mu = 0.2), advances with every tick converged and the wall touching, and a reset replays
+    the same run exactly (the anchors start afresh)."""
+    sim = _pressed_into_tube_wall({"friction_law": "stick_slip"})
 
     def run():
         sim.reset()
@@ -513,14 +519,7 @@ def test_dynamic_stepper_with_stick_slip_friction_advances_and_replays_bit_for_b
 def _tube_tip_jumps(solver: dict, ticks: int) -> np.ndarray:
     """The thesis catheter entering the curved tube pressed into its wall (mu = 0.2, the sliding law) at 10 mm/s
     behind the facade: the tip's displacement (m) in each 10 ms tick."""
-    from catheter_sim_ros import Simulation
-    from catheter_sim_ros.scene import scene_data
-
-    data = scene_data("catheter_tube")
-    data["contact"] = dict(data["contact"], friction=0.2)
-    data["insertion"] = dict(data["insertion"], point=[0.0, 0.0, -1.9e-3], direction=[1.0, 0.0, -0.1])
-    data["solver"] = dict(solver, name="dynamic")
-    sim = Simulation.from_dict(data)
+    sim = _pressed_into_tube_wall(solver)
     tips = [sim.reset().positions[-1]]
     sim.command(insertion_rate=0.01)
     for _ in range(ticks):
