@@ -130,6 +130,18 @@ class BaseMotion:
         return np.concatenate((self.omega_dot, self.R.T @ self.r_ddot + cross(self.R.T @ self.r_dot, self.omega)))
 
 
+#: The keys of an ``advance`` warm-start dict that hold a stage's last solution (Sigma (4.12)); the others hold
+#: per-step-size Jacobians (Newmark's coefficients scale with the step), which must not cross between sizes.
+SOLUTION_KEYS = ("implicit", "free", "constrained")
+
+
+def _carry_solutions(source: dict | None, target: dict | None) -> None:
+    """Copy the stages' last solutions (not the kept Jacobians) from one warm-start dict to another."""
+    if source is None or target is None:
+        return
+    target.update({key: source[key] for key in SOLUTION_KEYS if key in source})
+
+
 def _point_velocities(velocity: np.ndarray, points: np.ndarray) -> np.ndarray:
     """World velocities r_dot (k, 3) of points (k, 3) from the spatial twists (k, 6) of their sections."""
     return velocity[:, 3:] + cross(velocity[:, :3], points)
@@ -865,11 +877,18 @@ class FreeFreeCollocation(DynamicCollocation):
             return step
         half = self._halved()
         inner = {} if guesses is None else guesses.setdefault("half_step", {})
+        # Warm starts travel with the solution, in both directions: the half steps start from this step's latest
+        # solution, not from the previous halving's, which can be hundreds of steps old, and the next full step
+        # starts from the second half's, not from the step before the failure. Kept per step size, in the carotid
+        # push at m = 300 8 of 10 half steps failed and were halved again (the worst step 177 s); carried, none.
+        _carry_solutions(guesses, inner)
         first = half.advance(state, loads, tolerance, max_iterations, inner, reuse, proximal, hand, split - 1)
         if not first.converged:
             return first
         second = half.advance(first.state, loads, tolerance, max_iterations, inner, reuse, proximal, hand, split - 1)
         second.iterations += first.iterations + step.iterations
+        if second.converged:
+            _carry_solutions(inner, guesses)
         return second
 
     def _halved(self) -> "FreeFreeCollocation":

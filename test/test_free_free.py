@@ -455,6 +455,35 @@ def test_a_failed_step_returns_the_old_state():
     assert not step.converged and step.state is state and step.result.message
 
 
+def test_a_halved_step_starts_from_the_latest_solution_and_hands_its_own_on(monkeypatch):
+    """Warm starts follow the solution across step sizes: a step that fails and is halved starts its first half from
+    the last full step's solution, and the next full step starts from the second half's. (Kept per step size, a
+    half step started from the previous halving's solution: at m = 300 in the carotid push 8 of 10 failed.)"""
+    solver = FreeFreeCollocation(RodModel.uniform(0.3, **RUBBER), 8, time_step=2e-3,
+                                 proximal=ProximalWrench(follower=(0.0, 0.0, 0.0, 5.0, 0.0, 0.0)))
+    solve, calls = FreeFreeCollocation._solve_stage, []
+
+    def recorded(self, state, guess, loads, forces, implicit, tolerance, max_iterations, *rest):
+        full = self.time_step == solver.time_step
+        if full and sum(c[0] for c in calls) == 3:
+            max_iterations = 0                     # the fourth full step fails, and is halved
+        result = solve(self, state, guess, loads, forces, implicit, tolerance, max_iterations, *rest)
+        calls.append((full, np.array(guess), result.x.copy(), result.converged))
+        return result
+    monkeypatch.setattr(FreeFreeCollocation, "_solve_stage", recorded)
+    state, guesses = solver.rest_state(), {}
+    for _ in range(5):
+        step = solver.advance(state, guesses=guesses, reuse=True, split=1)
+        assert step.converged, step.result.message
+        state = step.state
+    expected = [(True, True)] * 3 + [(True, False), (False, True), (False, True), (True, True)]
+    assert [(c[0], c[3]) for c in calls] == expected
+    third, first_half, second_half, after = calls[2], calls[4], calls[5], calls[6]
+    np.testing.assert_array_equal(first_half[1], third[2])
+    np.testing.assert_array_equal(second_half[1], first_half[2])
+    np.testing.assert_array_equal(after[1], second_half[2])
+
+
 def test_dynamic_stepper_pushes_and_turns_the_catheter_through_its_hand():
     """``solver.name: dynamic`` behind the facade on the curved tube: 10 mm/s for 0.3 s moves the tip 3 mm along
     the insertion axis (the hand's lag is a fraction of a millimetre), a rotation command turns the hub and the
