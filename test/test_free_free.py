@@ -457,8 +457,10 @@ def test_a_failed_step_returns_the_old_state():
 
 def test_a_halved_step_starts_from_the_latest_solution_and_hands_its_own_on(monkeypatch):
     """Warm starts follow the solution across step sizes: a step that fails and is halved starts its first half from
-    the last full step's solution, and the next full step starts from the second half's. (Kept per step size, a
-    half step started from the previous halving's solution: at m = 300 in the carotid push 8 of 10 failed.)"""
+    the last full step's solution, its second half from the extrapolation of those two (equal half steps), and the
+    next full step from the second half's solution, extrapolated with nothing of another step size. (Kept per step
+    size, a half step started from the previous halving's solution: at m = 300 in the carotid push 8 of 10
+    failed.)"""
     solver = FreeFreeCollocation(RodModel.uniform(0.3, **RUBBER), 8, time_step=2e-3,
                                  proximal=ProximalWrench(follower=(0.0, 0.0, 0.0, 5.0, 0.0, 0.0)))
     solve, calls = FreeFreeCollocation._solve_stage, []
@@ -480,8 +482,23 @@ def test_a_halved_step_starts_from_the_latest_solution_and_hands_its_own_on(monk
     assert [(c[0], c[3]) for c in calls] == expected
     third, first_half, second_half, after = calls[2], calls[4], calls[5], calls[6]
     np.testing.assert_array_equal(first_half[1], third[2])
-    np.testing.assert_array_equal(second_half[1], first_half[2])
+    np.testing.assert_allclose(second_half[1], 2.0 * first_half[2] - third[2], rtol=0, atol=1e-15)  # equal halves
     np.testing.assert_array_equal(after[1], second_half[2])
+
+
+def test_a_step_starts_from_the_last_two_solutions_extrapolated():
+    """A rod gliding at constant velocity with no load: its last two solutions, extrapolated, are the next one (the
+    base moves on by v dt, the stress stays zero), so from the third step Newton has nothing left to do; the last
+    solution alone (the base where it was) costs an iteration every step."""
+    solver = FreeFreeCollocation(RodModel.uniform(0.3, **RUBBER), 8, time_step=2e-3)
+    state, guesses, iterations = solver.rest_state(velocity=(0.5, -0.2, 0.1)), {}, []
+    for _ in range(6):
+        step = solver.advance(state, guesses=guesses, reuse=True)
+        assert step.converged, step.result.message
+        state = step.state
+        iterations.append(step.iterations)
+    assert iterations[:2] == [1, 1] and iterations[2:] == [0, 0, 0, 0]
+    np.testing.assert_allclose(solver.poses(state)[0, :3, 3], 6 * 2e-3 * np.array([0.5, -0.2, 0.1]), atol=1e-12)
 
 
 def test_dynamic_stepper_pushes_and_turns_the_catheter_through_its_hand():
