@@ -14,8 +14,8 @@ THESIS_PER_STEP_S = 1.49 * 60.0
 #: ... at this many collocation points (full mode reruns the push there, for the speed at the same m and dt).
 THESIS_POINTS = 300
 #: That run stops here (s): the tip meets the wall at about 0.018 s, so this times some 30 steps in contact besides
-#: those before. The whole 0.025 s at m = 300 took 18 min here (2026-12-21), most of it in the last 111 steps,
-#: which cost far more (mean 8.6 s): this run times the entry only.
+#: those before, the entry only. The whole push at m = 300 is run as well, with the contact at the catheter's
+#: surface (the centreline contact's 0.025 s at m = 24 alone took 535 s, with rejected steps at the carina).
 SAME_M_DURATION = 0.0195
 #: The slow insertion goes this far (m): the catheter first touches the wall at 72.4 mm inserted, and short of that
 #: both solvers only reproduce the stress-free J (they agreed to below a micrometre at 20 and 30 mm).
@@ -29,7 +29,9 @@ def run(quick: bool = False) -> dict:
     carotid scene's catheter to :data:`SLOW_TARGET` at 10 mm/s, held 1 s, by the quasi-static solver and by
     ``dynamic``: the final shapes must agree within 2 % of the inserted length (quick: 20 mm, in free space, where
     only the stress-free shape is compared). (3) Full mode: the push again at
-    the thesis' m = 300 to :data:`SAME_M_DURATION`, for the time per step at the same m and dt, in contact and out."""
+    the thesis' m = 300 to :data:`SAME_M_DURATION`, for the time per step at the same m and dt, in contact and out;
+    and the whole push at m = 300 with the contact at the catheter's surface, whose mean per step counts the steps
+    deep in the internal carotid as well."""
     points = 16 if quick else 24
     duration = 0.01 if quick else CAROTID["duration"]
     start = time.perf_counter()
@@ -43,6 +45,7 @@ def run(quick: bool = False) -> dict:
     # the speed goal is per step at the thesis' own m and dt (issue 11): the same push there, to SAME_M_DURATION
     same_m = None if quick else run_carotid_push(THESIS_POINTS, duration=SAME_M_DURATION)
     tm = None if same_m is None else step_times(same_m)
+    whole = None if quick else run_carotid_push(THESIS_POINTS, surface=True)
     target, speed = (0.02, 0.01) if quick else (SLOW_TARGET, 0.01)
     cmp_ = compare_slow_insertion("carotid", target, speed)
     wall = time.perf_counter() - start
@@ -61,6 +64,22 @@ def run(quick: bool = False) -> dict:
               f"{tm['contact_steps']} steps ({THESIS_PER_STEP_S / max(tm['contact_median'], 1e-12):.0f}), mean "
               f"{tm['mean']:.3f} ({THESIS_PER_STEP_S / max(tm['mean'], 1e-12):.0f})")
     radius = CAROTID["radius"]
+    if whole is not None:
+        walls = np.asarray(whole.step_s)[:len(whole.t)]
+        touching = np.asarray(whole.penetration) + radius > 0.0        # the surface at the wall, not the centreline
+        whole_times = {"median": float(np.median(walls)), "mean": float(np.mean(walls)),
+                       "contact_median": float(np.median(walls[touching])) if touching.any() else float("nan"),
+                       "contact_steps": int(touching.sum()), "max": float(np.max(walls)),
+                       "tip_advance_m": float(whole.tip[-1, 0] - whole.tip[0, 0]),
+                       "max_surface_penetration_m": float(np.max(whole.penetration)) + radius}
+        print(f"the whole push at m = {THESIS_POINTS} ({CAROTID['duration']:g} s), contact at the catheter's surface: "
+              f"{'completed' if whole.failed is None else f'failed at step {whole.failed}: {whole.message}'}; "
+              f"the tip advanced {whole_times['tip_advance_m'] * 1e3:.1f} mm, deepest surface penetration "
+              f"{whole_times['max_surface_penetration_m'] * 1e3:.3f} mm; s per step: median "
+              f"{whole_times['median']:.3f} ({THESIS_PER_STEP_S / whole_times['median']:.0f}x the thesis), in contact "
+              f"{whole_times['contact_median']:.3f} over {whole_times['contact_steps']} steps, mean "
+              f"{whole_times['mean']:.3f} ({THESIS_PER_STEP_S / whole_times['mean']:.0f}x), slowest "
+              f"{whole_times['max']:.1f}")
     print(f"the same push, contact at the catheter's surface: "
           f"{'completed' if lumen.failed is None else f'failed at step {lumen.failed}: {lumen.message}'}; the tip "
           f"advanced {lumen_advance * 1e3:.1f} mm; deepest surface penetration {(lumen_depth + radius) * 1e3:.3f} mm "
@@ -85,6 +104,15 @@ def run(quick: bool = False) -> dict:
         tag = f"m{THESIS_POINTS}_dt{CAROTID['time_step']:g}"
         metrics.update({f"per_step_s_{tag}": tm["median"], f"per_step_s_in_contact_{tag}": tm["contact_median"],
                         f"mean_step_s_{tag}": tm["mean"], f"push_completed_m{THESIS_POINTS}": same_m.failed is None})
+    if whole is not None:
+        tag = f"m{THESIS_POINTS}_dt{CAROTID['time_step']:g}"
+        metrics.update({f"whole_push_completed_{tag}": whole.failed is None,
+                        f"whole_push_per_step_s_{tag}": whole_times["median"],
+                        f"whole_push_mean_step_s_{tag}": whole_times["mean"],
+                        f"whole_push_per_step_s_in_contact_{tag}": whole_times["contact_median"],
+                        f"whole_push_max_step_s_{tag}": whole_times["max"],
+                        "whole_push_tip_advance_m": whole_times["tip_advance_m"],
+                        "whole_push_max_surface_penetration_m": whole_times["max_surface_penetration_m"]})
     passed = push.failed is None and inside and advance > 0.01 and cmp_.max_difference_relative <= 0.02
     return {"scenario": "ch4_carotid", "solver": "dynamic (free-free collocation) vs newton",
             "params": dict(CAROTID, points=points, duration=duration, slow_target=target, slow_speed=speed,
