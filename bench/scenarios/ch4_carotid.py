@@ -15,7 +15,8 @@ THESIS_PER_STEP_S = 1.49 * 60.0
 THESIS_POINTS = 300
 #: That run stops here (s): the tip meets the wall at about 0.018 s, so this times some 30 steps in contact besides
 #: those before, the entry only. The whole push at m = 300 is run as well, with the contact at the catheter's
-#: surface (the centreline contact's 0.025 s at m = 24 alone took 535 s, with rejected steps at the carina).
+#: surface: with the thesis' centreline contact the push dips into the carina's plateau, where at m = 24 it stops
+#: at step 493-498 of 500.
 SAME_M_DURATION = 0.0195
 #: The slow insertion goes this far (m): the catheter first touches the wall at 72.4 mm inserted, and short of that
 #: both solvers only reproduce the stress-free J (they agreed to below a micrometre at 20 and 30 mm).
