@@ -737,8 +737,10 @@ def test_a_fold_is_reported_as_relaxing_not_as_failed(tmp_path):
     try:
         obs.wait_for(lambda: obs.cmd_vel.get_subscription_count() > 0 and len(obs.joints) > 5, 60.0, "sim_node")
 
-        found, end = None, time.monotonic() + 20.0
-        while found is None and time.monotonic() < end:          # 10 mm/s: the fold is 1.1 mm away
+        # 10 mm/s: the fold is 1.1 mm away, but a fresh install's node compiles its kernels on first use, and a
+        # loaded CI machine once missed 20 s; the loop ends as soon as the fold is reported
+        found, end = None, time.monotonic() + 60.0
+        while found is None and time.monotonic() < end:
             obs.twist(0.010)
             time.sleep(0.05)
             with obs.lock:
@@ -746,7 +748,7 @@ def test_a_fold_is_reported_as_relaxing_not_as_failed(tmp_path):
             found = next((s for s in statuses if int({kv.key: kv.value for kv in s.values}.get(
                 "relaxing_steps", 0)) > 0), None)
         obs.twist(0.0)
-        assert found is not None, "no solver status with relaxing steps in 20 s"
+        assert found is not None, "no solver status with relaxing steps in 60 s"
         values = {kv.key: kv.value for kv in found.values}
         assert found.level == found.OK and "relaxing through a fold" in found.message, found.message
         assert values["failed_steps_total"] == "0" and values["drive_slipping_steps"] == "0"
