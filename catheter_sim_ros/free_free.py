@@ -136,12 +136,16 @@ SOLUTION_KEYS = ("implicit", "free", "constrained")
 
 
 def _carry_solutions(source: dict | None, target: dict | None) -> None:
-    """Copy the stages' last solutions (not the kept Jacobians) from one warm-start dict to another; the target
-    forgets the solutions before them, which were a step of another size."""
+    """Give the target warm-start dict the source's last solutions (not the kept Jacobians): a stage the source has
+    none of has none in the target either (an older one would be stale), and the target forgets the solutions
+    before them, which were a step of another size."""
     if source is None or target is None:
         return
-    target.update({key: source[key] for key in SOLUTION_KEYS if key in source})
     for key in SOLUTION_KEYS:
+        if key in source:
+            target[key] = source[key]
+        else:
+            target.pop(key, None)
         target.pop(f"{key}_previous", None)
 
 

@@ -737,8 +737,8 @@ def test_a_fold_is_reported_as_relaxing_not_as_failed(tmp_path):
     try:
         obs.wait_for(lambda: obs.cmd_vel.get_subscription_count() > 0 and len(obs.joints) > 5, 60.0, "sim_node")
 
-        # 10 mm/s: the fold is 1.1 mm away, but a fresh install's node compiles its kernels on first use, and a
-        # loaded CI machine once missed 20 s; the loop ends as soon as the fold is reported
+        # 10 mm/s: the fold is 1.1 mm away, yet one fresh-clone CI run saw no report in 20 s (cause not found; a
+        # fresh install compiles its kernels on first use); the loop ends as soon as the fold is reported
         found, end = None, time.monotonic() + 60.0
         while found is None and time.monotonic() < end:
             obs.twist(0.010)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -66,13 +67,11 @@ def run(quick: bool = False) -> dict:
               f"{tm['mean']:.3f} ({THESIS_PER_STEP_S / max(tm['mean'], 1e-12):.0f})")
     radius = CAROTID["radius"]
     if whole is not None:
-        walls = np.asarray(whole.step_s)[:len(whole.t)]
-        touching = np.asarray(whole.penetration) + radius > 0.0        # the surface at the wall, not the centreline
-        whole_times = {"median": float(np.median(walls)), "mean": float(np.mean(walls)),
-                       "contact_median": float(np.median(walls[touching])) if touching.any() else float("nan"),
-                       "contact_steps": int(touching.sum()), "max": float(np.max(walls)),
-                       "tip_advance_m": float(whole.tip[-1, 0] - whole.tip[0, 0]),
-                       "max_surface_penetration_m": float(np.max(whole.penetration)) + radius}
+        # in contact where the surface is at the wall, not the centreline: step_times on the surface's penetration
+        whole_times = dict(step_times(replace(whole, penetration=whole.penetration + radius)),
+                           max=float(np.max(whole.step_s[:len(whole.t)])),
+                           tip_advance_m=float(whole.tip[-1, 0] - whole.tip[0, 0]),
+                           max_surface_penetration_m=float(np.max(whole.penetration)) + radius)
         print(f"the whole push at m = {THESIS_POINTS} ({CAROTID['duration']:g} s), contact at the catheter's surface: "
               f"{'completed' if whole.failed is None else f'failed at step {whole.failed}: {whole.message}'}; "
               f"the tip advanced {whole_times['tip_advance_m'] * 1e3:.1f} mm, deepest surface penetration "
@@ -101,12 +100,11 @@ def run(quick: bool = False) -> dict:
                "slow_insertion_max_difference_percent": 100 * cmp_.max_difference_relative,
                "slow_insertion_tip_distance_m": cmp_.tip_distance_m,
                "slow_insertion_failed_ticks": cmp_.failed_ticks, "tick_s": cmp_.tick_s}
+    tag = f"m{THESIS_POINTS}_dt{CAROTID['time_step']:g}"
     if same_m is not None:
-        tag = f"m{THESIS_POINTS}_dt{CAROTID['time_step']:g}"
         metrics.update({f"per_step_s_{tag}": tm["median"], f"per_step_s_in_contact_{tag}": tm["contact_median"],
                         f"mean_step_s_{tag}": tm["mean"], f"push_completed_m{THESIS_POINTS}": same_m.failed is None})
     if whole is not None:
-        tag = f"m{THESIS_POINTS}_dt{CAROTID['time_step']:g}"
         metrics.update({f"whole_push_completed_{tag}": whole.failed is None,
                         f"whole_push_per_step_s_{tag}": whole_times["median"],
                         f"whole_push_mean_step_s_{tag}": whole_times["mean"],
