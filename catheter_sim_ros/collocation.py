@@ -412,10 +412,8 @@ class DynamicCollocation(StaticCollocation):
             dP[sel, :, p * m:(p + 1) * m] = cheb.basis_derivative(at).reshape(-1, 2, m)
         # unknown k * 6 + c is Lambda_c at node k: its shape function is H_c^-1 Phi_k on the node's own piece
         compliance = 1.0 / self.rod.hookean(mid)                           # (n, 6)
-        component = np.tile(np.arange(6), n_nodes)
-        value = (P[..., :, None] * compliance[:, None, None, :]).reshape(h.size, 2, 6 * n_nodes)
-        slope = (dP[..., :, None] * compliance[:, None, None, :]).reshape(h.size, 2, 6 * n_nodes)
-        object.__setattr__(self, "_end_basis", EndBasis(h, component, value, slope, self.grid.xi_o))
+        object.__setattr__(self, "_end_basis", EndBasis.factored(h, P, dP, compliance, np.arange(6), True,
+                                                                 self.grid.xi_o))
 
     def energy(self, state: NewmarkState) -> tuple[float, float]:
         """Kinetic and elastic energies of a state, in J: ``1/2 int eta^T M eta dX`` (trapezoid rule on the

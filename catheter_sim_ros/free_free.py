@@ -605,10 +605,10 @@ class FreeFreeCollocation(DynamicCollocation):
         super().__post_init__()
         # the same strain basis with six leading zero columns: the base unknowns drive no strain
         eb = self._end_basis
-        pad = np.zeros(eb.value.shape[:2] + (6,))
-        object.__setattr__(self, "_end_basis_ext", EndBasis(eb.h, np.concatenate((np.arange(6), eb.component)),
-                                                            np.concatenate((pad, eb.value), axis=2),
-                                                            np.concatenate((pad, eb.slope), axis=2), eb.xi_o))
+        pad = np.zeros(eb.shapes.shape[:2] + (1,))                   # a node whose shape function is zero
+        object.__setattr__(self, "_end_basis_ext", EndBasis.factored(
+            eb.h, np.concatenate((pad, eb.shapes), axis=2), np.concatenate((pad, eb.shape_slopes), axis=2),
+            eb.weights, np.arange(6), True, eb.xi_o))
         s0, l = self.grid.s, self.rod.length
         pts = self._kinematic_points()
         object.__setattr__(self, "_contact_X", pts)

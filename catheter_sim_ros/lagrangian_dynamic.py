@@ -106,10 +106,9 @@ class DynamicLagrangian:
         slopes = np.stack([legendre.legval(2.0 * u - 1.0, legendre.legder(np.eye(nm)[i])) for i in range(nm)],
                           axis=1) * scale * (2.0 / L)
         weight = compliance_weights(self.rod, mid)[:, list(self.basis.active)]          # (n, n_active)
-        value = (values.reshape(h.size, 2, 1, nm) * weight[:, None, :, None]).reshape(h.size, 2, -1)
-        slope = (slopes.reshape(h.size, 2, 1, nm) * weight[:, None, :, None]).reshape(h.size, 2, -1)
-        component = np.repeat(np.asarray(self.basis.active), nm)
-        object.__setattr__(self, "_end_basis", EndBasis(h, component, value, slope, grid.xi_o))
+        object.__setattr__(self, "_end_basis", EndBasis.factored(h, values.reshape(h.size, 2, nm),
+                                                                 slopes.reshape(h.size, 2, nm), weight,
+                                                                 self.basis.active, False, grid.xi_o))
 
     @property
     def size(self) -> int:

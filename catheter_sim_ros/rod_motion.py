@@ -56,6 +56,10 @@ class EndBasis:
             material (at a breakpoint the two sides differ).
         slope: their X-derivatives there, (n, 2, N) (1/m).
         xi_o: reference strain per segment, (n, 6) (constant on a segment).
+        shapes, shape_slopes, weights: optional, the same basis factored as both solvers build it (see
+            :meth:`factored`): K scalar shape functions (n, 2, K) and their slopes shared by the strain components,
+            times a weight per segment and component (n, c). :meth:`apply` then reads the K shapes instead of the N
+            columns, a sixth of the memory.
     """
 
     h: np.ndarray
@@ -63,6 +67,27 @@ class EndBasis:
     value: np.ndarray
     slope: np.ndarray
     xi_o: np.ndarray
+    shapes: np.ndarray | None = None
+    shape_slopes: np.ndarray | None = None
+    weights: np.ndarray | None = None
+
+    @classmethod
+    def factored(cls, h: np.ndarray, shapes: np.ndarray, shape_slopes: np.ndarray, weights: np.ndarray,
+                 components, by_node: bool, xi_o: np.ndarray) -> "EndBasis":
+        """The basis whose unknown for shape k and component ``components[c]`` has the shape function
+        ``shapes[..., k] * weights[:, c]``: numbered node after node with the 6 components each (``by_node``, the
+        collocation's stresses: ``components`` must be 0..5) or component after component with K modes each (the
+        Lagrangian rod's strain modes)."""
+        components = np.asarray(components, dtype=int)
+        n, K, c = shapes.shape[0], shapes.shape[2], components.size
+        if weights.shape != (n, c) or shape_slopes.shape != shapes.shape:
+            raise ValueError(f"end basis: weights must be ({n}, {c}) and shape slopes {shapes.shape}")
+        if by_node and not np.array_equal(components, np.arange(6)):
+            raise ValueError("end basis: a basis numbered node after node needs all six components")
+        order = "iek,ic->iekc" if by_node else "iek,ic->ieck"
+        component = np.tile(components, K) if by_node else np.repeat(components, K)
+        return cls(h, component, np.einsum(order, shapes, weights).reshape(n, 2, K * c),
+                   np.einsum(order, shape_slopes, weights).reshape(n, 2, K * c), xi_o, shapes, shape_slopes, weights)
 
     def __post_init__(self) -> None:
         comp = np.asarray(self.component)
@@ -77,10 +102,24 @@ class EndBasis:
             if np.all(counts == counts[0]) and np.array_equal(comp, np.repeat(active, counts[0])):
                 layout = ("component", active, int(counts[0]))
         object.__setattr__(self, "_layout", layout)
+        if self.shapes is not None and layout is None:
+            raise ValueError("end basis: a factored basis must be numbered node after node or component after "
+                             "component")
 
     def apply(self, y: np.ndarray, slope: bool = False) -> np.ndarray:
         """``P @ y`` (or ``P' @ y``) at both ends of every segment: (N,) -> (n, 2, 6)."""
-        return ((self.slope if slope else self.value) * y) @ self._one_hot
+        if self.shapes is None:
+            return ((self.slope if slope else self.value) * y) @ self._one_hot
+        # factored: five of these per residual at m = 300 read the dense (n, 2, N) basis in 4.6 ms each, the
+        # shapes in a sixth of that (the carotid push spent 40 % of a residual here)
+        f = self.shape_slopes if slope else self.shapes
+        n, K = f.shape[0], f.shape[2]
+        if self._layout[0] == "node":
+            return (f.reshape(2 * n, K) @ y.reshape(K, 6)).reshape(n, 2, 6) * self.weights[:, None, :]
+        out = np.zeros((n, 2, 6))
+        out[..., self._layout[1]] = (f.reshape(2 * n, K) @ y.reshape(-1, K).T).reshape(n, 2, -1) \
+            * self.weights[:, None, :]
+        return out
 
     def times(self, M: np.ndarray, slope: bool = False, segments: slice = slice(None)) -> np.ndarray:
         """``M @ P`` (or ``M @ P'``) for matrices M (n, 2, r, 6) at the segment ends: (n, 2, r, N), by a gather

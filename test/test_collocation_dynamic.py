@@ -7,9 +7,12 @@ import pytest
 from scipy.linalg import logm
 
 from catheter_sim_ros.analytic import cantilever_step_response
+from catheter_sim_ros.bases import StrainBasis
 from catheter_sim_ros.collocation import CollocationLoads, DynamicCollocation
+from catheter_sim_ros.free_free import FreeFreeCollocation
 from catheter_sim_ros.newton import JacobianReuse
 from catheter_sim_ros.kinematics import forward
+from catheter_sim_ros.lagrangian_dynamic import DynamicLagrangian
 from catheter_sim_ros.lie import exp_so3, vee6
 from catheter_sim_ros.newmark import NewmarkState
 from catheter_sim_ros.rod import RodModel, Section, TipShape
@@ -120,6 +123,40 @@ def test_end_basis_products_match_the_dense_basis(rng, component):
     np.testing.assert_allclose(basis.times(M[1:], segments=slice(1, 3)), (M @ P)[1:], rtol=0, atol=1e-14)
     y = rng.normal(size=N)
     np.testing.assert_allclose(basis.apply(y), P @ y, rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("by_node, components", [(True, np.arange(6)), (False, np.array([1, 2, 3])),
+                                                 (False, np.arange(6))])
+def test_a_factored_end_basis_is_the_dense_one(rng, by_node, components):
+    n, K = 4, 5
+    shapes, slopes = rng.normal(size=(n, 2, K)), rng.normal(size=(n, 2, K))
+    weights = rng.uniform(1.0, 2.0, size=(n, components.size))
+    basis = EndBasis.factored(np.ones(n), shapes, slopes, weights, components, by_node, np.zeros((n, 6)))
+    dense = EndBasis(basis.h, basis.component, basis.value, basis.slope, basis.xi_o)
+    k = 2                                   # unknown (shape k, component c) has the shape function shapes_k w_c
+    c = 1
+    j = k * 6 + c if by_node else c * K + k
+    assert basis.component[j] == components[c]
+    np.testing.assert_allclose(basis.value[..., j], shapes[..., k] * weights[:, None, c], rtol=1e-15)
+    y = rng.normal(size=basis.component.size)
+    for slope in (False, True):
+        np.testing.assert_allclose(basis.apply(y, slope), dense.apply(y, slope), rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="weights"):
+        EndBasis.factored(np.ones(n), shapes, slopes, weights[:, :1], components, by_node, np.zeros((n, 6)))
+
+
+def test_the_dynamic_solvers_build_factored_bases():
+    """The fast ``apply`` is used by every dynamic solver (its products are checked above and through every
+    rod_motion test)."""
+    rod = RodModel.uniform(0.1, outer_radius=1e-3, youngs_modulus=1e7, density=1000.0)
+    solvers = [DynamicCollocation(rod, points=6, time_step=1e-3),
+               DynamicLagrangian(rod, StrainBasis(3), time_step=1e-3),
+               FreeFreeCollocation(rod, points=6, time_step=1e-3)]
+    for basis in [solvers[0]._end_basis, solvers[1]._end_basis, solvers[2]._end_basis_ext]:
+        assert basis.shapes is not None
+    ext = solvers[2]._end_basis_ext
+    np.testing.assert_array_equal(ext.value[..., :6], 0.0)
+    np.testing.assert_array_equal(ext.value[..., 6:], solvers[2]._end_basis.value)
 
 
 # -- the thesis' cantilever (§3.5.2): l = 1 m, square 10 mm, E = 210 GPa, rho = 7800 kg/m^3, nu = 0.2 -------------
