@@ -37,7 +37,7 @@ from .lie import Ad, Ad_inv, ad, coad_matrix
 __all__ = ["EndBasis", "Motion", "rod_motion", "inertial_wrench", "fluid_drag", "MOTION_BLOCK_BYTES",
            "BLOOD_VISCOSITY"]
 
-#: The derivatives are built a few segments at a time, so that the largest intermediate, (segments, 2, 24, N) floats,
+#: The derivatives are built a few segments at a time, so that the largest intermediate, (segments, 12, N) floats,
 #: is about this many bytes and stays in cache: at m = 300 (N = 1806) the whole-rod products were 275 MB each and a
 #: free-free Jacobian took 1.7 s, most of it moving memory.
 MOTION_BLOCK_BYTES = 4 << 20
@@ -135,6 +135,24 @@ class EndBasis:
             out = M[:, :, :, layout[1], None] * w.reshape(n, 2, 1, layout[1].size, layout[2])
         return out.reshape(n, 2, r, -1)
 
+    def segment_products(self, G: np.ndarray, segments: slice = slice(None)) -> np.ndarray:
+        """``sum over e, s of G[:, e, s] @ P_es`` for matrices G (b, 2, 2, r, 6) on the ``segments`` (b of them):
+        (b, r, N), with P_e0 = P and P_e1 = P' at the segment's start (e = 0) and end (e = 1). A segment's
+        end-corrected trapezoid integral of ``M @ P`` is one such sum, so it is formed without the (b, 2, r, N)
+        products of each end."""
+        if self.shapes is None:
+            return sum(self.times(G[:, :, s], slope=bool(s), segments=segments).sum(axis=1) for s in (0, 1))
+        b, r = G.shape[0], G.shape[3]
+        F = np.stack((self.shapes[segments], self.shape_slopes[segments]), axis=2).reshape(b, 4, -1)   # (b, q, K)
+        w = self.weights[segments][:, None, None, None, :]
+        if self._layout[0] == "node":                        # unknown k * 6 + c
+            Gw = (G * w).reshape(b, 4, r, 6)                                                       # q = (e, s)
+            out = np.matmul(np.swapaxes(F, 1, 2)[:, None], np.swapaxes(Gw, 1, 2))                  # (b, r, K, 6)
+        else:                                                # unknown a * K + k, a over the active components
+            Gw = (G[..., self._layout[1]] * w).reshape(b, 4, r, -1)
+            out = np.matmul(np.moveaxis(Gw, 1, 3), F[:, None])                                     # (b, r, A, K)
+        return out.reshape(b, r, -1)
+
 
 @dataclass
 class Motion:
@@ -227,44 +245,47 @@ def rod_motion(g: np.ndarray, J: np.ndarray | None, basis: EndBasis, x: np.ndarr
     # delta a' = -(ad_v ad_f' + ad_u') zeta - ad_f' delta v + [ad_v Ad_g (-ad_{xi_dot} + c_v ad_xi)
     #            + Ad_g (-ad_{xi_ddot} + c_a ad_xi)] P + (c_v ad_v + c_a) Ad_g P'
     # (the 6 x 6 factors first, then one stacked product with zeta and one with delta v)
-    left = np.concatenate((ad_f, ad_df, ad_v @ ad_f + ad(u), ad_v @ ad_df + ad(du)), axis=2)     # (n, 2, 24, 6)
-    right = np.concatenate((ad_f, ad_df), axis=2)                                                 # (n, 2, 12, 6)
     Bv = A @ (c_v * ad_xi - ad(xi_d))
     VA = c_v * (ad_v @ A) + c_a * A
     Ca = ad_v @ Bv + A @ (c_a * ad_xi - ad(xi_dd))
+    # Each segment's increment is the end-corrected trapezoid sum_e (alpha_e g_e + beta_e g_e') of the integrands
+    # above, linear in zeta, delta v and P: the 6 x 6 factors take the rule's weights first, so that a segment
+    # needs one product with its two ends' zeta, one with their delta v and one with the basis, each (6, N), and
+    # no (2, 24, N) product per end (at m = 300 those took half of a Jacobian's section motion).
+    hh = h[:, None, None, None]
+    alpha = 0.5 * hh                                                            # f_0 and f_1
+    beta = (hh * hh / 12.0) * np.array([1.0, -1.0])[None, :, None, None]        # f'_0 - f'_1
+    Lz = np.concatenate((alpha * ad_f + beta * ad_df,
+                         alpha * (ad_v @ ad_f + ad(u)) + beta * (ad_v @ ad_df + ad(du))), axis=2)   # (n, 2, 12, 6)
+    Lz = np.swapaxes(Lz, 1, 2).reshape(h.size, 12, 12)                         # rows (v, a), columns (end, zeta)
+    Rv = np.swapaxes(alpha * ad_f + beta * ad_df, 1, 2).reshape(h.size, 6, 12)
+    Gv = np.stack((alpha * (c_v * A) + beta * Bv, beta * (c_v * A)), axis=2)   # (n, 2, 2, 6, 6): P, then P'
+    Ga = np.stack((alpha * VA + beta * Ca, beta * VA), axis=2)
     N = J.shape[2]
     d_v = np.empty((h.size + 1, 6, N))
     d_acc = np.empty((h.size + 1, 6, N))
     d_v[0] = 0.0 if base is None else base[2]
     d_acc[0] = 0.0 if base is None else base[3]
-    block = max(1, MOTION_BLOCK_BYTES // (2 * 24 * max(N, 1) * 8))
+    block = max(1, MOTION_BLOCK_BYTES // (12 * max(N, 1) * 8))
     for first in range(0, h.size, block):
-        # a few segments at a time, so that the (segments, 2, 24, N) products stay in cache; the integrals carry
+        # a few segments at a time, so that the (segments, 12, N) products stay in cache; the integrals carry
         # over from the block before
         seg = slice(first, min(first + block, h.size))
-        LZ = left[seg] @ J[ends[seg]]                                          # (b, 2, 24, N)
-        d_f = basis.times(c_v * A[seg], segments=seg)
-        d_f -= LZ[:, :, 0:6]
-        d_df = basis.times(Bv[seg], segments=seg)
-        d_df += basis.times(c_v * A[seg], slope=True, segments=seg)
-        d_df -= LZ[:, :, 6:12]
-        _integrate_into(d_v, seg, h[seg], d_f, d_df)
-        FV = right[seg] @ d_v[ends[seg]]                                       # (b, 2, 12, N)
-        d_a = basis.times(VA[seg], segments=seg)
-        d_a -= LZ[:, :, 12:18]
-        d_a -= FV[:, :, 0:6]
-        d_da = basis.times(Ca[seg], segments=seg)
-        d_da += basis.times(VA[seg], slope=True, segments=seg)
-        d_da -= LZ[:, :, 18:24]
-        d_da -= FV[:, :, 6:12]
-        _integrate_into(d_acc, seg, h[seg], d_a, d_da)
+        b = seg.stop - seg.start
+        LZ = Lz[seg] @ J[ends[seg]].reshape(b, 12, N)                          # (b, 12, N)
+        inc = basis.segment_products(Gv[seg], seg)
+        inc -= LZ[:, :6]
+        _accumulate(d_v, seg, inc)
+        inc = basis.segment_products(Ga[seg], seg)
+        inc -= LZ[:, 6:]
+        inc -= Rv[seg] @ d_v[ends[seg]].reshape(b, 12, N)
+        _accumulate(d_acc, seg, inc)
     return Motion(v, acc, d_v, d_acc)
 
 
-def _integrate_into(out: np.ndarray, segments: slice, h: np.ndarray, f: np.ndarray, df: np.ndarray) -> None:
-    """:func:`_corrected_trapezoid` over the ``segments`` of ``out`` (n+1, ...), from ``out`` at their first node:
-    fills the nodes after each of them."""
-    inc = _segment_integrals(h, f, df)
+def _accumulate(out: np.ndarray, segments: slice, inc: np.ndarray) -> None:
+    """Fill ``out`` (n+1, ...) at the nodes after each of the ``segments`` from ``out`` at their first node and the
+    segments' increments ``inc`` (modified)."""
     inc[0] += out[segments.start]
     np.cumsum(inc, axis=0, out=out[segments.start + 1:segments.stop + 1])
 

@@ -141,6 +141,15 @@ def test_a_factored_end_basis_is_the_dense_one(rng, by_node, components):
     y = rng.normal(size=basis.component.size)
     for slope in (False, True):
         np.testing.assert_allclose(basis.apply(y, slope), dense.apply(y, slope), rtol=1e-12, atol=1e-12)
+    # a segment's sum over its ends e of G_e0 @ P_e + G_e1 @ P'_e, from the explicit (6, N) matrices
+    P = np.zeros((n, 2, 2, 6, basis.component.size))
+    P[:, :, 0, basis.component, np.arange(basis.component.size)] = basis.value
+    P[:, :, 1, basis.component, np.arange(basis.component.size)] = basis.slope
+    G = rng.normal(size=(n, 2, 2, 3, 6))
+    expected = np.einsum("iesrc,iescj->irj", G, P)
+    for b in (basis, dense):
+        np.testing.assert_allclose(b.segment_products(G), expected, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(b.segment_products(G[1:3], slice(1, 3)), expected[1:3], rtol=1e-12, atol=1e-12)
     with pytest.raises(ValueError, match="weights"):
         EndBasis.factored(np.ones(n), shapes, slopes, weights[:, :1], components, by_node, np.zeros((n, 6)))
 
