@@ -32,7 +32,7 @@ from .lie import Ad_inv, ad, coad_matrix, hat3
 from .newmark import Newmark, NewmarkState
 from .newton import JacobianReuse, NewtonOutcome, newton, simplified_newton
 from .rod import RodModel
-from .rod_motion import EndBasis, fluid_drag, inertial_wrench, rod_motion
+from .rod_motion import EndBasis, fluid_drag, rod_motion
 
 __all__ = ["CollocationLoads", "StaticCollocation", "DynamicCollocation", "CollocationEvaluation",
            "CollocationResult", "CollocationSettings",
@@ -289,9 +289,8 @@ class StaticCollocation:
             # (2.8): Lambda' = M eta_dot - ad_eta^T M eta + ad_xi^T Lambda - Fbar
             x_dot, x_ddot, c_v, c_a = motion
             mo = rod_motion(kin.g, kin.J, self._end_basis, x, x_dot, x_ddot, c_v, c_a, derivatives=jacobian)
-            eta, eta_dot, d_eta, d_eta_dot = mo.body(kin.g[idx], None if kin.J is None else kin.J[idx], idx)
-            inertial, d_inertial = inertial_wrench(self._node_inertia, eta, eta_dot, d_eta, d_eta_dot,
-                                                   self._node_drag)
+            inertial, d_inertial = mo.inertial(kin.g[idx], None if kin.J is None else kin.J[idx], idx,
+                                               self._node_inertia, self._node_drag)
             res += inertial
         tip_world = np.concatenate((np.asarray(loads.tip_moment, dtype=float), np.asarray(loads.tip_force, float)))
         Rl = R[-1]

@@ -43,7 +43,7 @@ from .kinematics import forward
 from .lie import Ad, Ad_inv, ad, coad_matrix, cross, exp_so3, hat3, vee3
 from .newmark import NewmarkState
 from .newton import JacobianReuse, newton, simplified_newton
-from .rod_motion import BLOOD_VISCOSITY, EndBasis, inertial_wrench, rod_motion
+from .rod_motion import BLOOD_VISCOSITY, EndBasis, rod_motion
 
 if TYPE_CHECKING:
     from .steppers import StepOutcome
@@ -773,9 +773,8 @@ class FreeFreeCollocation(DynamicCollocation):
         Fbar[:, 3:] += np.einsum("kji,kj->ki", R, world_force)
         Fbar[:, :3] += np.einsum("kji,j->ki", R, dist[:3])
         res = np.einsum("kji,kj->ki", ad(xi), lam) - Fbar - (lam.T @ self._differentiation).T
-        eta, eta_dot, d_eta, d_eta_dot = mo.body(kin.g[idx], None if Jext is None else Jext[idx], idx)
-        inertial, d_inertial = inertial_wrench(self._node_inertia, eta, eta_dot, d_eta, d_eta_dot,
-                                               self._node_drag)
+        inertial, d_inertial = mo.inertial(kin.g[idx], None if Jext is None else Jext[idx], idx, self._node_inertia,
+                                           self._node_drag)
         res += inertial
         Rl = R[-1]
         F_plus = np.asarray(loads.follower_tip_wrench, dtype=float) + np.concatenate(

@@ -33,7 +33,7 @@ from .lie import Ad_inv, coad_matrix, cross, hat3
 from .newmark import Newmark, NewmarkState
 from .newton import JacobianReuse, NewtonOutcome, newton, simplified_newton
 from .rod import RodModel
-from .rod_motion import EndBasis, inertial_wrench, rod_motion
+from .rod_motion import EndBasis, rod_motion
 
 __all__ = ["DynamicLagrangian", "LagrangianEvaluation"]
 
@@ -139,8 +139,7 @@ class DynamicLagrangian:
             q_dot, q_ddot, c_v, c_a = motion
             mo = rod_motion(kin.g, kin.J, self._end_basis, q, q_dot, q_ddot, c_v, c_a, derivatives=jacobian)
             nodes = np.arange(r.shape[0])
-            eta, eta_dot, d_eta, d_eta_dot = mo.body(kin.g, kin.J if jacobian else None, nodes)
-            w, dw = inertial_wrench(self._node_inertia, eta, eta_dot, d_eta, d_eta_dot)
+            w, dw = mo.inertial(kin.g, kin.J if jacobian else None, nodes, self._node_inertia)
             AiT = np.swapaxes(Ad_inv(kin.g), 1, 2)                               # Ad_g^{-T}: body -> spatial
             f_in = (AiT @ w[..., None])[..., 0]
             F += f_in

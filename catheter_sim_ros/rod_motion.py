@@ -178,6 +178,25 @@ class Motion:
         d_eta_dot = Ai @ (self.d_acceleration[nodes] + ad(a) @ J)
         return eta, eta_dot, d_eta, d_eta_dot
 
+    def inertial(self, g: np.ndarray, J: np.ndarray | None, nodes, inertia: np.ndarray,
+                 drag: np.ndarray | None = None) -> tuple:
+        """:func:`inertial_wrench` of the body velocity and acceleration at ``nodes`` (see :meth:`body`), and its
+        derivative (k, 6, N) or None, with the 6 x 6 factors multiplied first: ``dw = (M Ad^-1) delta a_s + (K
+        Ad^-1) delta eta_s + (M Ad^-1 ad_a + K Ad^-1 ad_eta_s) zeta`` (K = dw/d eta), three (6, N) products per
+        node where composing :meth:`body` with :func:`inertial_wrench` takes seven."""
+        eta, eta_dot, _, _ = self.body(g, None, nodes)
+        w, _ = inertial_wrench(inertia, eta, eta_dot, drag=drag)
+        if self.d_velocity is None or J is None:
+            return w, None
+        Ai = Ad_inv(g)
+        MA = inertia[..., None] * Ai
+        KA = _inertial_rate_factor(inertia, eta, drag) @ Ai
+        v, a = self.velocity[nodes], self.acceleration[nodes]
+        dw = MA @ self.d_acceleration[nodes]
+        dw += KA @ self.d_velocity[nodes]
+        dw += (MA @ ad(a) + KA @ ad(v)) @ J
+        return w, dw
+
 
 def _segment_integrals(h: np.ndarray, f: np.ndarray, df: np.ndarray) -> np.ndarray:
     """Each segment's integral (n, ...) by the end-corrected trapezoid rule, from values f (n, 2, ...) and
@@ -331,8 +350,12 @@ def inertial_wrench(inertia: np.ndarray, eta: np.ndarray, eta_dot: np.ndarray, d
         w = w + drag * eta
     if d_eta is None:
         return w, None
-    dw = inertia[..., None] * d_eta_dot - coad_matrix(p) @ d_eta - \
-        np.swapaxes(ad(eta), -1, -2) @ (inertia[..., None] * d_eta)
+    return w, inertia[..., None] * d_eta_dot + _inertial_rate_factor(inertia, eta, drag) @ d_eta
+
+
+def _inertial_rate_factor(inertia: np.ndarray, eta: np.ndarray, drag: np.ndarray | None) -> np.ndarray:
+    """d w / d eta (k, 6, 6) of :func:`inertial_wrench`: ``-M(M eta) - ad_eta^T M + C``."""
+    K = -coad_matrix(inertia * eta) - np.swapaxes(ad(eta), -1, -2) * inertia[..., None, :]
     if drag is not None:
-        dw += drag[..., None] * d_eta
-    return w, dw
+        K[..., np.arange(6), np.arange(6)] += drag
+    return K

@@ -13,10 +13,10 @@ from catheter_sim_ros.free_free import FreeFreeCollocation
 from catheter_sim_ros.newton import JacobianReuse
 from catheter_sim_ros.kinematics import forward
 from catheter_sim_ros.lagrangian_dynamic import DynamicLagrangian
-from catheter_sim_ros.lie import exp_so3, vee6
+from catheter_sim_ros.lie import exp_se3, exp_so3, vee6
 from catheter_sim_ros.newmark import NewmarkState
 from catheter_sim_ros.rod import RodModel, Section, TipShape
-from catheter_sim_ros.rod_motion import EndBasis, rod_motion
+from catheter_sim_ros.rod_motion import EndBasis, Motion, inertial_wrench, rod_motion
 
 
 def _three_pieces():
@@ -152,6 +152,32 @@ def test_a_factored_end_basis_is_the_dense_one(rng, by_node, components):
         np.testing.assert_allclose(b.segment_products(G[1:3], slice(1, 3)), expected[1:3], rtol=1e-12, atol=1e-12)
     with pytest.raises(ValueError, match="weights"):
         EndBasis.factored(np.ones(n), shapes, slopes, weights[:, :1], components, by_node, np.zeros((n, 6)))
+
+
+@pytest.mark.parametrize("with_drag", [False, True])
+def test_the_fused_inertial_term_is_the_composed_one(rng, with_drag):
+    """Motion.inertial (three fused products) against inertial_wrench of Motion.body, derivatives included, and
+    the derivative against central differences of the composed term along a random direction."""
+    k, N = 4, 9
+    g = exp_se3(rng.normal(size=(k, 6)))
+    J = rng.normal(size=(k, 6, N))
+    motion = Motion(rng.normal(size=(k, 6)), rng.normal(size=(k, 6)), rng.normal(size=(k, 6, N)),
+                    rng.normal(size=(k, 6, N)))
+    inertia = rng.uniform(0.5, 2.0, size=(k, 6))
+    drag = rng.uniform(0.1, 1.0, size=(k, 6)) if with_drag else None
+    nodes = np.arange(k)
+    w, dw = motion.inertial(g, J, nodes, inertia, drag)
+    w_ref, dw_ref = inertial_wrench(inertia, *motion.body(g, J, nodes), drag=drag)
+    np.testing.assert_allclose(w, w_ref, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(dw, dw_ref, rtol=1e-12, atol=1e-12)
+    d = rng.normal(size=N)
+    eps = 1e-6
+
+    def moved(t):                        # the motion and poses moved along x + t d (delta g = hat(J d) g)
+        m = Motion(motion.velocity + t * motion.d_velocity @ d, motion.acceleration + t * motion.d_acceleration @ d)
+        return m.inertial(exp_se3(t * (J @ d)) @ g, None, nodes, inertia, drag)[0]
+    np.testing.assert_allclose(dw @ d, (moved(eps) - moved(-eps)) / (2 * eps), rtol=1e-6, atol=1e-7)
+    assert motion.inertial(g, None, nodes, inertia, drag)[1] is None
 
 
 def test_the_dynamic_solvers_build_factored_bases():
