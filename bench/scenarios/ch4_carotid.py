@@ -12,13 +12,11 @@ from .ch4_helical_friction import step_times
 
 #: Per time step in the thesis: 1.49 min at m = 300 (Xeon W-2245 at 3.9 GHz).
 THESIS_PER_STEP_S = 1.49 * 60.0
-#: ... at this many collocation points (full mode reruns the push there, for the speed at the same m and dt).
+#: ... at this many collocation points (full mode reruns the whole push there, with the thesis' centreline contact
+#: and with ours at the surface, for the speed at the same m and dt and the shape at the thesis' resolution: at
+#: m = 24 the centreline contact dips into the carina's plateau and stops at step 498 of 500, at m = 300 it
+#: completes).
 THESIS_POINTS = 300
-#: That run stops here (s): the tip meets the wall at about 0.018 s, so this times some 30 steps in contact besides
-#: those before, the entry only. The whole push at m = 300 is run as well, with the contact at the catheter's
-#: surface: with the thesis' centreline contact the push dips into the carina's plateau, where at m = 24 it stops
-#: at step 493-498 of 500.
-SAME_M_DURATION = 0.0195
 #: The slow insertion goes this far (m): the catheter first touches the wall at 72.4 mm inserted, and short of that
 #: both solvers only reproduce the stress-free J (they agreed to below a micrometre at 20 and 30 mm).
 SLOW_TARGET = 0.08
@@ -30,10 +28,9 @@ def run(quick: bool = False) -> dict:
     catheter advances and its centreline stays within a catheter radius of the wall. (2) A slow insertion of the
     carotid scene's catheter to :data:`SLOW_TARGET` at 10 mm/s, held 1 s, by the quasi-static solver and by
     ``dynamic``: the final shapes must agree within 2 % of the inserted length (quick: 20 mm, in free space, where
-    only the stress-free shape is compared). (3) Full mode: the push again at
-    the thesis' m = 300 to :data:`SAME_M_DURATION`, for the time per step at the same m and dt, in contact and out;
-    and the whole push at m = 300 with the contact at the catheter's surface, whose mean per step counts the steps
-    deep in the internal carotid as well."""
+    only the stress-free shape is compared). (3) Full mode: the whole push again at the thesis' m = 300, with the
+    thesis' centreline contact and with the contact at the catheter's surface, for the time per step at the same m
+    and dt, in contact and out, and whether the centreline stays within a catheter radius of the wall there."""
     points = 16 if quick else 24
     duration = 0.01 if quick else CAROTID["duration"]
     start = time.perf_counter()
@@ -44,9 +41,10 @@ def run(quick: bool = False) -> dict:
     lumen = run_carotid_push(points, duration=duration, surface=True)
     lumen_advance = float(lumen.tip[-1, 0] - lumen.tip[0, 0]) if len(lumen.t) else 0.0
     lumen_depth = float(np.max(lumen.penetration)) if len(lumen.t) else float("nan")
-    # the speed goal is per step at the thesis' own m and dt (issue 11): the same push there, to SAME_M_DURATION
-    same_m = None if quick else run_carotid_push(THESIS_POINTS, duration=SAME_M_DURATION)
+    # the speed goal is per step at the thesis' own m and dt (issue 11): the same push there
+    same_m = None if quick else run_carotid_push(THESIS_POINTS)
     tm = None if same_m is None else step_times(same_m)
+    same_m_depth = float(np.max(same_m.penetration)) if same_m is not None and len(same_m.t) else float("nan")
     whole = None if quick else run_carotid_push(THESIS_POINTS, surface=True)
     target, speed = (0.02, 0.01) if quick else (SLOW_TARGET, 0.01)
     cmp_ = compare_slow_insertion("carotid", target, speed)
@@ -59,8 +57,10 @@ def run(quick: bool = False) -> dict:
           f"{push.per_step_s * 1e3:.2f} ms/step median, {push.iterations:.2f} iterations/step, "
           f"thesis/ours {THESIS_PER_STEP_S / max(push.per_step_s, 1e-12):.0f} (thesis at m = 300)")
     if same_m is not None:
-        print(f"the same push at the thesis' m = {THESIS_POINTS} to {SAME_M_DURATION:g} s: "
+        print(f"the same push at the thesis' m = {THESIS_POINTS}: "
               f"{'completed' if same_m.failed is None else f'failed at step {same_m.failed}: {same_m.message}'}; "
+              f"the tip advanced {(same_m.tip[-1, 0] - same_m.tip[0, 0]) * 1e3:.1f} mm, deepest centreline "
+              f"penetration {same_m_depth * 1e3:.3f} mm; "
               f"{same_m.iterations:.2f} iterations/step; s per step: median {tm['median']:.3f} (thesis/ours "
               f"{THESIS_PER_STEP_S / max(tm['median'], 1e-12):.0f}), in contact {tm['contact_median']:.3f} over "
               f"{tm['contact_steps']} steps ({THESIS_PER_STEP_S / max(tm['contact_median'], 1e-12):.0f}), mean "
@@ -103,7 +103,10 @@ def run(quick: bool = False) -> dict:
     tag = f"m{THESIS_POINTS}_dt{CAROTID['time_step']:g}"
     if same_m is not None:
         metrics.update({f"per_step_s_{tag}": tm["median"], f"per_step_s_in_contact_{tag}": tm["contact_median"],
-                        f"mean_step_s_{tag}": tm["mean"], f"push_completed_m{THESIS_POINTS}": same_m.failed is None})
+                        f"mean_step_s_{tag}": tm["mean"], f"push_completed_m{THESIS_POINTS}": same_m.failed is None,
+                        f"push_tip_advance_m{THESIS_POINTS}_m": float(same_m.tip[-1, 0] - same_m.tip[0, 0]),
+                        f"push_max_penetration_m{THESIS_POINTS}_m": same_m_depth,
+                        f"push_inside_m{THESIS_POINTS}": bool(same_m_depth < CAROTID["radius"])})
     if whole is not None:
         metrics.update({f"whole_push_completed_{tag}": whole.failed is None,
                         f"whole_push_per_step_s_{tag}": whole_times["median"],
@@ -115,7 +118,7 @@ def run(quick: bool = False) -> dict:
     passed = push.failed is None and inside and advance > 0.01 and cmp_.max_difference_relative <= 0.02
     return {"scenario": "ch4_carotid", "solver": "dynamic (free-free collocation) vs newton",
             "params": dict(CAROTID, points=points, duration=duration, slow_target=target, slow_speed=speed,
-                           thesis_points=THESIS_POINTS, same_m_duration=SAME_M_DURATION),
+                           thesis_points=THESIS_POINTS),
             "wall_time_s": wall, "sim_time_s": duration, "steps": int(len(push.t)),
             "samples": {"t": push.t.tolist(), "tip": push.tip.tolist()}, "metrics": metrics,
             "passed": bool(passed)}
