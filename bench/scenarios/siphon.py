@@ -68,10 +68,12 @@ def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) ->
     vessel's radius at the nearest centreline point, every ``PENETRATION_EVERY`` ticks), and how far the tip's
     projection on the route lies ahead of the insertion point's by more than the inserted length: a catheter that
     follows the lumen's centreline leads by nothing, one that takes the inside of the bends by a few mm, one
-    that has cut through a septum into a later limb of the route by the limbs' arc-length gap."""
+    that has cut through a septum into a later limb of the route by the limbs' arc-length gap; and how far it
+    lies behind (the tip's lag: a shaft that prolapses into a wide segment while the tip is held lags by the
+    length it buckled into, so "reached" alone does not say the tip got there), the largest and the last."""
     tree = cKDTree(route)
     times, conv, relaxing, streak, start = [], [], 0, 0, time.perf_counter()
-    ahead_of_catheter, deepest, route_lead = 0.0, -np.inf, -np.inf
+    ahead_of_catheter, deepest, route_lead, route_lag = 0.0, -np.inf, -np.inf, -np.inf
     path = CentrelinePath(route, np.zeros(len(route)) if route_radii is None else route_radii, ())
     entry = path.project(sim.scene.insertion.point)[0]
     rod, wall = sim.scene.rod, sim.scene.wall
@@ -88,7 +90,8 @@ def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) ->
         if route_radii is not None and len(times) % PENETRATION_EVERY == 0:
             _, surface_gap = surface_penetration(wall, rod, st.arc_length, st.positions, st.inserted_length)
             deepest = max(deepest, float(np.max(surface_gap / route_radii[tree.query(st.positions)[1]])))
-            route_lead = max(route_lead, path.project(st.positions[-1])[0] - entry - st.inserted_length)
+            lead = path.project(st.positions[-1])[0] - entry - st.inserted_length
+            route_lead, route_lag = max(route_lead, lead), max(route_lag, -lead)
         if st.inserted_length >= end - 1e-9:
             why = "reached"
             break
@@ -99,10 +102,12 @@ def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) ->
             why = f"stopped after {RUN_WALL_LIMIT:g} s of wall time"
             break
     ms = np.array(times) * 1e3
+    last_lag = entry + st.inserted_length - path.project(st.positions[-1])[0]
     return dict(inserted=float(st.inserted_length), target=float(end), why=why, ticks=len(ms),
                 converged=int(np.sum(conv)), relaxing=relaxing, median_ms=float(np.median(ms)),
                 p99_ms=float(np.percentile(ms, 99)), max_ms=float(ms.max()), device_lead_m=float(ahead_of_catheter),
-                penetration=deepest, route_lead_m=route_lead, message=st.message[:120])
+                penetration=deepest, route_lead_m=route_lead, route_lag_m=float(max(route_lag, last_lag)),
+                final_lag_m=float(last_lag), message=st.message[:120])
 
 
 def _run(preset: str, tortuosity: float, steered: bool, sim_cache: dict):
@@ -116,7 +121,7 @@ def _run(preset: str, tortuosity: float, steered: bool, sim_cache: dict):
 
 
 HEADER = (f"{'mode':>8} {'inserted':>9} {'conv':>11} {'relax':>5} {'median':>8} {'p99':>8} {'max':>8} "
-          f"{'pen %r':>6} {'lead':>7}  outcome")
+          f"{'pen %r':>6} {'lead':>7} {'lag':>7} {'end lag':>7}  outcome")
 
 
 def record(metrics: dict, key: str, label: str, steered: bool, r: dict) -> bool:
@@ -126,7 +131,8 @@ def record(metrics: dict, key: str, label: str, steered: bool, r: dict) -> bool:
     mode = "steered" if steered else "straight"
     print(f"{label} {mode:>8} {r['inserted'] * 1e3:7.1f}mm {r['converged']:5d}/{r['ticks']:<5d} {r['relaxing']:5d} "
           f"{r['median_ms']:7.2f}ms {r['p99_ms']:7.2f}ms {r['max_ms']:7.1f}ms {100 * r['penetration']:6.2f} "
-          f"{r['route_lead_m'] * 1e3:5.1f}mm  {r['why']}"
+          f"{r['route_lead_m'] * 1e3:5.1f}mm {r['route_lag_m'] * 1e3:5.1f}mm {r['final_lag_m'] * 1e3:5.1f}mm  "
+          f"{r['why']}"
           + (f": {r['message']}" if r["why"] != "reached" else ""))
     key = f"{key}_{mode}"
     metrics.update({f"{key}_inserted_m": r["inserted"], f"{key}_target_m": r["target"],
@@ -134,7 +140,8 @@ def record(metrics: dict, key: str, label: str, steered: bool, r: dict) -> bool:
                     f"{key}_p99_ms": r["p99_ms"], f"{key}_max_ms": r["max_ms"], f"{key}_median_ms": r["median_ms"],
                     f"{key}_device_lead_m": r["device_lead_m"],
                     f"{key}_surface_penetration_of_radius": r["penetration"],
-                    f"{key}_tip_route_lead_m": r["route_lead_m"]})
+                    f"{key}_tip_route_lead_m": r["route_lead_m"], f"{key}_tip_route_lag_m": r["route_lag_m"],
+                    f"{key}_tip_final_route_lag_m": r["final_lag_m"]})
     assert r["device_lead_m"] <= SPEED * DT + 1e-12, "the device ran ahead of the catheter"
     served = (r["converged"] + r["relaxing"]) / r["ticks"]
     return r["why"] == "reached" and served >= 0.999 and r["p99_ms"] <= 20.0
