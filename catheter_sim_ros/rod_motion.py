@@ -59,7 +59,7 @@ class EndBasis:
         shapes, shape_slopes, weights: optional, the same basis factored as both solvers build it (see
             :meth:`factored`): K scalar shape functions (n, 2, K) and their slopes shared by the strain components,
             times a weight per segment and component (n, c). :meth:`apply` then reads the K shapes instead of the N
-            columns, a sixth of the memory.
+            columns (a sixth of the memory for the collocation's stresses).
     """
 
     h: np.ndarray
@@ -111,7 +111,7 @@ class EndBasis:
         if self.shapes is None:
             return ((self.slope if slope else self.value) * y) @ self._one_hot
         # factored: five of these per residual at m = 300 read the dense (n, 2, N) basis in 4.6 ms each, the
-        # shapes in a sixth of that (the carotid push spent 40 % of a residual here)
+        # shapes in a sixth of that (the carotid push spent about 60 % of a residual here)
         f = self.shape_slopes if slope else self.shapes
         n, K = f.shape[0], f.shape[2]
         if self._layout[0] == "node":
@@ -183,7 +183,7 @@ class Motion:
         """:func:`inertial_wrench` of the body velocity and acceleration at ``nodes`` (see :meth:`body`), and its
         derivative (k, 6, N) or None, with the 6 x 6 factors multiplied first: ``dw = (M Ad^-1) delta a_s + (K
         Ad^-1) delta eta_s + (M Ad^-1 ad_a + K Ad^-1 ad_eta_s) zeta`` (K = dw/d eta), three (6, N) products per
-        node where composing :meth:`body` with :func:`inertial_wrench` takes seven."""
+        node where :meth:`body` followed by :func:`inertial_wrench` took six."""
         eta, eta_dot, _, _ = self.body(g, None, nodes)
         w, _ = inertial_wrench(inertia, eta, eta_dot, drag=drag)
         if self.d_velocity is None or J is None:
