@@ -32,8 +32,8 @@ except ImportError:                    # pragma: no cover - exercised only where
             return f
         return wrap
 
-__all__ = ["AVAILABLE", "forward_poses", "forward_tangents", "generalized_force", "wrench_hessian_factors",
-           "blob_field", "contact_law", "peak_search", "warm_up"]
+__all__ = ["AVAILABLE", "forward_poses", "poses_from_strains", "forward_tangents", "generalized_force",
+           "wrench_hessian_factors", "blob_field", "contact_law", "peak_search", "warm_up"]
 
 _FACTORIALS = np.array([float(math.factorial(j)) for j in range(80)])
 
@@ -82,10 +82,6 @@ def forward_poses(q, Phi_g, xi_o, h, g0, magnus_c):
     n = h.shape[0]
     k = q.shape[0]
     xi_g = np.empty((n, 2, 6))
-    Omega = np.empty((n, 6))
-    g = np.zeros((n + 1, 4, 4))
-    g[0] = g0
-    bound = 0.0
     for i in range(n):
         for p in range(2):
             for a in range(6):
@@ -93,6 +89,19 @@ def forward_poses(q, Phi_g, xi_o, h, g0, magnus_c):
                 for b in range(k):
                     s += Phi_g[i, p, a, b] * q[b]
                 xi_g[i, p, a] = s + xi_o[i, a]
+    Omega, g, bound = poses_from_strains(xi_g, h, g0, magnus_c)
+    return xi_g, Omega, g, bound
+
+
+@njit(cache=True, nogil=True)
+def poses_from_strains(xi_g, h, g0, magnus_c):
+    """:func:`forward_poses` from the strains at the Gauss points (n, 2, 6): ``(Omega, g, bound)``."""
+    n = h.shape[0]
+    Omega = np.empty((n, 6))
+    g = np.zeros((n + 1, 4, 4))
+    g[0] = g0
+    bound = 0.0
+    for i in range(n):
         x1 = xi_g[i, 0]
         x2 = xi_g[i, 1]
         hh = 0.5 * h[i]
@@ -136,7 +145,7 @@ def forward_poses(q, Phi_g, xi_o, h, g0, magnus_c):
                 g[i + 1, r, c] = Rg[r, 0] * E[0, c] + Rg[r, 1] * E[1, c] + Rg[r, 2] * E[2, c]
             g[i + 1, r, 3] = g[i, r, 3] + Rg[r, 0] * pe[0] + Rg[r, 1] * pe[1] + Rg[r, 2] * pe[2]
         g[i + 1, 3, 3] = 1.0
-    return xi_g, Omega, g, bound
+    return Omega, g, bound
 
 
 @njit(cache=True, nogil=True)
@@ -712,6 +721,7 @@ def warm_up() -> float:
     Phi_g = np.zeros((n, 2, 6, k))
     h = np.full(n, 1e-3)
     xi_g, Omega, g, _ = forward_poses(q, Phi_g, np.zeros((n, 6)), h, np.eye(4), 0.1)
+    poses_from_strains(xi_g, h, np.eye(4), 0.1)
     S, B, C, J = forward_tangents(Omega, xi_g, Phi_g, h, g, 2, 0.1)
     hankel = np.zeros((2, 2))
     hankel.setflags(write=False)             # kinematics caches the coefficients read-only

@@ -218,7 +218,7 @@ class StaticCollocation:
         for c in range(6):                                                 # xi_c = H_c^-1 sum_j Lambda_m[c, j] Phi_j
             Phi_g[:, :, c, :, c] = compliance[:, None, c, None] * P
         grid = Grid(s0, X, h, np.searchsorted(X, nodes), Phi_g.reshape(h.size, 2, 6, 6 * len(pieces) * m),
-                    self.rod.reference_strain(mid), l)
+                    self.rod.reference_strain(mid), l, strain_shapes=(P, compliance))
         object.__setattr__(self, "grid", grid)
         # the node equations: balance, except at the last node of each piece (continuity / the tip condition)
         D = np.zeros((nodes.size, nodes.size))

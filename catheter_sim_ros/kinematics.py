@@ -75,6 +75,9 @@ class Grid:
         Phi_g: strain basis at the two Gauss points of every segment, (n, 2, 6, k).
         xi_o: reference strain on every segment, (n, 6) (constant per segment).
         pieces: (start, end) of the sub-intervals with constant H, for the stiffness quadrature.
+        strain_shapes: optional, Phi_g factored as the collocation builds it, ``(P, w)``: unknown ``j * 6 + c``
+            drives strain c with ``P[i, p, j] * w[i, c]`` (P (n, 2, k / 6), w (n, 6)). :meth:`strains` then reads
+            P, a 36th of Phi_g (69 MB at m = 300).
     """
 
     s: float
@@ -86,10 +89,19 @@ class Grid:
     length: float
     contact_weight: np.ndarray | None = None
     segment_blend: np.ndarray | None = None
+    strain_shapes: tuple | None = None
 
     @property
     def n_segments(self) -> int:
         return self.h.shape[0]
+
+    def strains(self, q: np.ndarray) -> np.ndarray:
+        """The strains xi at the two Gauss points of every segment for unknowns q (k,): (n, 2, 6) (1/m)."""
+        if self.strain_shapes is None:
+            return self.Phi_g @ q + self.xi_o[:, None, :]
+        P, w = self.strain_shapes
+        n, K = P.shape[0], P.shape[2]
+        return (P.reshape(2 * n, K) @ q.reshape(K, 6)).reshape(n, 2, 6) * w[:, None, :] + self.xi_o[:, None, :]
 
     @property
     def inserted_length(self) -> float:
@@ -302,12 +314,17 @@ def forward(q: np.ndarray, grid: Grid, g0: np.ndarray, derivatives: bool = True,
     :func:`generalized_force`)."""
     if _use_kernels(compiled):
         q = np.ascontiguousarray(q, dtype=float)
-        xi_g, Omega, g, bound = _kernels.forward_poses(q, grid.Phi_g, grid.xi_o, grid.h,
-                                                       np.ascontiguousarray(g0, dtype=float), MAGNUS_C)
+        g0 = np.ascontiguousarray(g0, dtype=float)
+        if grid.strain_shapes is None:
+            xi_g, Omega, g, bound = _kernels.forward_poses(q, grid.Phi_g, grid.xi_o, grid.h, g0, MAGNUS_C)
+        else:
+            # the factored strains first: the kernel's dense loop read all of Phi_g, half of a free-free residual
+            xi_g = grid.strains(q)
+            Omega, g, bound = _kernels.poses_from_strains(xi_g, grid.h, g0, MAGNUS_C)
         K = series_terms_for_bound(bound)
     else:
         h = grid.h
-        xi_g = grid.Phi_g @ q + grid.xi_o[:, None, :]                       # (n, 2, 6)
+        xi_g = grid.strains(q)                                               # (n, 2, 6)
         x1, x2 = xi_g[:, 0], xi_g[:, 1]
         Omega = 0.5 * h[:, None] * (x1 + x2) + MAGNUS_C * (h * h)[:, None] * (ad(x1) @ x2[..., None])[..., 0]
         g = _cumulative_poses(g0, exp_se3(Omega))

@@ -5,11 +5,14 @@ on a rod with sections and a pre-shaped tip (so the reference strain, the compli
 twists are exercised), on a straight rod (the Taylor branch of the exponential), at points in every regime of
 the blob culling (inside the taper, in the window, beyond the cut-off) and at nodes in every regime of the
 contact law."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from catheter_sim_ros import Simulation, _kernels, surfaces
 from catheter_sim_ros.bases import StrainBasis
+from catheter_sim_ros.collocation import DynamicCollocation
 from catheter_sim_ros.kinematics import base_pose, build_grid, forward, generalized_force, transmitted_wrench_hessian
 from catheter_sim_ros.rod import RodModel
 
@@ -81,12 +84,31 @@ def test_compiled_blob_field_equals_the_numpy_reference(wall_of, rng):
             np.testing.assert_array_equal(fast.hessian == 0.0, ref.hessian == 0.0)   # the same rows masked
 
 
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_factored_strain_basis_gives_the_dense_kinematics(compiled, rng):
+    """The collocation's grid keeps Phi_g factored (strain_shapes): its strains, poses and Jacobians are those of
+    the dense Phi_g, by both the kernels and the NumPy reference."""
+    rod = RodModel.uniform(0.2, outer_radius=1e-3, youngs_modulus=1e7, density=1000.0)
+    grid = DynamicCollocation(rod, points=7, time_step=1e-3).grid
+    P, w = grid.strain_shapes
+    dense = replace(grid, strain_shapes=None)
+    expected = np.zeros((P.shape[0], 2, 6, P.shape[2], 6))
+    for c in range(6):                              # unknown j * 6 + c drives strain c only
+        expected[:, :, c, :, c] = w[:, None, c, None] * P
+    np.testing.assert_array_equal(expected.reshape(grid.Phi_g.shape), grid.Phi_g)
+    q = rng.normal(size=grid.Phi_g.shape[3]) * 2e-5         # stresses (N m, N): bending strains ~ 5 /m
+    np.testing.assert_allclose(grid.strains(q), dense.strains(q), rtol=1e-13, atol=1e-12)
+    g0 = base_pose(np.array([0.01, 0.0, 0.0]), np.eye(3), 0.3)
+    fast, ref = forward(q, grid, g0, compiled=compiled), forward(q, dense, g0, compiled=compiled)
+    assert _rel(fast.g, ref.g) < 1e-13 and _rel(fast.J, ref.J) < 1e-13 and _rel(fast.Omega, ref.Omega) < 1e-13
+
+
 def test_warm_up_leaves_no_kernel_to_load_during_a_run():
     """Every kernel has the one specialisation warm_up made before the first tick (a later one would be compiled or
     loaded inside a tick: 30 ms on the demo)."""
     sim = Simulation.from_yaml("carotid")            # QuasiStaticRod warms the kernels up
-    kernels = (_kernels.forward_poses, _kernels.forward_tangents, _kernels.generalized_force,
-               _kernels.wrench_hessian_factors, _kernels.blob_field, _kernels.contact_law)
+    kernels = (_kernels.forward_poses, _kernels.poses_from_strains, _kernels.forward_tangents,
+               _kernels.generalized_force, _kernels.wrench_hessian_factors, _kernels.blob_field, _kernels.contact_law)
     before = [list(k.signatures) for k in kernels]
     assert all(len(s) == 1 for s in before)
     for _ in range(30):
