@@ -32,8 +32,8 @@ except ImportError:                    # pragma: no cover - exercised only where
             return f
         return wrap
 
-__all__ = ["AVAILABLE", "forward_poses", "poses_from_strains", "forward_tangents", "generalized_force",
-           "wrench_hessian_factors", "blob_field", "contact_law", "peak_search", "warm_up"]
+__all__ = ["AVAILABLE", "forward_poses", "poses_from_strains", "forward_tangents", "factored_tangents",
+           "generalized_force", "wrench_hessian_factors", "blob_field", "contact_law", "peak_search", "warm_up"]
 
 _FACTORIALS = np.array([float(math.factorial(j)) for j in range(80)])
 
@@ -204,6 +204,71 @@ def forward_tangents(Omega, xi_g, Phi_g, h, g, terms, magnus_c):
             for b in range(k):
                 J[i + 1, a, b] = J[i, a, b] + Ci[a, b]
     return S, B, C, J
+
+
+@njit(cache=True, nogil=True)
+def factored_tangents(Omega, xi_g, P, w, h, g, terms, magnus_c):
+    """dexp S (n, 6, 6) and the spatial Jacobians J (n+1, 6, 6 K) of :func:`forward_tangents` for a strain basis
+    kept factored (``kinematics.Grid.strain_shapes``): unknown ``j * 6 + c`` drives strain c by ``P[i, p, j] *
+    w[i, c]``, so the increment's column is ``w_c (h/2 (P_0j + P_1j) A_c + c h^2 (P_1j (A ad_x1)_c - P_0j (A
+    ad_x2)_c))`` with ``A = Ad_g S``: three 6 x 6 factors per segment instead of products with the dense basis."""
+    n = h.shape[0]
+    K = P.shape[2]
+    S = np.empty((n, 6, 6))
+    J = np.zeros((n + 1, 6, 6 * K))
+    tmp6 = np.empty((6, 6))
+    SI = np.empty((6, 6))
+    A = np.empty((6, 6))
+    A1 = np.empty((6, 6))
+    A2 = np.empty((6, 6))
+    eye = np.eye(6)
+    for i in range(n):
+        u = Omega[i]
+        Si = S[i]
+        Si[:, :] = 0.0
+        for a in range(6):
+            Si[a, a] = 1.0 / _FACTORIALS[terms + 1]
+        for j in range(terms - 1, -1, -1):
+            _ad_apply(u, Si, tmp6)
+            Si[:, :] = tmp6
+            for a in range(6):
+                Si[a, a] += 1.0 / _FACTORIALS[j + 1]
+        # A = Ad_g S = [R S_top; r x (R S_top) + R S_bot]
+        R = g[i, :3, :3]
+        r0, r1, r2 = g[i, 0, 3], g[i, 1, 3], g[i, 2, 3]
+        for b in range(6):
+            t0 = R[0, 0] * Si[0, b] + R[0, 1] * Si[1, b] + R[0, 2] * Si[2, b]
+            t1 = R[1, 0] * Si[0, b] + R[1, 1] * Si[1, b] + R[1, 2] * Si[2, b]
+            t2 = R[2, 0] * Si[0, b] + R[2, 1] * Si[1, b] + R[2, 2] * Si[2, b]
+            A[0, b], A[1, b], A[2, b] = t0, t1, t2
+            A[3, b] = (r1 * t2 - r2 * t1) + R[0, 0] * Si[3, b] + R[0, 1] * Si[4, b] + R[0, 2] * Si[5, b]
+            A[4, b] = (r2 * t0 - r0 * t2) + R[1, 0] * Si[3, b] + R[1, 1] * Si[4, b] + R[1, 2] * Si[5, b]
+            A[5, b] = (r0 * t1 - r1 * t0) + R[2, 0] * Si[3, b] + R[2, 1] * Si[4, b] + R[2, 2] * Si[5, b]
+        # A1 = A ad_x1, A2 = A ad_x2
+        _ad_apply(xi_g[i, 0], eye, SI)
+        for a in range(6):
+            for b in range(6):
+                s1 = 0.0
+                for c in range(6):
+                    s1 += A[a, c] * SI[c, b]
+                A1[a, b] = s1
+        _ad_apply(xi_g[i, 1], eye, SI)
+        for a in range(6):
+            for b in range(6):
+                s2 = 0.0
+                for c in range(6):
+                    s2 += A[a, c] * SI[c, b]
+                A2[a, b] = s2
+        hh = 0.5 * h[i]
+        ch = magnus_c * h[i] * h[i]
+        for a in range(6):
+            prev, row = J[i, a], J[i + 1, a]
+            for k in range(K):
+                p0, p1 = P[i, 0, k], P[i, 1, k]
+                f0, f1, f2 = hh * (p0 + p1), ch * p1, ch * p0
+                for c in range(6):
+                    row[6 * k + c] = prev[6 * k + c] + w[i, c] * (f0 * A[a, c] + f1 * A1[a, c] - f2 * A2[a, c])
+    return S, J
 
 
 @njit(cache=True, nogil=True)
@@ -722,6 +787,7 @@ def warm_up() -> float:
     h = np.full(n, 1e-3)
     xi_g, Omega, g, _ = forward_poses(q, Phi_g, np.zeros((n, 6)), h, np.eye(4), 0.1)
     poses_from_strains(xi_g, h, np.eye(4), 0.1)
+    factored_tangents(Omega, xi_g, np.zeros((n, 2, 1)), np.ones((n, 6)), h, g, 2, 0.1)
     S, B, C, J = forward_tangents(Omega, xi_g, Phi_g, h, g, 2, 0.1)
     hankel = np.zeros((2, 2))
     hankel.setflags(write=False)             # kinematics caches the coefficients read-only

@@ -256,7 +256,8 @@ class Kinematics:
     g: node poses (n+1, 4, 4); Omega: segment twists (n, 6); S: dexp_{Omega} (n, 6, 6);
     B: dOmega/dq (n, 6, k); C: spatial Jacobian increments (n, 6, k); J: spatial Jacobians at the
     nodes (n+1, 6, k), ``delta g_j g_j^{-1} = (J_j delta q)^``; xi_g: strain at the Gauss points
-    (n, 2, 6); terms: number of series terms used for dexp.
+    (n, 2, 6); terms: number of series terms used for dexp. B and C are None where the kernels made J on a grid
+    with ``strain_shapes`` (the collocation's, which needs J only).
     """
 
     g: np.ndarray
@@ -340,6 +341,12 @@ def add_tangents(kin: Kinematics, grid: Grid, compiled: bool | None = None) -> K
         return kin
     h, K, g, Omega = grid.h, kin.terms, kin.g, kin.Omega
     if _use_kernels(compiled):
+        if grid.strain_shapes is not None:
+            # the collocation needs J only: B and C stay None (C is np.diff(J, axis=0)); the dense loop read all
+            # of Phi_g, a quarter of a free-free Jacobian at m = 300
+            P, w = grid.strain_shapes
+            kin.S, kin.J = _kernels.factored_tangents(Omega, kin.xi_g, P, w, h, g, K, MAGNUS_C)
+            return kin
         kin.S, kin.B, kin.C, kin.J = _kernels.forward_tangents(Omega, kin.xi_g, grid.Phi_g, h, g, K, MAGNUS_C)
         return kin
     S = dexp_series(Omega, K)

@@ -101,6 +101,8 @@ def test_a_factored_strain_basis_gives_the_dense_kinematics(compiled, rng):
     g0 = base_pose(np.array([0.01, 0.0, 0.0]), np.eye(3), 0.3)
     fast, ref = forward(q, grid, g0, compiled=compiled), forward(q, dense, g0, compiled=compiled)
     assert _rel(fast.g, ref.g) < 1e-13 and _rel(fast.J, ref.J) < 1e-13 and _rel(fast.Omega, ref.Omega) < 1e-13
+    assert _rel(fast.S, ref.S) < 1e-13
+    assert (fast.C is None) == compiled
 
 
 def test_warm_up_leaves_no_kernel_to_load_during_a_run():
@@ -108,7 +110,8 @@ def test_warm_up_leaves_no_kernel_to_load_during_a_run():
     loaded inside a tick: 30 ms on the demo)."""
     sim = Simulation.from_yaml("carotid")            # QuasiStaticRod warms the kernels up
     kernels = (_kernels.forward_poses, _kernels.poses_from_strains, _kernels.forward_tangents,
-               _kernels.generalized_force, _kernels.wrench_hessian_factors, _kernels.blob_field, _kernels.contact_law)
+               _kernels.factored_tangents, _kernels.generalized_force, _kernels.wrench_hessian_factors,
+               _kernels.blob_field, _kernels.contact_law)
     before = [list(k.signatures) for k in kernels]
     assert all(len(s) == 1 for s in before)
     for _ in range(30):
