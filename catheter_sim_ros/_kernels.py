@@ -149,6 +149,46 @@ def poses_from_strains(xi_g, h, g0, magnus_c):
 
 
 @njit(cache=True, nogil=True)
+def _dexp_horner(u, terms, out, tmp6):
+    """out = dexp_u (6, 6) by Horner's rule on the series with ``terms`` terms (lie.dexp_series); tmp6 (6, 6)
+    scratch."""
+    out[:, :] = 0.0
+    for a in range(6):
+        out[a, a] = 1.0 / _FACTORIALS[terms + 1]
+    for j in range(terms - 1, -1, -1):
+        _ad_apply(u, out, tmp6)
+        out[:, :] = tmp6
+        for a in range(6):
+            out[a, a] += 1.0 / _FACTORIALS[j + 1]
+
+
+@njit(cache=True, nogil=True)
+def _Ad_apply(g, X, out):
+    """out = Ad_g X = [R X_top; r x (R X_top) + R X_bot] for a pose g (4, 4) and X (6, c)."""
+    R = g[:3, :3]
+    r0, r1, r2 = g[0, 3], g[1, 3], g[2, 3]
+    for b in range(X.shape[1]):
+        t0 = R[0, 0] * X[0, b] + R[0, 1] * X[1, b] + R[0, 2] * X[2, b]
+        t1 = R[1, 0] * X[0, b] + R[1, 1] * X[1, b] + R[1, 2] * X[2, b]
+        t2 = R[2, 0] * X[0, b] + R[2, 1] * X[1, b] + R[2, 2] * X[2, b]
+        out[0, b], out[1, b], out[2, b] = t0, t1, t2
+        out[3, b] = (r1 * t2 - r2 * t1) + R[0, 0] * X[3, b] + R[0, 1] * X[4, b] + R[0, 2] * X[5, b]
+        out[4, b] = (r2 * t0 - r0 * t2) + R[1, 0] * X[3, b] + R[1, 1] * X[4, b] + R[1, 2] * X[5, b]
+        out[5, b] = (r0 * t1 - r1 * t0) + R[2, 0] * X[3, b] + R[2, 1] * X[4, b] + R[2, 2] * X[5, b]
+
+
+@njit(cache=True, nogil=True)
+def _matmul6(M, X, out):
+    """out = M X for M (6, 6) and X (6, c), summed in the order of the loops it replaces (bit-for-bit runs)."""
+    for a in range(6):
+        for b in range(X.shape[1]):
+            s = 0.0
+            for c in range(6):
+                s += M[a, c] * X[c, b]
+            out[a, b] = s
+
+
+@njit(cache=True, nogil=True)
 def forward_tangents(Omega, xi_g, Phi_g, h, g, terms, magnus_c):
     """dexp S (n, 6, 6) by Horner's rule on the series with ``terms`` terms (lie.dexp_series), dOmega/dq
     B (n, 6, k), the spatial increments C_i = Ad_{g_i} S_i B_i (n, 6, k) and their cumulative sums J
@@ -163,16 +203,8 @@ def forward_tangents(Omega, xi_g, Phi_g, h, g, terms, magnus_c):
     tmpk = np.empty((6, k))
     SB = np.empty((6, k))
     for i in range(n):
-        u = Omega[i]
         Si = S[i]
-        Si[:, :] = 0.0
-        for a in range(6):
-            Si[a, a] = 1.0 / _FACTORIALS[terms + 1]
-        for j in range(terms - 1, -1, -1):
-            _ad_apply(u, Si, tmp6)
-            Si[:, :] = tmp6
-            for a in range(6):
-                Si[a, a] += 1.0 / _FACTORIALS[j + 1]
+        _dexp_horner(Omega[i], terms, Si, tmp6)
         # B = h/2 (Phi1 + Phi2) + c h^2 (ad_{x1} Phi2 - ad_{x2} Phi1)
         Bi = B[i]
         ch = magnus_c * h[i] * h[i]
@@ -182,24 +214,10 @@ def forward_tangents(Omega, xi_g, Phi_g, h, g, terms, magnus_c):
         for a in range(6):
             for b in range(k):
                 Bi[a, b] = hh * (Phi_g[i, 0, a, b] + Phi_g[i, 1, a, b]) + ch * (Bi[a, b] - tmpk[a, b])
-        # C = Ad_g (S B) = [R X_top; r x (R X_top) + R X_bot]
-        for a in range(6):
-            for b in range(k):
-                s = 0.0
-                for c in range(6):
-                    s += Si[a, c] * Bi[c, b]
-                SB[a, b] = s
+        # C = Ad_g (S B)
+        _matmul6(Si, Bi, SB)
         Ci = C[i]
-        R = g[i, :3, :3]
-        r0, r1, r2 = g[i, 0, 3], g[i, 1, 3], g[i, 2, 3]
-        for b in range(k):
-            t0 = R[0, 0] * SB[0, b] + R[0, 1] * SB[1, b] + R[0, 2] * SB[2, b]
-            t1 = R[1, 0] * SB[0, b] + R[1, 1] * SB[1, b] + R[1, 2] * SB[2, b]
-            t2 = R[2, 0] * SB[0, b] + R[2, 1] * SB[1, b] + R[2, 2] * SB[2, b]
-            Ci[0, b], Ci[1, b], Ci[2, b] = t0, t1, t2
-            Ci[3, b] = (r1 * t2 - r2 * t1) + R[0, 0] * SB[3, b] + R[0, 1] * SB[4, b] + R[0, 2] * SB[5, b]
-            Ci[4, b] = (r2 * t0 - r0 * t2) + R[1, 0] * SB[3, b] + R[1, 1] * SB[4, b] + R[1, 2] * SB[5, b]
-            Ci[5, b] = (r0 * t1 - r1 * t0) + R[2, 0] * SB[3, b] + R[2, 1] * SB[4, b] + R[2, 2] * SB[5, b]
+        _Ad_apply(g[i], SB, Ci)
         for a in range(6):
             for b in range(k):
                 J[i + 1, a, b] = J[i, a, b] + Ci[a, b]
@@ -223,42 +241,13 @@ def factored_tangents(Omega, xi_g, P, w, h, g, terms, magnus_c):
     A2 = np.empty((6, 6))
     eye = np.eye(6)
     for i in range(n):
-        u = Omega[i]
         Si = S[i]
-        Si[:, :] = 0.0
-        for a in range(6):
-            Si[a, a] = 1.0 / _FACTORIALS[terms + 1]
-        for j in range(terms - 1, -1, -1):
-            _ad_apply(u, Si, tmp6)
-            Si[:, :] = tmp6
-            for a in range(6):
-                Si[a, a] += 1.0 / _FACTORIALS[j + 1]
-        # A = Ad_g S = [R S_top; r x (R S_top) + R S_bot]
-        R = g[i, :3, :3]
-        r0, r1, r2 = g[i, 0, 3], g[i, 1, 3], g[i, 2, 3]
-        for b in range(6):
-            t0 = R[0, 0] * Si[0, b] + R[0, 1] * Si[1, b] + R[0, 2] * Si[2, b]
-            t1 = R[1, 0] * Si[0, b] + R[1, 1] * Si[1, b] + R[1, 2] * Si[2, b]
-            t2 = R[2, 0] * Si[0, b] + R[2, 1] * Si[1, b] + R[2, 2] * Si[2, b]
-            A[0, b], A[1, b], A[2, b] = t0, t1, t2
-            A[3, b] = (r1 * t2 - r2 * t1) + R[0, 0] * Si[3, b] + R[0, 1] * Si[4, b] + R[0, 2] * Si[5, b]
-            A[4, b] = (r2 * t0 - r0 * t2) + R[1, 0] * Si[3, b] + R[1, 1] * Si[4, b] + R[1, 2] * Si[5, b]
-            A[5, b] = (r0 * t1 - r1 * t0) + R[2, 0] * Si[3, b] + R[2, 1] * Si[4, b] + R[2, 2] * Si[5, b]
-        # A1 = A ad_x1, A2 = A ad_x2
-        _ad_apply(xi_g[i, 0], eye, SI)
-        for a in range(6):
-            for b in range(6):
-                s1 = 0.0
-                for c in range(6):
-                    s1 += A[a, c] * SI[c, b]
-                A1[a, b] = s1
+        _dexp_horner(Omega[i], terms, Si, tmp6)
+        _Ad_apply(g[i], Si, A)                                # A = Ad_g S
+        _ad_apply(xi_g[i, 0], eye, SI)                        # A1 = A ad_x1, A2 = A ad_x2
+        _matmul6(A, SI, A1)
         _ad_apply(xi_g[i, 1], eye, SI)
-        for a in range(6):
-            for b in range(6):
-                s2 = 0.0
-                for c in range(6):
-                    s2 += A[a, c] * SI[c, b]
-                A2[a, b] = s2
+        _matmul6(A, SI, A2)
         hh = 0.5 * h[i]
         ch = magnus_c * h[i] * h[i]
         for a in range(6):
