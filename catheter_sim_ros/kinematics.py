@@ -99,13 +99,19 @@ class Grid:
         """The strains xi at the two Gauss points of every segment for unknowns q (k,): (n, 2, 6) (1/m)."""
         if self.strain_shapes is None:
             return self.Phi_g @ q + self.xi_o[:, None, :]
-        P, w = self.strain_shapes
-        n, K = P.shape[0], P.shape[2]
-        return (P.reshape(2 * n, K) @ q.reshape(K, 6)).reshape(n, 2, 6) * w[:, None, :] + self.xi_o[:, None, :]
+        return node_major_strains(*self.strain_shapes, q) + self.xi_o[:, None, :]
 
     @property
     def inserted_length(self) -> float:
         return self.length - self.s
+
+
+def node_major_strains(shapes: np.ndarray, weights: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Strains (n, p, 6) at p points of each of n segments from a factored basis numbered node after node:
+    unknown ``j * 6 + c`` of y (6 K,) drives strain c with ``shapes[i, p, j] * weights[i, c]`` (shapes (n, p, K),
+    weights (n, 6)). One (n p, K) product instead of one with the dense (n, p, 6, 6 K) basis."""
+    n, p, K = shapes.shape
+    return (shapes.reshape(n * p, K) @ y.reshape(K, 6)).reshape(n, p, 6) * weights[:, None, :]
 
 
 def fixed_node_spacing(catheter_length: float, n_contact: int, spacing: float | None = None) -> float:

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .kinematics import node_major_strains
 from .lie import Ad, Ad_inv, ad, coad_matrix
 
 __all__ = ["EndBasis", "Motion", "rod_motion", "inertial_wrench", "fluid_drag", "MOTION_BLOCK_BYTES",
@@ -113,9 +114,9 @@ class EndBasis:
         # factored: five of these per residual at m = 300 read the dense (n, 2, N) basis in 4.6 ms each, the
         # shapes in a sixth of that (the carotid push spent about 60 % of a residual here)
         f = self.shape_slopes if slope else self.shapes
-        n, K = f.shape[0], f.shape[2]
         if self._layout[0] == "node":
-            return (f.reshape(2 * n, K) @ y.reshape(K, 6)).reshape(n, 2, 6) * self.weights[:, None, :]
+            return node_major_strains(f, self.weights, y)
+        n, K = f.shape[0], f.shape[2]
         out = np.zeros((n, 2, 6))
         out[..., self._layout[1]] = (f.reshape(2 * n, K) @ y.reshape(-1, K).T).reshape(n, 2, -1) \
             * self.weights[:, None, :]
@@ -274,10 +275,10 @@ def rod_motion(g: np.ndarray, J: np.ndarray | None, basis: EndBasis, x: np.ndarr
     hh = h[:, None, None, None]
     alpha = 0.5 * hh                                                            # f_0 and f_1
     beta = (hh * hh / 12.0) * np.array([1.0, -1.0])[None, :, None, None]        # f'_0 - f'_1
-    Lz = np.concatenate((alpha * ad_f + beta * ad_df,
-                         alpha * (ad_v @ ad_f + ad(u)) + beta * (ad_v @ ad_df + ad(du))), axis=2)   # (n, 2, 12, 6)
+    Fw = alpha * ad_f + beta * ad_df                                            # on zeta in v, on delta v in a
+    Lz = np.concatenate((Fw, alpha * (ad_v @ ad_f + ad(u)) + beta * (ad_v @ ad_df + ad(du))), axis=2)
     Lz = np.swapaxes(Lz, 1, 2).reshape(h.size, 12, 12)                         # rows (v, a), columns (end, zeta)
-    Rv = np.swapaxes(alpha * ad_f + beta * ad_df, 1, 2).reshape(h.size, 6, 12)
+    Rv = np.swapaxes(Fw, 1, 2).reshape(h.size, 6, 12)
     Gv = np.stack((alpha * (c_v * A) + beta * Bv, beta * (c_v * A)), axis=2)   # (n, 2, 2, 6, 6): P, then P'
     Ga = np.stack((alpha * VA + beta * Ca, beta * VA), axis=2)
     N = J.shape[2]

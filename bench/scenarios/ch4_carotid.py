@@ -45,6 +45,7 @@ def run(quick: bool = False) -> dict:
     same_m = None if quick else run_carotid_push(THESIS_POINTS)
     tm = None if same_m is None else step_times(same_m)
     same_m_depth = float(np.max(same_m.penetration)) if same_m is not None and len(same_m.t) else float("nan")
+    same_m_advance = float(same_m.tip[-1, 0] - same_m.tip[0, 0]) if same_m is not None and len(same_m.t) else 0.0
     whole = None if quick else run_carotid_push(THESIS_POINTS, surface=True)
     target, speed = (0.02, 0.01) if quick else (SLOW_TARGET, 0.01)
     cmp_ = compare_slow_insertion("carotid", target, speed)
@@ -59,7 +60,7 @@ def run(quick: bool = False) -> dict:
     if same_m is not None:
         print(f"the same push at the thesis' m = {THESIS_POINTS}: "
               f"{'completed' if same_m.failed is None else f'failed at step {same_m.failed}: {same_m.message}'}; "
-              f"the tip advanced {(same_m.tip[-1, 0] - same_m.tip[0, 0]) * 1e3:.1f} mm, deepest centreline "
+              f"the tip advanced {same_m_advance * 1e3:.1f} mm, deepest centreline "
               f"penetration {same_m_depth * 1e3:.3f} mm; "
               f"{same_m.iterations:.2f} iterations/step; s per step: median {tm['median']:.3f} (thesis/ours "
               f"{THESIS_PER_STEP_S / max(tm['median'], 1e-12):.0f}), in contact {tm['contact_median']:.3f} over "
@@ -104,7 +105,7 @@ def run(quick: bool = False) -> dict:
     if same_m is not None:
         metrics.update({f"per_step_s_{tag}": tm["median"], f"per_step_s_in_contact_{tag}": tm["contact_median"],
                         f"mean_step_s_{tag}": tm["mean"], f"push_completed_m{THESIS_POINTS}": same_m.failed is None,
-                        f"push_tip_advance_m{THESIS_POINTS}_m": float(same_m.tip[-1, 0] - same_m.tip[0, 0]),
+                        f"push_tip_advance_m{THESIS_POINTS}_m": same_m_advance,
                         f"push_max_penetration_m{THESIS_POINTS}_m": same_m_depth,
                         f"push_inside_m{THESIS_POINTS}": bool(same_m_depth < CAROTID["radius"])})
     if whole is not None:
