@@ -249,7 +249,13 @@ SPLIT = 3
 @dataclass
 class PushRun:
     """A catheter pushed by a constant follower force: per step ``t``, ``tip`` (k, 3), the deepest centreline
-    penetration of the vessel part (m; the sheath's excluded) and the timing; ``failed``, ``message``."""
+    penetration of the vessel part (m; the sheath's excluded) and the timing; ``failed``, ``message``.
+
+    ``penetration`` is by the thesis' signed distance (4.32)-(4.34); ``penetration_taubin`` by its first-order
+    estimate zeta / |grad zeta| (5.14), which the implicit contact uses for its derivatives and which reads more
+    than the depth away from the wall (13 % more at 0.25 mm outside the carotid scene's common carotid); and
+    ``penetration_tube`` against the tubes of the scene's centrelines (:meth:`VesselGraph.wall_depth`: the designed
+    geometry, independent of the blob fit; NaN for a scene without centrelines)."""
 
     t: np.ndarray
     tip: np.ndarray
@@ -260,6 +266,8 @@ class PushRun:
     message: str = ""
     #: wall time (s) of every step, converged or not
     step_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    penetration_taubin: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    penetration_tube: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def run_carotid_push(points: int, scene: str = "carotid", time_step: float | None = None,
@@ -272,6 +280,7 @@ def run_carotid_push(points: int, scene: str = "carotid", time_step: float | Non
     from .free_free import BlobWall, ProximalWrench, SheathedWall
     from .kinematics import base_pose
     from .scene import load_scene
+    from .vessel_graph import VesselGraph
 
     c = CAROTID
     dt = time_step or c["time_step"]
@@ -291,15 +300,22 @@ def run_carotid_push(points: int, scene: str = "carotid", time_step: float | Non
                                  gamma=gamma, beta=(gamma + 0.5) ** 2 / 4, fluid_viscosity=fluid_viscosity)
     state = solver.rest_state()
 
+    # the depth by the thesis' distance whichever estimate the contact uses, by Taubin's, and by the design's tubes
+    graph = VesselGraph(sc.centerlines) if sc.centerlines else None
+    measures = (lambda p: BlobWall(sc.wall, "iterative").distance(p)[0],
+                lambda p: BlobWall(sc.wall, "taubin").distance(p)[0],
+                lambda p: graph.wall_depth(p) if graph is not None else np.full(len(p), np.nan))
+
     def record(step):
         pts = step.contact_points
-        ahead = (pts - np.asarray(ins.point)) @ ins.direction >= 0
-        deepest = float(np.max(vessel.distance(pts[ahead])[0])) if np.any(ahead) else -np.inf
-        return step.state.time, step.result.evaluation.poses[-1, :3, 3].copy(), deepest
+        pts = pts[(pts - np.asarray(ins.point)) @ ins.direction >= 0]
+        deepest = [float(np.max(m(pts))) if len(pts) else -np.inf for m in measures]
+        return (step.state.time, step.result.evaluation.poses[-1, :3, 3].copy(), *deepest)
     run = _time_steps(solver, state, int(round(T / dt)), record, split=SPLIT)
-    t, tips, depth = (list(col) for col in zip(*run.records)) if run.records else ([], [], [])
+    t, tips, depth, taubin, tube = (list(col) for col in zip(*run.records)) if run.records else ([],) * 5
     return PushRun(np.array(t), np.array(tips).reshape(-1, 3), np.array(depth), run.per_step_s,
-                   run.mean_iterations, run.failed, run.message, np.array(run.walls))
+                   run.mean_iterations, run.failed, run.message, np.array(run.walls), np.array(taubin),
+                   np.array(tube))
 
 
 @dataclass

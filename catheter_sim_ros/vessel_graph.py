@@ -179,6 +179,24 @@ class VesselGraph:
         loc = self.locate(point)
         return loc.branch if loc.inside else None
 
+    def wall_depth(self, points) -> np.ndarray:
+        """How far (k,) m each of ``points`` (k, 3) m lies past the wall of the tubes the centrelines describe
+        (positive outside every tube, negative inside one): the least over all segments of the distance to the
+        segment minus the radius interpolated at the foot, so the vessel is the union of its branches' tubes.
+
+        A measure of the designed geometry, independent of the blob fit that the contact sees (whose plateau
+        at a fork makes the field's distance estimates read several times the true depth there)."""
+        p = np.asarray(points, dtype=float).reshape(-1, 3)
+        depth = np.full(p.shape[0], np.inf)
+        for b in self.branches:
+            a, ab = b.points[:-1], np.diff(b.points, axis=0)                         # (s, 3)
+            t = np.clip(np.einsum("ksj,sj->ks", p[:, None, :] - a[None], ab) / np.einsum("sj,sj->s", ab, ab),
+                        0.0, 1.0)                                                  # (k, s)
+            gap = np.linalg.norm(a[None] + t[..., None] * ab[None] - p[:, None, :], axis=2)
+            radius = b.radii[:-1][None] + t * np.diff(b.radii)[None]
+            depth = np.minimum(depth, np.min(gap - radius, axis=1))
+        return depth
+
     def target(self, name: str, depth: float = DEFAULT_TARGET_DEPTH) -> np.ndarray:
         """The centreline point ``depth`` m (>= 0) into the branch ``name`` from where it leaves its parent (its
         proximal end); for a shorter branch its distal end (an outlet) or, where other branches leave there, its

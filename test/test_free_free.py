@@ -276,6 +276,23 @@ def test_iterative_distance_of_the_thesis_lands_on_the_wall():
     assert np.all(np.sign(phi) == np.sign(tube.evaluate(pts, hessian=False).zeta))
 
 
+def test_iterative_distance_is_the_depth_outside_the_carotid_scenes_wall():
+    """Outside the carotid scene's common carotid (3.4 mm) the thesis' distance is the depth past the design's
+    tube to a micrometre, while Taubin's estimate reads 5 / 13 / 27 % more at 0.1 / 0.25 / 0.5 mm: the carotid
+    push's penetration is judged by the former (bench ch4_carotid)."""
+    from catheter_sim_ros.scene import load_scene
+    from catheter_sim_ros.vessel_graph import VesselGraph
+    scene = load_scene("carotid")
+    a = np.linspace(0.0, 2 * np.pi, 13)[:-1]
+    for depth, excess in ((1e-4, 0.05), (2.5e-4, 0.13), (5e-4, 0.27)):
+        r = 3.4e-3 + depth
+        pts = np.stack([np.full_like(a, 0.035), r * np.cos(a), r * np.sin(a)], axis=1)
+        np.testing.assert_allclose(VesselGraph(scene.centerlines).wall_depth(pts), depth, atol=1e-12)
+        np.testing.assert_allclose(BlobWall(scene.wall).distance(pts)[0], depth, atol=1e-6)
+        np.testing.assert_allclose(BlobWall(scene.wall, "taubin").distance(pts)[0], (1 + excess) * depth,
+                                   rtol=0.01)
+
+
 def test_rigid_motion_of_an_unloaded_rod_is_exact():
     """An unstressed rod translating and spinning about its own axis is a solution: the stress stays zero, the base
     moves at its velocity, the momentum stays what it was."""

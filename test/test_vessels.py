@@ -147,3 +147,21 @@ def test_polyline_points_and_projections_on_a_bent_line():
     seg, t, foot, d = project_polyline(pts, np.array([[1.0, -2.0, 0.0], [5.0, 3.0, 0.0]]))
     assert seg.tolist() == [0, 1] and np.allclose(t, [1 / 3, 0.75])
     assert np.allclose(foot, [[1.0, 0.0, 0.0], [3.0, 3.0, 0.0]]) and np.allclose(d, [2.0, 2.0])
+
+
+def test_wall_depth_of_a_union_of_tubes():
+    """VesselGraph.wall_depth: distance to the tube wall, positive outside; a fork's tubes make one lumen."""
+    from catheter_sim_ros.vessel_graph import VesselGraph
+    x = np.linspace(0.0, 0.01, 11)
+    trunk = vessels.Branch("trunk", np.stack([x, 0 * x, 0 * x], axis=1), 2e-3)
+    side = vessels.Branch("side", np.stack([0 * x + 0.01, x, 0 * x], axis=1), np.linspace(1e-3, 0.5e-3, 11))
+    graph = VesselGraph([trunk, side])
+    q = np.array([[0.005, 0.003, 0.0], [0.005, 0.0, 0.0], [-0.004, 0.0, 0.0],     # trunk: 1 mm out, axis, cap
+                  [0.010, 0.005, 0.0005], [0.011, 0.008, 0.0],     # the tapered side branch: inside, outside
+                  [0.009, 0.001, 0.0]])                  # 0.05 mm outside the side branch, in the trunk: inside
+    np.testing.assert_allclose(graph.wall_depth(q), [1e-3, -2e-3, 2e-3, -0.25e-3, 0.4e-3, -1e-3], atol=1e-12)
+    # the carotid builder: on the common carotid's axis minus its radius, on its wall 0
+    graph = VesselGraph(vessels.carotid_bifurcation())
+    ring = np.array([[0.02, 3.4e-3 * np.cos(a), 3.4e-3 * np.sin(a)] for a in np.linspace(0, 2 * np.pi, 9)])
+    np.testing.assert_allclose(graph.wall_depth(np.vstack([[0.02, 0.0, 0.0], ring])), [-3.4e-3] + [0.0] * 9,
+                               atol=1e-12)
