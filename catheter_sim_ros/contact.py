@@ -64,7 +64,7 @@ from scipy.special import expit
 from . import _kernels
 from .kinematics import fixed_node_spacing
 from .lie import cross, hat3
-from .surfaces import BlobSurface, WallSample, select_pairs
+from .surfaces import BlobSurface, WallSample, ray_distance, select_pairs
 
 __all__ = ["ContactParams", "ContactResponse", "SegmentPeaks", "segment_peaks", "hermite_basis", "taubin_gradient",
            "taubin_hessian", "SURFACES", "GRIDS", "LAWS", "node_spacing", "activation", "silu", "softplus",
@@ -160,14 +160,19 @@ def node_spacing(params: ContactParams, catheter_length: float, inserted_length:
 
 
 def surface_penetration(wall: BlobSurface, rod, arc_length: np.ndarray, positions: np.ndarray,
-                        inserted_length: float, sample_spacing: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                        inserted_length: float, sample_spacing: float | None = None,
+                        estimate: str = "taubin") -> tuple[np.ndarray, np.ndarray]:
     """How deep the catheter's surface is in the wall, whichever gap the contact law used: the centreline's
-    Taubin distance (5.14) plus the section's outer radius there.
+    distance plus the section's outer radius there.
 
     arc_length (N,) m from the insertion point and positions (N, 3) m: a state's nodes; inserted_length: m;
     rod: the :class:`~catheter_sim_ros.rod.RodModel`. With ``sample_spacing`` (m, > 0) the rod is sampled that
     densely along a cubic spline through the nodes instead, which sees a wall feature poking between two nodes.
-    Returns the sample's arc lengths (K,) m and penetrations (K,) m (> 0 inside the wall)."""
+    ``estimate``: ``"taubin"`` (5.14), the contact's own gap, or ``"thesis"``, the signed distance (4.32)-(4.34)
+    (:func:`~catheter_sim_ros.surfaces.ray_distance`), which reads the depth where Taubin's overstates it
+    outside the wall. Returns the sample's arc lengths (K,) m and penetrations (K,) m (> 0 inside the wall)."""
+    if estimate not in ("taubin", "thesis"):
+        raise ValueError(f"estimate: must be 'taubin' or 'thesis' (got {estimate!r})")
     s = np.asarray(arc_length, dtype=float)
     x = np.asarray(positions, dtype=float)
     if sample_spacing is not None:
@@ -177,7 +182,8 @@ def surface_penetration(wall: BlobSurface, rod, arc_length: np.ndarray, position
         dense = np.linspace(0.0, s[-1], int(s[-1] / sample_spacing) + 1)
         s, x = dense, CubicSpline(s, x)(dense)
     sample = wall.evaluate(x, hessian=False)
-    return s, sample.zeta / sample.grad_norm + rod.contact_radius_at(rod.length - float(inserted_length) + s)
+    centre = sample.zeta / sample.grad_norm if estimate == "taubin" else ray_distance(wall, x, sample)
+    return s, centre + rod.contact_radius_at(rod.length - float(inserted_length) + s)
 
 
 def silu(phi: np.ndarray, z: float):

@@ -44,6 +44,7 @@ from .lie import Ad, Ad_inv, ad, coad_matrix, cross, exp_so3, hat3, vee3
 from .newmark import NewmarkState
 from .newton import JacobianReuse, newton, simplified_newton
 from .rod_motion import BLOOD_VISCOSITY, EndBasis, rod_motion
+from .surfaces import ray_distance
 
 if TYPE_CHECKING:
     from .steppers import StepOutcome
@@ -71,11 +72,6 @@ FORCE_FLOOR = 1e-6
 #: catheter coming to rest in a hand has no other force to judge its residual by, and the rounding of the stiff hand
 #: (Jacobian condition ~6e9 for the thesis catheter) leaves ~1e-12 N, above 1e-8 of its vanishing momentum.
 WEIGHT_FLOOR = 9.80665
-#: Newton iterations of the iterative signed distance (4.33): quadratic from the Taubin start, three reach
-#: rounding for a point within a blob width of the wall.
-DISTANCE_ITERATIONS = 4
-#: The projection counts as on the wall where |zeta| there is below this fraction of the iso-level S.
-DISTANCE_LANDED = 1e-6
 
 
 def right_jacobian_so3(theta: np.ndarray) -> np.ndarray:
@@ -278,17 +274,7 @@ class BlobWall:
             dw = -H / norm[:, None, None] + grad[:, :, None] * Hg[:, None, :] / norm[:, None, None] ** 3
             return phi, w, dphi, dw
         if self.distance_estimate == "iterative":
-            o = phi.copy()
-            for _ in range(DISTANCE_ITERATIONS):              # R_phi(o) = zeta(r + o w) (4.33)
-                moved = self.surface.evaluate(points + o[:, None] * w, hessian=False)
-                slope = np.einsum("ki,ki->k", moved.gradient, w)                         # (4.34)
-                ok = np.abs(slope) > 1e-300
-                o = np.where(ok, o - moved.zeta / np.where(ok, slope, 1.0), o)
-            # along a fixed normal there need not be a root (between two blobs deep in the lumen the normal runs
-            # along the axis): keep the Taubin estimate where the projection did not land on the wall
-            landed = np.abs(self.surface.evaluate(points + o[:, None] * w, hessian=False).zeta) <= \
-                DISTANCE_LANDED * self.surface.threshold
-            phi = np.where(landed & np.isfinite(o) & (np.sign(o) == np.sign(zeta)), o, phi)
+            phi = ray_distance(self.surface, points, sample)                            # (4.32)-(4.34)
         return phi, w, None, None
 
 

@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 from . import _kernels
 from .polylines import arc_length, polyline_at
 
-__all__ = ["BlobSurface", "WallSample", "cauchy_profile", "sphere", "tube_from_centerline",
+__all__ = ["BlobSurface", "WallSample", "cauchy_profile", "ray_distance", "sphere", "tube_from_centerline",
            "straight_tube", "curved_tube", "curved_tube_centerline", "helix_tube", "helix_centerline",
            "threshold_for_radius",
            "isosurface", "save_blobs", "load_blobs", "vessel_from_centerline",
@@ -67,6 +67,48 @@ class WallSample:
     def normal(self) -> np.ndarray:
         """w (4.31): unit vector pointing into the lumen."""
         return -self.gradient / self.grad_norm[:, None]
+
+
+#: Most Newton iterations of the iterative signed distance (4.33), which stops where every point has landed:
+#: quadratic from the Taubin start, three reach rounding for a point within a blob width of the wall, and a point
+#: several widths off takes more (seven for a 0.28 mm catheter's centreline 0.34 mm inside the wall of a 0.5 mm
+#: branch, where the Taubin start reads 0.14 mm).
+DISTANCE_ITERATIONS = 16
+#: The projection counts as on the wall where |zeta| there is below this fraction of the iso-level S ...
+DISTANCE_LANDED = 1e-6
+#: ... and the iterations stop once every point is below this one (rounding: Newton's last step is quadratic).
+DISTANCE_CONVERGED = 1e-12
+
+
+def ray_distance(wall: "BlobSurface", points: np.ndarray, sample: WallSample | None = None) -> np.ndarray:
+    """The thesis' signed distance (4.32)-(4.34) of ``points`` (k, 3) m to ``wall``'s surface, (k,) m, positive
+    in the wall: each point moved along its fixed normal w (4.31) until zeta vanishes, Newton on the offset from
+    the Taubin estimate (5.14). ``sample``: the field already evaluated at ``points`` (saves one evaluation).
+
+    Along a fixed normal there need not be a root (deep in the lumen between two blobs the normal runs along the
+    axis): there, or where the projection lands on the other side, the Taubin estimate is kept. Outside a wall
+    the Taubin estimate reads more than the depth (5 / 13 / 27 % at 0.1 / 0.25 / 0.5 mm outside the carotid
+    scene's 3.4 mm common carotid); this one reads the depth to a micrometre there."""
+    sample = sample if sample is not None else wall.evaluate(points, hessian=False)
+    norm = np.maximum(sample.grad_norm, 1e-300)
+    w = -sample.gradient / norm[:, None]
+    taubin = sample.zeta / norm
+    o = taubin.copy()
+    end = np.empty_like(o)                  # zeta where each point's projection is now
+    active = np.arange(o.shape[0])          # the points still moving (a ray that misses does not cost the rest)
+    for k in range(DISTANCE_ITERATIONS + 1):                      # R_phi(o) = zeta(r + o w) (4.33)
+        moved = wall.evaluate(points[active] + o[active, None] * w[active], hessian=False)
+        end[active] = moved.zeta
+        if k == DISTANCE_ITERATIONS:
+            break
+        slope = np.einsum("ki,ki->k", moved.gradient, w[active])                              # (4.34)
+        step = (np.abs(slope) > 1e-300) & (np.abs(moved.zeta) > DISTANCE_CONVERGED * wall.threshold)
+        o[active[step]] -= moved.zeta[step] / slope[step]
+        active = active[step]
+        if active.size == 0:
+            break
+    landed = np.abs(end) <= DISTANCE_LANDED * wall.threshold
+    return np.where(landed & np.isfinite(o) & (np.sign(o) == np.sign(sample.zeta)), o, taubin)
 
 
 class BlobSurface:

@@ -94,3 +94,16 @@ def test_surface_penetration_is_the_centreline_gap_plus_the_radius_at_nodes_and_
     assert dense.max() < gaps.max() + 0.1 * radius.max()
     with pytest.raises(ValueError, match="sample_spacing: must be a finite length > 0 m"):
         surface_penetration(wall, rod, st.arc_length, st.positions, st.inserted_length, sample_spacing=0.0)
+    # by the thesis' distance: the same side of the wall node for node, and each centreline point moved along its
+    # normal by that distance lands on the wall; in the lumen Taubin's estimate reads the wall nearer than it is
+    _, thesis = surface_penetration(wall, rod, st.arc_length, st.positions, st.inserted_length, estimate="thesis")
+    centre = thesis - radius
+    assert np.array_equal(np.sign(centre), np.sign(sample.zeta))
+    # (where the ray misses the wall, at the fork, the Taubin estimate is kept)
+    on_wall = np.abs(wall.evaluate(st.positions + centre[:, None] * sample.normal, hessian=False).zeta) < \
+        1e-6 * wall.threshold
+    near = np.abs(centre) < 0.5e-3                                       # the thesis catheter within 0.2 mm of touching
+    assert near.sum() > 5 and on_wall[near].mean() > 0.8
+    assert np.all(centre[near & on_wall] < gaps[near & on_wall] - radius[near & on_wall])
+    with pytest.raises(ValueError, match="estimate: must be 'taubin' or 'thesis'"):
+        surface_penetration(wall, rod, st.arc_length, st.positions, st.inserted_length, estimate="exact")

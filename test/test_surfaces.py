@@ -199,3 +199,21 @@ def test_masked_hessian_equals_full_hessian_where_asked(builder, rng):
     assert np.all(part.hessian[~mask] == 0.0)
     fn = wall.evaluate(pts, hessian=lambda z, g: z > 0)
     assert np.allclose(fn.hessian[full.zeta > 0], full.hessian[full.zeta > 0], rtol=1e-12, atol=0)
+
+
+def test_ray_distance_is_the_depth_several_blob_widths_from_a_thin_wall():
+    """The thesis' distance (4.32)-(4.34) in a 0.5 mm tube: to 10 nm at 0.05-0.34 mm inside and 0.1 mm outside,
+    where Taubin's estimate reads 61 % short at 0.34 mm (it needs more than the three iterations of a point within
+    a blob width); a point whose ray misses the wall keeps the Taubin estimate."""
+    from catheter_sim_ros.surfaces import ray_distance, straight_tube
+    tube = straight_tube((-0.01, 0.0, 0.0), (1.0, 0.0, 0.0), 0.02, radius=0.5e-3)
+    pts = np.array([[0.0, 0.16e-3, 0.0], [0.0, 0.0, 0.3e-3], [0.0, 0.45e-3, 0.0], [0.0, 0.0, 0.6e-3]])
+    depth = np.array([-0.34e-3, -0.2e-3, -0.05e-3, 0.1e-3])
+    np.testing.assert_allclose(ray_distance(tube, pts), depth, atol=1e-8)
+    sample = tube.evaluate(pts, hessian=False)
+    assert sample.distance[0] > 0.5 * depth[0]                      # Taubin: the wall at less than half the distance
+    # on the axis the normal is undefined (zero gradient) and along it there is no wall: the estimate is kept
+    axis = np.array([[0.0, 0.0, 0.0]])
+    got = ray_distance(tube, axis)
+    s = tube.evaluate(axis, hessian=False)
+    assert got[0] == s.zeta[0] / max(s.grad_norm[0], 1e-300)

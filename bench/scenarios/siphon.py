@@ -9,8 +9,8 @@ from scipy.spatial import cKDTree
 from catheter_sim_ros import Simulation
 from catheter_sim_ros.contact import surface_penetration
 from catheter_sim_ros.real_anatomy import TICK_WORK
-from catheter_sim_ros.vessel_graph import CentrelinePath
-from catheter_sim_ros.vessels import carotid_siphon
+from catheter_sim_ros.vessel_graph import CentrelinePath, VesselGraph
+from catheter_sim_ros.vessels import Branch, carotid_siphon
 
 SPEED = 0.01           # m/s
 DT = 0.01              # s, one 100 Hz tick
@@ -65,7 +65,9 @@ def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) ->
     steered: the base turns the J towards ``route`` ahead (a centreline (n, 3) with its arc length ``s_route``).
     Returns the run's figures (inserted length, converged and relaxing ticks, tick times, how it ended, and with
     ``route_radii`` (n,) the deepest penetration of the catheter's surface into the wall relative to the
-    vessel's radius at the nearest centreline point, every ``PENETRATION_EVERY`` ticks), and how far the tip's
+    vessel's radius at the nearest centreline point, every ``PENETRATION_EVERY`` ticks: by the contact's own
+    gap (Taubin's estimate, 5.14), by the thesis' distance (4.32)-(4.34), and against the route's tube (the
+    centreline with its radii: :meth:`VesselGraph.wall_depth`)), and how far the tip's
     projection on the route lies ahead of the insertion point's by more than the inserted length: a catheter that
     follows the lumen's centreline leads by nothing, one that takes the inside of the bends by a few mm, one
     that has cut through a septum into a later limb of the route by the limbs' arc-length gap; and how far it
@@ -73,7 +75,9 @@ def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) ->
     length it buckled into, so "reached" alone does not say the tip got there), the largest and the last."""
     tree = cKDTree(route)
     times, conv, relaxing, streak, start = [], [], 0, 0, time.perf_counter()
-    ahead_of_catheter, deepest, route_lead, route_lag = 0.0, -np.inf, -np.inf, -np.inf
+    ahead_of_catheter, route_lead, route_lag = 0.0, -np.inf, -np.inf
+    deepest = {"taubin": -np.inf, "thesis": -np.inf, "tube": -np.inf}
+    tube = None if route_radii is None else VesselGraph([Branch("route", route, route_radii)])
     path = CentrelinePath(route, np.zeros(len(route)) if route_radii is None else route_radii, ())
     entry = path.project(sim.scene.insertion.point)[0]
     rod, wall = sim.scene.rod, sim.scene.wall
@@ -88,8 +92,13 @@ def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) ->
         streak = 0 if st.converged or st.relaxing else streak + 1
         ahead_of_catheter = max(ahead_of_catheter, abs(sim._device[0] - st.inserted_length))
         if route_radii is not None and len(times) % PENETRATION_EVERY == 0:
-            _, surface_gap = surface_penetration(wall, rod, st.arc_length, st.positions, st.inserted_length)
-            deepest = max(deepest, float(np.max(surface_gap / route_radii[tree.query(st.positions)[1]])))
+            local = route_radii[tree.query(st.positions)[1]]
+            for estimate in ("taubin", "thesis"):
+                _, surface_gap = surface_penetration(wall, rod, st.arc_length, st.positions, st.inserted_length,
+                                                     estimate=estimate)
+                deepest[estimate] = max(deepest[estimate], float(np.max(surface_gap / local)))
+            outer = rod.contact_radius_at(rod.length - st.inserted_length + st.arc_length)
+            deepest["tube"] = max(deepest["tube"], float(np.max((tube.wall_depth(st.positions) + outer) / local)))
             lead = path.project(st.positions[-1])[0] - entry - st.inserted_length
             route_lead, route_lag = max(route_lead, lead), max(route_lag, -lead)
         if st.inserted_length >= end - 1e-9:
@@ -106,7 +115,8 @@ def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) ->
     return dict(inserted=float(st.inserted_length), target=float(end), why=why, ticks=len(ms),
                 converged=int(np.sum(conv)), relaxing=relaxing, median_ms=float(np.median(ms)),
                 p99_ms=float(np.percentile(ms, 99)), max_ms=float(ms.max()), device_lead_m=float(ahead_of_catheter),
-                penetration=deepest, route_lead_m=route_lead, route_lag_m=float(max(route_lag, last_lag)),
+                penetration=deepest["taubin"], penetration_thesis=deepest["thesis"],
+                penetration_tube=deepest["tube"], route_lead_m=route_lead, route_lag_m=float(max(route_lag, last_lag)),
                 final_lag_m=float(last_lag), message=st.message[:120])
 
 
@@ -121,7 +131,7 @@ def _run(preset: str, tortuosity: float, steered: bool, sim_cache: dict):
 
 
 HEADER = (f"{'mode':>8} {'inserted':>9} {'conv':>11} {'relax':>5} {'median':>8} {'p99':>8} {'max':>8} "
-          f"{'pen %r':>6} {'lead':>7} {'lag':>7} {'end lag':>7}  outcome")
+          f"{'pen %r':>6} {'(4.32)':>6} {'tube':>6} {'lead':>7} {'lag':>7} {'end lag':>7}  outcome")
 
 
 def record(metrics: dict, key: str, label: str, steered: bool, r: dict) -> bool:
@@ -131,6 +141,7 @@ def record(metrics: dict, key: str, label: str, steered: bool, r: dict) -> bool:
     mode = "steered" if steered else "straight"
     print(f"{label} {mode:>8} {r['inserted'] * 1e3:7.1f}mm {r['converged']:5d}/{r['ticks']:<5d} {r['relaxing']:5d} "
           f"{r['median_ms']:7.2f}ms {r['p99_ms']:7.2f}ms {r['max_ms']:7.1f}ms {100 * r['penetration']:6.2f} "
+          f"{100 * r['penetration_thesis']:6.2f} {100 * r['penetration_tube']:6.2f} "
           f"{r['route_lead_m'] * 1e3:5.1f}mm {r['route_lag_m'] * 1e3:5.1f}mm {r['final_lag_m'] * 1e3:5.1f}mm  "
           f"{r['why']}"
           + (f": {r['message']}" if r["why"] != "reached" else ""))
@@ -140,6 +151,8 @@ def record(metrics: dict, key: str, label: str, steered: bool, r: dict) -> bool:
                     f"{key}_p99_ms": r["p99_ms"], f"{key}_max_ms": r["max_ms"], f"{key}_median_ms": r["median_ms"],
                     f"{key}_device_lead_m": r["device_lead_m"],
                     f"{key}_surface_penetration_of_radius": r["penetration"],
+                    f"{key}_surface_penetration_thesis_distance_of_radius": r["penetration_thesis"],
+                    f"{key}_surface_penetration_tube_of_radius": r["penetration_tube"],
                     f"{key}_tip_route_lead_m": r["route_lead_m"], f"{key}_tip_route_lag_m": r["route_lag_m"],
                     f"{key}_tip_final_route_lag_m": r["final_lag_m"]})
     assert r["device_lead_m"] <= SPEED * DT + 1e-12, "the device ran ahead of the catheter"
