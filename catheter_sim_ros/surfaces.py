@@ -86,7 +86,10 @@ def ray_distance(wall: "BlobSurface", points: np.ndarray, sample: WallSample | N
     the Taubin estimate (5.14). ``sample``: the field already evaluated at ``points`` (saves one evaluation).
 
     Along a fixed normal there need not be a root (deep in the lumen between two blobs the normal runs along the
-    axis): there, or where the projection lands on the other side, the Taubin estimate is kept. Outside a wall
+    axis): there, or where the projection lands on the other side, the Taubin estimate is kept. Newton is not
+    bracketed, so a ray that passes the nearest wall could land on a farther one; a cap on the landing at four
+    Taubin estimates was tried and dropped: it refused landings that the tube measure confirms (the real-anatomy
+    C0009 run's deepest surface, 6.4 % of the radius uncapped and 5.8 % by the tube, read 22.9 % capped). Outside a wall
     the Taubin estimate reads more than the depth (5 / 13 / 27 % at 0.1 / 0.25 / 0.5 mm outside the carotid
     scene's 3.4 mm common carotid); this one reads the depth to a micrometre there."""
     sample = sample if sample is not None else wall.evaluate(points, hessian=False)
