@@ -154,7 +154,9 @@ def test_bridge_renders_the_local_model_maps_the_device_and_releases_the_device(
         # a stale simulation: zero force soon after stale_after
         sim.stop()
         t_stop = time.monotonic()
-        obs.wait_for(lambda: forces[-1][1] == 0.0, 2.0, "zero force")
+        # a zero rendered after the stop (on a loaded machine a stale moment may already have faded it to zero
+        # just before, and a wait on any zero would then return before the first one after the stop is in)
+        obs.wait_for(lambda: forces[-1][0] > t_stop and forces[-1][1] == 0.0, 2.0, "zero force")
         with lock:
             first_zero = next(t for t, f, _ in forces if t > t_stop and f == 0.0)
         assert first_zero - t_stop <= STALE_AFTER + 0.1
