@@ -302,8 +302,8 @@ def run_carotid_push(points: int, scene: str = "carotid", time_step: float | Non
 
     # the depth by the thesis' distance whichever estimate the contact uses, by Taubin's, and by the design's tubes
     graph = VesselGraph(sc.centerlines) if sc.centerlines else None
-    measures = (lambda p: BlobWall(sc.wall, "iterative").distance(p)[0],
-                lambda p: BlobWall(sc.wall, "taubin").distance(p)[0],
+    thesis_wall, taubin_wall = BlobWall(sc.wall, "iterative"), BlobWall(sc.wall, "taubin")
+    measures = (lambda p: thesis_wall.distance(p)[0], lambda p: taubin_wall.distance(p)[0],
                 lambda p: graph.wall_depth(p) if graph is not None else np.full(len(p), np.nan))
 
     def record(step):
