@@ -33,7 +33,8 @@ except ImportError:                    # pragma: no cover - exercised only where
         return wrap
 
 __all__ = ["AVAILABLE", "forward_poses", "poses_from_strains", "forward_tangents", "factored_tangents",
-           "generalized_force", "wrench_hessian_factors", "blob_field", "contact_law", "peak_search", "warm_up"]
+           "generalized_force", "wrench_hessian_factors", "blob_field", "contact_law", "peak_search", "ray_march",
+           "warm_up"]
 
 _FACTORIALS = np.array([float(math.factorial(j)) for j in range(80)])
 
@@ -470,12 +471,14 @@ def _hat_into(v, out):
 
 
 @njit(cache=True, nogil=True)
-def contact_law(r, zeta, grad, hessian, offset, stiffness, activation, friction, slip_length, law, anchors, ARt,
-                lever, use_friction, twist, derivatives):
+def contact_law(r, zeta, grad, hessian, offset, ray_gap, ray_grad, ray_use, stiffness, activation, friction,
+                slip_length, law, anchors, ARt, lever, use_friction, twist, derivatives):
     """The penalty and friction law of :func:`contact.contact_response` at M nodes, node by node: returns force,
     moment, gap (M,), D = d force/d r, D_rot, M_r, M_rot (M, 3, 3) and dgap/dr (M, 3); the derivative arrays are
     zeros when not asked for (the caller returns None for them). ``anchors``, ``ARt`` (A R^T) and ``lever`` are
-    read only with ``use_friction`` / ``twist``; ``law`` is 0 for SiLU (5.16), 1 for softplus."""
+    read only with ``use_friction`` / ``twist``; ``law`` is 0 for SiLU (5.16), 1 for softplus. Where ``ray_use``
+    (M,) is set the distance is the thesis' (4.32)-(4.34), ``ray_gap`` (M,) m, landed where zeta has the gradient
+    ``ray_grad`` (M, 3) (:func:`contact.ray_gradient`), instead of the Taubin estimate (5.14)."""
     M = r.shape[0]
     force = np.zeros((M, 3))
     moment = np.zeros((M, 3))
@@ -510,7 +513,8 @@ def contact_law(r, zeta, grad, hessian, offset, stiffness, activation, friction,
         for i in range(3):
             w[i] = -grad[m, i] / gn
         taubin = zeta[m] / gn
-        phi = taubin + offset[m]
+        ray = ray_use[m]
+        phi = (ray_gap[m] if ray else taubin) + offset[m]
         gap[m] = phi
         x = z * phi                                      # the logistic, stable
         if x >= 0.0:
@@ -563,13 +567,21 @@ def contact_law(r, zeta, grad, hessian, offset, stiffness, activation, friction,
         for i in range(3):
             for j in range(3):
                 Hn[i, j] = hessian[m, i, j] / gn
-        for i in range(3):                               # (5.30)
-            dphi[i] = taubin * (Hn[i, 0] * w[0] + Hn[i, 1] * w[1] + Hn[i, 2] * w[2]) - w[i]
-            dgap[m, i] = dphi[i]
         for i in range(3):                               # (5.31): dw = (w w^T - I) Hn
             for j in range(3):
                 P[i, j] = w[i] * w[j] - (1.0 if i == j else 0.0)
         _mm3(P, Hn, dw)
+        if ray:                                          # zeta(r + o w(r)) = 0, differentiated
+            o = ray_gap[m]
+            gw = ray_grad[m, 0] * w[0] + ray_grad[m, 1] * w[1] + ray_grad[m, 2] * w[2]
+            for j in range(3):
+                dphi[j] = -(ray_grad[m, j] + o * (ray_grad[m, 0] * dw[0, j] + ray_grad[m, 1] * dw[1, j]
+                                                  + ray_grad[m, 2] * dw[2, j])) / gw
+                dgap[m, j] = dphi[j]
+        else:
+            for i in range(3):                           # (5.30)
+                dphi[i] = taubin * (Hn[i, 0] * w[0] + Hn[i, 1] * w[1] + Hn[i, 2] * w[2]) - w[i]
+                dgap[m, i] = dphi[i]
         for i in range(3):
             for j in range(3):
                 D[m, i, j] = lam * (da * w[i] * dphi[j] + a * dw[i, j])
@@ -682,6 +694,62 @@ def _field3(p, lo, hi, bj, centers, widths, taper2, cutoff2, threshold, grad, H,
 
 
 @njit(cache=True, nogil=True)
+def ray_march(points, w, offset0, ptr, bj, centers, widths, taper2, cutoff2, threshold, floor, reach, iterations,
+              converged):
+    """Newton on the offset o of (4.33), ``zeta(r + o w) = 0``, point by point from ``offset0`` (k,) over the blobs
+    ``bj[ptr[i]:ptr[i+1]]`` of each point (:func:`surfaces.ray_landing`, whose NumPy loop is its reference):
+    returns the offsets (k,), zeta (k,) and grad zeta (k, 3) at the last point tried, and where a point stopped
+    below its ``floor`` (k,) (zeta NaN there, as where |o| left ``reach``). Stops a point once
+    |zeta| <= ``converged`` S or after ``iterations`` steps."""
+    k = points.shape[0]
+    o = offset0.copy()
+    end = np.empty(k)
+    grad = np.zeros((k, 3))
+    below = np.zeros(k, dtype=np.bool_)
+    p = np.empty(3)
+    g = np.empty(3)
+    for i in range(k):
+        oi = o[i]
+        for it in range(iterations + 1):
+            if oi < floor[i]:
+                below[i] = True
+                end[i] = np.nan
+                break
+            if abs(oi) > reach:
+                end[i] = np.nan
+                break
+            for c in range(3):
+                p[c] = points[i, c] + oi * w[i, c]
+            zeta = threshold
+            g[:] = 0.0
+            for t in range(ptr[i], ptr[i + 1]):
+                j = bj[t]
+                d0 = p[0] - centers[j, 0]
+                d1 = p[1] - centers[j, 1]
+                d2 = p[2] - centers[j, 2]
+                r2 = d0 * d0 + d1 * d1 + d2 * d2
+                if not (r2 < cutoff2[j]):
+                    continue
+                f, g1, _, _ = _blob_term(r2, widths[j], taper2[j], cutoff2[j])
+                c1 = 2.0 * g1
+                zeta -= f
+                g[0] -= c1 * d0
+                g[1] -= c1 * d1
+                g[2] -= c1 * d2
+            end[i] = zeta
+            for c in range(3):
+                grad[i, c] = g[c]
+            if it == iterations:
+                break
+            slope = g[0] * w[i, 0] + g[1] * w[i, 1] + g[2] * w[i, 2]                 # (4.34)
+            if not (abs(slope) > 1e-300 and abs(zeta) > converged * threshold):
+                break
+            oi -= zeta / slope
+        o[i] = oi
+    return o, end, grad, below
+
+
+@njit(cache=True, nogil=True)
 def peak_search(ends, length, dr, radius0, sigma0, ptr, bj, centers, widths, taper2, cutoff2, threshold, tol,
                 max_iterations, screen):
     """Newton for the deepest point of each segment between contact nodes (:func:`contact.segment_peaks`, whose
@@ -785,8 +853,10 @@ def warm_up() -> float:
     index = np.zeros(1, dtype=np.intp)
     blob_field(np.zeros((1, 3)), index, index, np.zeros((1, 3)), np.ones(1), np.ones(1), np.ones(1), 1.0)
     one, frames = np.ones((1, 3)), np.ones((1, 3, 3))
-    contact_law(one, np.ones(1), one, frames, np.ones(1), 1.0, 1.0, 0.1, 1.0, 0, one, frames, np.ones(1), True, True,
-                True)
+    contact_law(one, np.ones(1), one, frames, np.ones(1), np.ones(1), one, np.ones(1, dtype=np.bool_), 1.0, 1.0, 0.1,
+                1.0, 0, one, frames, np.ones(1), True, True, True)
+    ray_march(np.zeros((1, 3)), one, np.zeros(1), np.array([0, 1], dtype=np.intp), index, np.zeros((1, 3)),
+              np.ones(1), np.ones(1), np.ones(1), 1.0, np.full(1, -1.0), 1.0, 2, 1e-12)
     ends = np.zeros((1, 4, 3))
     ends[0, 2, 0] = ends[0, 1, 0] = ends[0, 3, 0] = 1.0
     peak_search(ends, np.ones(1), np.zeros(1), np.zeros(1), np.full(1, 0.5), np.array([0, 1], dtype=np.intp), index,

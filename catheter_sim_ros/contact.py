@@ -64,12 +64,12 @@ from scipy.special import expit
 from . import _kernels
 from .kinematics import fixed_node_spacing
 from .lie import cross, hat3
-from .surfaces import BlobSurface, WallSample, ray_distance, select_pairs
+from .surfaces import BlobSurface, WallSample, ray_distance, ray_landing, select_pairs
 
 __all__ = ["ContactParams", "ContactResponse", "SegmentPeaks", "segment_peaks", "hermite_basis", "taubin_gradient",
            "taubin_hessian", "SURFACES", "GRIDS", "LAWS", "node_spacing", "activation", "silu", "softplus",
            "contact_forces", "contact_response", "anchored_friction", "friction_profile", "return_map",
-           "surface_penetration"]
+           "surface_penetration", "DISTANCES", "ray_gradient"]
 
 #: A (1, 3, 3) placeholder for the kernel's frame argument when there is no friction in twist.
 _IDENTITY_FRAMES = np.eye(3)[None]
@@ -80,6 +80,18 @@ SURFACES = ("centerline", "catheter")
 GRIDS = ("fractional", "fixed")
 #: ``contact.law`` values, the activation a(phi): the thesis' SiLU (5.16) or softplus (no attraction well).
 LAWS = ("silu", "softplus")
+#: ``contact.distance`` values, the wall distance in the gap: the Taubin estimate (5.14) or the thesis' signed
+#: distance along the normal (4.32)-(4.34).
+DISTANCES = ("taubin", "ray")
+#: With ``distance: ray``, nodes whose Taubin gap is below -(this / z) are not ray-marched, and a ray stops once
+#: its gap falls below it: the activation there is below 1e-17 of its contact value (the wall Hessian's own cut).
+#: Inside the lumen the Taubin estimate reads the wall nearer than the ray does (module docstring), so the nodes
+#: it leaves out are farther still.
+RAY_SCREEN_ACTIVATIONS = 40.0
+#: The ball (m) round each ray-marched node in which its ray's blobs are gathered, beyond the deepest offset it
+#: may need (the floor above, or its Taubin depth in the wall) times ``RAY_REACH``: a ray that leaves it stops,
+#: not landed, and keeps the Taubin estimate.
+RAY_REACH, RAY_REACH_MARGIN = 1.5, 1e-4
 #: The kernel's integer code of each law.
 _LAW_CODES = {"silu": 0, "softplus": 1}
 
@@ -107,6 +119,11 @@ class ContactParams:
         closest_point: on the ``fixed`` grid, also press at the point of each segment between contact nodes that
             is deepest in the wall (:func:`segment_peaks`), so a rod wrapping a corner between two nodes is held
             where it touches, not at the nearer node; needs ``friction`` 0.
+        distance: the wall distance in the gap, one of ``DISTANCES``: ``taubin`` (the thesis' quasi-static
+            estimate (5.14), zeta / |grad zeta|) or ``ray`` (the thesis' signed distance (4.32)-(4.34), the node
+            moved along its normal until zeta vanishes; module docstring). Inside a lumen the Taubin estimate
+            reads the wall nearer than it is (13-58 % short at 0.28-0.83 mm from it), so a thick catheter's
+            surface gap engages early; ``ray`` does not, at a few field evaluations of the nodes near the wall.
     """
 
     nodes: int = 50
@@ -119,6 +136,7 @@ class ContactParams:
     law: str = "silu"
     spacing: float | None = None
     closest_point: bool = False
+    distance: str = "taubin"
 
     def __post_init__(self) -> None:
         if self.surface not in SURFACES:
@@ -127,6 +145,11 @@ class ContactParams:
             raise ValueError(f"contact.grid: must be one of {', '.join(GRIDS)} (got {self.grid!r})")
         if self.law not in LAWS:
             raise ValueError(f"contact.law: must be one of {', '.join(LAWS)} (got {self.law!r})")
+        if self.distance not in DISTANCES:
+            raise ValueError(f"contact.distance: must be one of {', '.join(DISTANCES)} (got {self.distance!r})")
+        if self.closest_point and self.distance != "taubin":
+            raise ValueError("contact.closest_point: needs distance: taubin (the search between the nodes uses the "
+                             f"gap's Hessian, built for the Taubin estimate; got distance {self.distance!r})")
         if self.spacing is not None:
             if not (isinstance(self.spacing, (int, float)) and math.isfinite(self.spacing) and self.spacing > 0.0):
                 raise ValueError(f"contact.spacing: must be a finite number > 0 m (got {self.spacing!r})")
@@ -335,13 +358,18 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
 
     if sample is None:
         sample = wall.evaluate(r, hessian=near if derivatives else False, compiled=compiled)
+    M = r.shape[0]
+    if params.distance == "ray":
+        ray_gap, ray_grad, ray_use = _ray_gaps(wall, r, sample, off, z, compiled)
+    else:
+        ray_gap, ray_grad, ray_use = np.zeros(M), np.zeros((M, 3)), np.zeros(M, dtype=bool)
     if compiled or (compiled is None and _kernels.AVAILABLE):
         use_friction = params.friction > 0.0 and anchors is not None
         empty = np.zeros((r.shape[0], 3, 3)) if not derivatives or sample.hessian is None else None
         force, moment, gap, D, D_rot, M_r, M_rot, dgap = _kernels.contact_law(
             np.ascontiguousarray(r, dtype=float), np.ascontiguousarray(sample.zeta),
             np.ascontiguousarray(sample.gradient), np.ascontiguousarray(sample.hessian) if empty is None else empty,
-            np.ascontiguousarray(off), float(params.stiffness), float(z),
+            np.ascontiguousarray(off), ray_gap, ray_grad, ray_use, float(params.stiffness), float(z),
             float(params.friction), float(params.slip_length), _LAW_CODES[params.law],
             np.ascontiguousarray(anchors, dtype=float) if use_friction else r, ARt if twist else _IDENTITY_FRAMES,
             np.ascontiguousarray(lever, dtype=float) if twist else off, use_friction, twist, bool(derivatives))
@@ -352,7 +380,7 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
     gnorm = np.maximum(sample.grad_norm, 1e-300)
     w = -sample.gradient / gnorm[:, None]
     taubin = sample.zeta / gnorm
-    phi = taubin + off
+    phi = np.where(ray_use, ray_gap, taubin) + off
     lam = params.stiffness
     a, da = activation(phi, params.activation, params.law)
     force = lam * a[:, None] * w
@@ -365,6 +393,8 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
         dphi = taubin_gradient(sample.zeta, sample.gradient, sample.hessian)   # the offset is constant
         ww = w[:, :, None] * w[:, None, :]
         dw = (ww - eye) @ Hn                                          # (5.31), row i = d w_i / dr
+        if ray_use.any():
+            dphi[ray_use] = ray_gradient(ray_gap[ray_use], ray_grad[ray_use], w[ray_use], dw[ray_use])
     if use_friction:
         a_plus, da_plus = _friction_activation(phi, a, da, params.activation, params.law)
         delta = _slip(r, anchors, w, ARt, lever if twist else None)
@@ -391,6 +421,38 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
             out.M_r = -lw @ Df + lever[:, None, None] * (hat3(friction) @ dw)
             out.M_rot = -lw @ out.D_rot
     return out
+
+
+def _ray_gaps(wall: BlobSurface, r: np.ndarray, sample: WallSample, offset: np.ndarray, z: float,
+              compiled: bool | None = None):
+    """``distance: ray``: the thesis' distance (4.32)-(4.34) of the nodes at ``r`` (M, 3) that can touch the wall
+    (Taubin gap + ``offset`` above -RAY_SCREEN_ACTIVATIONS / z): (gap (M,) m, grad zeta at the landing (M, 3),
+    where it applies (M,) bool). Elsewhere, and where a ray does not land, the Taubin estimate stays."""
+    M = r.shape[0]
+    gap, grad, use = np.zeros(M), np.zeros((M, 3)), np.zeros(M, dtype=bool)
+    taubin = sample.zeta / np.maximum(sample.grad_norm, 1e-300)
+    cut = RAY_SCREEN_ACTIVATIONS / z
+    sel = np.flatnonzero(taubin + offset > -cut)
+    if sel.size == 0:
+        return gap, grad, use
+    floor = -offset[sel] - cut
+    reach = RAY_REACH * max(float(np.max(-floor)), float(np.max(taubin[sel]))) + RAY_REACH_MARGIN
+    part = WallSample(sample.zeta[sel], sample.gradient[sel], None)
+    landing = ray_landing(wall, r[sel], part, pairs=select_pairs(wall.ray_pairs(r, reach), sel), floor=floor,
+                          reach=reach, compiled=compiled)
+    # a ray stopped below the floor has a gap out of contact (the activation < 1e-17): exact enough there
+    ok = landing.landed | landing.below
+    gap[sel[ok]], grad[sel[ok]], use[sel[ok]] = landing.offset[ok], landing.gradient[ok], True
+    return gap, grad, use
+
+
+def ray_gradient(offset: np.ndarray, landing_gradient: np.ndarray, w: np.ndarray, dw: np.ndarray) -> np.ndarray:
+    """d o / d r (k, 3) of the thesis' distance o (k,) m, defined by ``zeta(r + o w(r)) = 0`` (4.33): by the
+    implicit function theorem ``-(g + o dw^T g) / (g . w)``, with g = grad zeta at the landing (k, 3), the normal
+    w (k, 3) and its derivative dw (k, 3, 3), row i = d w_i / d r (5.31). At the wall (o = 0) it is -w, the
+    Taubin gap's slope there."""
+    g = landing_gradient
+    return -(g + offset[:, None] * np.einsum("ki,kij->kj", g, dw)) / np.einsum("ki,ki->k", g, w)[:, None]
 
 
 def anchored_friction(delta: np.ndarray, w: np.ndarray, a_plus: np.ndarray, mu_lambda: float, slip_length: float,

@@ -25,7 +25,7 @@ from .config_checks import mapping as _mapping
 from .config_checks import number as _number
 from .config_checks import yaml_float as _yaml_float
 from .bases import ACTIVE_STRAIN_SETS, StrainBasis
-from .contact import GRIDS, LAWS, SURFACES, ContactParams
+from .contact import DISTANCES, GRIDS, LAWS, SURFACES, ContactParams
 from .kinematics import DEFAULT_MAX_SEGMENT_LENGTH
 from .quasi_static import Loads
 from .resources import builtin_files
@@ -467,7 +467,7 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
 
     con = _mapping(data.get("contact"), "contact")
     _check_keys(con, ("nodes", "stiffness", "activation", "friction", "slip_length", "surface", "grid", "law",
-                      "spacing", "closest_point"), "contact")
+                      "spacing", "closest_point", "distance"), "contact")
     contact = ContactParams(
         nodes=_number(con, "nodes", "contact", default=50, low=2, high=2000, low_open=False, integer=True),
         stiffness=(_number(con, "stiffness", "contact", low=0.0) if con.get("stiffness") is not None
@@ -479,7 +479,8 @@ def scene_from_dict(data: dict, name: str = "scene", base_dir=None) -> Scene:
         grid=_choice(con, "grid", "contact", GRIDS, default="fractional"),
         law=_choice(con, "law", "contact", LAWS, default="silu"),
         spacing=_number(con, "spacing", "contact", low=0.0, high=1.0) if "spacing" in con else None,
-        closest_point=_flag(con, "closest_point", "contact", default=False))
+        closest_point=_flag(con, "closest_point", "contact", default=False),
+        distance=_choice(con, "distance", "contact", DISTANCES, default="taubin"))
 
     ld = _mapping(data.get("loads"), "loads")
     _check_keys(ld, ("gravity", "tip_force", "tip_moment", "follower_tip_wrench", "distributed_wrench"), "loads")

@@ -28,7 +28,8 @@ from scipy.spatial import cKDTree
 from . import _kernels
 from .polylines import arc_length, polyline_at
 
-__all__ = ["BlobSurface", "WallSample", "cauchy_profile", "ray_distance", "sphere", "tube_from_centerline",
+__all__ = ["BlobSurface", "WallSample", "cauchy_profile", "ray_distance", "ray_landing", "RayLanding", "sphere",
+           "tube_from_centerline",
            "straight_tube", "curved_tube", "curved_tube_centerline", "helix_tube", "helix_centerline",
            "threshold_for_radius",
            "isosurface", "save_blobs", "load_blobs", "vessel_from_centerline",
@@ -78,6 +79,9 @@ DISTANCE_ITERATIONS = 16
 DISTANCE_LANDED = 1e-6
 #: ... and the iterations stop once every point is below this one (rounding: Newton's last step is quadratic).
 DISTANCE_CONVERGED = 1e-12
+#: :meth:`BlobSurface.ray_pairs` gathers the blobs this many times the reach asked for, so that the Newton
+#: evaluations of one tick, whose nodes move by far less than that, reuse one neighbour search.
+RAY_PAIRS_MARGIN = 1.5
 
 
 def ray_distance(wall: "BlobSurface", points: np.ndarray, sample: WallSample | None = None) -> np.ndarray:
@@ -93,15 +97,68 @@ def ray_distance(wall: "BlobSurface", points: np.ndarray, sample: WallSample | N
     the Taubin estimate reads more than the depth (5 / 13 / 27 % at 0.1 / 0.25 / 0.5 mm outside the carotid
     scene's 3.4 mm common carotid); this one reads the depth to a micrometre there."""
     sample = sample if sample is not None else wall.evaluate(points, hessian=False)
+    landing = ray_landing(wall, points, sample)
+    return np.where(landing.landed, landing.offset, sample.zeta / np.maximum(sample.grad_norm, 1e-300))
+
+
+@dataclass
+class RayLanding:
+    """Where the rays of :func:`ray_landing` land (k points): ``offset`` (k,) m along the normal w (> 0 from a
+    point in the wall), ``landed`` (k,) where zeta vanishes there on the side the point is on, ``gradient``
+    (k, 3) grad zeta at the landing (at the last point tried where it did not land), ``below`` (k,) where the
+    offset fell under the ``floor`` asked for and the search stopped there."""
+
+    offset: np.ndarray
+    landed: np.ndarray
+    gradient: np.ndarray
+    below: np.ndarray
+
+
+def ray_landing(wall: "BlobSurface", points: np.ndarray, sample: WallSample, pairs: tuple | None = None,
+                floor: np.ndarray | float | None = None, reach: float = np.inf,
+                compiled: bool | None = None) -> RayLanding:
+    """Newton on the offset o of (4.33), ``zeta(r + o w) = 0``, from the Taubin estimate, for ``points`` (k, 3)
+    with the field ``sample`` there: until every point has landed (|zeta| <= ``DISTANCE_CONVERGED`` S) or
+    ``DISTANCE_ITERATIONS``. ``pairs``: (point, blob) candidates for balls of radius ``reach`` (m) round
+    ``points`` (:meth:`BlobSurface.pairs_near`; the cached neighbour list of the caller's points is not touched
+    then): a ray whose offset leaves the ball stops and has not landed. ``floor`` (k,) or scalar, m: a point whose
+    offset falls below it stops there (``below``): the contact law needs no more of a point that far inside the
+    lumen. ``compiled`` (with ``pairs``): the numba kernel :func:`._kernels.ray_march` (None: where numba is
+    installed), or the NumPy loop below, its tested reference."""
     norm = np.maximum(sample.grad_norm, 1e-300)
     w = -sample.gradient / norm[:, None]
-    taubin = sample.zeta / norm
-    o = taubin.copy()
-    end = np.empty_like(o)                  # zeta where each point's projection is now
-    active = np.arange(o.shape[0])          # the points still moving (a ray that misses does not cost the rest)
+    o = sample.zeta / norm
+    k_points = o.shape[0]
+    if pairs is not None and (compiled or (compiled is None and _kernels.AVAILABLE)):
+        pi, bj = pairs
+        ptr = np.searchsorted(pi, np.arange(k_points + 1))
+        low = np.full(k_points, -np.inf) if floor is None else \
+            np.ascontiguousarray(np.broadcast_to(np.asarray(floor, dtype=float), (k_points,)))
+        o, end, grad, below = _kernels.ray_march(
+            np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(w), o, ptr, np.ascontiguousarray(bj),
+            wall.centers, wall.widths, wall._blob_taper2, wall._blob_cutoff2, wall.threshold, low, float(reach),
+            DISTANCE_ITERATIONS, DISTANCE_CONVERGED)
+        landed = (~below & (np.abs(end) <= DISTANCE_LANDED * wall.threshold) & np.isfinite(o)
+                  & (np.sign(o) == np.sign(sample.zeta)))
+        return RayLanding(o, landed, grad, below)
+    end = sample.zeta.copy()                # zeta where each point's projection is now
+    grad = sample.gradient.copy()
+    below = np.zeros(k_points, dtype=bool)
+    low = None if floor is None else np.broadcast_to(np.asarray(floor, dtype=float), (k_points,))
+    active = np.arange(k_points)            # the points still moving (a ray that misses does not cost the rest)
     for k in range(DISTANCE_ITERATIONS + 1):                      # R_phi(o) = zeta(r + o w) (4.33)
-        moved = wall.evaluate(points[active] + o[active, None] * w[active], hessian=False)
+        if low is not None or reach < np.inf:
+            deep = o[active] < low[active] if low is not None else np.zeros(active.size, dtype=bool)
+            below[active[deep]] = True
+            away = np.abs(o[active]) > reach
+            end[active[away & ~deep]] = np.nan
+            active = active[~(deep | away)]
+            if active.size == 0:
+                break
+        moved = wall.evaluate(points[active] + o[active, None] * w[active], hessian=False,
+                              pairs=None if pairs is None else select_pairs(pairs, active))
         end[active] = moved.zeta
+        grad[active] = moved.gradient
         if k == DISTANCE_ITERATIONS:
             break
         slope = np.einsum("ki,ki->k", moved.gradient, w[active])                              # (4.34)
@@ -110,8 +167,11 @@ def ray_distance(wall: "BlobSurface", points: np.ndarray, sample: WallSample | N
         active = active[step]
         if active.size == 0:
             break
-    landed = np.abs(end) <= DISTANCE_LANDED * wall.threshold
-    return np.where(landed & np.isfinite(o) & (np.sign(o) == np.sign(sample.zeta)), o, taubin)
+    landed = (~below & (np.abs(end) <= DISTANCE_LANDED * wall.threshold) & np.isfinite(o)
+              & (np.sign(o) == np.sign(sample.zeta)))
+    if below.any():
+        end[below] = np.nan
+    return RayLanding(o, landed, grad, below)
 
 
 class BlobSurface:
@@ -171,6 +231,7 @@ class BlobSurface:
         self._cache_points = None
         self._cache_pairs = None
         self._margin = 0.1 * self.cutoff
+        self._reach_cache = None            # (points, reach, pairs) of ray_pairs
 
     @property
     def n_blobs(self) -> int:
@@ -300,6 +361,22 @@ class BlobSurface:
         elif mask is not None:
             H = np.zeros((M, 3, 3))
         return WallSample(zeta, grad, H)
+
+    def ray_pairs(self, points: np.ndarray, reach: float):
+        """:meth:`pairs_near` for balls of radius ``reach`` (m) round ``points`` (M, 3), from a Verlet cache of its
+        own (not the nodes' list of :meth:`evaluate`): kept while every point has moved less than the reach it
+        was built with minus ``reach``; built with ``RAY_PAIRS_MARGIN`` times ``reach`` more. A superset of the
+        blobs within the cut-off gives the same field bit for bit, so the cache history does not show."""
+        points = np.asarray(points, dtype=float)
+        cache = self._reach_cache
+        if cache is not None and cache[0].shape == points.shape and cache[1] >= reach:
+            moved = np.sqrt(np.max(np.sum((points - cache[0]) ** 2, axis=1))) if points.size else 0.0
+            if moved + reach <= cache[1]:
+                return cache[2]
+        built = RAY_PAIRS_MARGIN * reach
+        pairs = self.pairs_near(points, built)
+        self._reach_cache = (points.copy(), built, pairs)
+        return pairs
 
     def pairs_near(self, centers: np.ndarray, reach: float):
         """(ball, blob) pairs for balls of radius ``reach`` (m) around ``centers`` (B, 3): every blob that can

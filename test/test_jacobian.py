@@ -57,6 +57,11 @@ CASES = {
     "catheter_split_kinematic_grid": dict(name="catheter_tube", inserted=0.08, changes={
         "contact.nodes": 12, "model.max_segment_length": 2.5e-3, "contact.surface": "catheter",
         "contact.friction": 0.2}),
+    # the thesis' distance (4.32)-(4.34) in the lumen gap, on the fixed grid, with friction in twist
+    "catheter_jtip_ray_distance_fixed_grid_friction": dict(name="catheter_tube", inserted=0.06, changes={
+        "catheter.tip": {"shape": "j", "radius": 0.006, "angle": 1.2}, "contact.grid": "fixed",
+        "contact.surface": "catheter", "contact.friction": 0.2, "contact.distance": "ray",
+        "loads.tip_force": [0.0, 1e-4, 0.0]}),
     "catheter_jtip_friction": dict(name="catheter_tube", inserted=0.06, changes={
         "catheter.tip": {"shape": "j", "radius": 0.006, "angle": 1.2},
         "contact.friction": 0.2, "loads.tip_force": [0.0, 1e-4, 0.0]}),

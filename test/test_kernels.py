@@ -120,18 +120,20 @@ def test_warm_up_leaves_no_kernel_to_load_during_a_run():
     assert [list(k.signatures) for k in kernels] == before
 
 
-@pytest.mark.parametrize("law", ["silu", "softplus"])
+@pytest.mark.parametrize("law, distance", [("silu", "taubin"), ("softplus", "taubin"), ("softplus", "ray")])
 @pytest.mark.parametrize("friction, twist", [(0.0, False), (0.2, False), (0.2, True)])
-def test_compiled_contact_law_equals_the_numpy_reference(friction, twist, law, rng):
+def test_compiled_contact_law_equals_the_numpy_reference(friction, twist, law, distance, rng):
     """Penalty, friction and friction in twist with all their derivatives, at nodes spread across the wall (deep
-    in, grazing, in the attraction well, far inside) and anchors from sticking to sliding."""
+    in, grazing, in the attraction well, far inside) and anchors from sticking to sliding; with the Taubin gap
+    and the thesis' distance."""
     from dataclasses import replace
 
     from catheter_sim_ros.contact import contact_response
     from catheter_sim_ros.lie import exp_so3
 
     sim = Simulation.from_yaml("carotid")
-    wall, params = sim.stepper.rod.wall, replace(sim.stepper.rod.contact, friction=friction, law=law)
+    wall = sim.stepper.rod.wall
+    params = replace(sim.stepper.rod.contact, friction=friction, law=law, distance=distance)
     M = 80
     centre = wall.centers[rng.integers(0, wall.n_blobs, M)]
     sample = wall.evaluate(centre)
@@ -157,4 +159,6 @@ def test_compiled_contact_law_equals_the_numpy_reference(friction, twist, law, r
             elif b is not None:
                 assert np.all(a == 0.0), name
     z = params.activation
-    assert np.any(gaps * z > 1) and np.any((gaps * z < -1.28) & (gaps * z > -40)) and np.any(gaps * z < -40)
+    assert np.any(gaps * z > 1) and np.any(gaps * z < -40)
+    # nodes in the soft layer (SiLU's attraction well) too; the ray's gaps, farther from the wall, put none there
+    assert distance == "ray" or np.any((gaps * z < -1.28) & (gaps * z > -40))

@@ -107,3 +107,68 @@ def test_surface_penetration_is_the_centreline_gap_plus_the_radius_at_nodes_and_
     assert np.all(centre[near & on_wall] < gaps[near & on_wall] - radius[near & on_wall])
     with pytest.raises(ValueError, match="estimate: must be 'taubin' or 'thesis'"):
         surface_penetration(wall, rod, st.arc_length, st.positions, st.inserted_length, estimate="exact")
+
+
+def _points_across_the_wall(sim, rng):
+    """Contact nodes from inside the lumen to just through the curved tube's wall, and catheter radii there."""
+    wall = sim.scene.wall
+    base = sim.move_to(insertion=0.06).positions[::2]
+    sample = wall.evaluate(base, hessian=False)
+    r = base + (sample.zeta / sample.grad_norm + rng.uniform(-1e-5, 4e-4, size=base.shape[0]))[:, None] * \
+        sample.normal
+    return r, rng.uniform(2e-4, 4e-4, size=r.shape[0])
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("friction", [0.0, 0.2])
+def test_ray_distance_gap_is_the_thesis_distance_and_its_derivatives_are_exact(compiled, friction, rng):
+    """contact.distance: ray: the gap is the thesis' distance (4.32)-(4.34) plus the radius wherever the node can
+    touch, d gap / dr and the force's derivative (through the implicit landing) match central differences, and
+    inside the lumen the gap reads the wall farther than the Taubin gap does."""
+    from catheter_sim_ros.contact import contact_response
+    from catheter_sim_ros.surfaces import ray_distance
+
+    sim = _sim("catheter")
+    wall = sim.scene.wall
+    r, offset = _points_across_the_wall(sim, rng)
+    params = ContactParams(stiffness=1000.0, activation=6.5e6, friction=friction, slip_length=1e-5,
+                           surface="catheter", law="softplus", distance="ray")
+    taubin = ContactParams(stiffness=1000.0, activation=6.5e6, friction=friction, slip_length=1e-5,
+                           surface="catheter", law="softplus")
+    anchors = r + rng.normal(size=r.shape) * 1e-5
+    res = contact_response(r, wall, params, anchors, offset=offset, compiled=compiled)
+    ref = contact_response(r, wall, taubin, anchors, offset=offset, compiled=compiled)
+    near = res.gap > -40.0 / params.activation
+    assert near.sum() >= 4 and np.any(res.gap > 0)
+    assert np.allclose(res.gap[near], ray_distance(wall, r[near]) + offset[near], rtol=0, atol=1e-12)
+    # at the nodes ray-marched (those the Taubin gap puts near the wall) with the centreline in the lumen, the
+    # Taubin estimate reads the wall nearer; the others keep it (their activation is < 1e-17)
+    marched = ref.gap > -40.0 / params.activation
+    inside = marched & (wall.evaluate(r, hessian=False).zeta < 0)
+    assert inside.sum() >= 4 and np.all(res.gap[inside] <= ref.gap[inside])
+    assert np.max(ref.gap[inside] - res.gap[inside]) > 1e-6
+    assert np.array_equal(res.gap[~marched], ref.gap[~marched])
+    h = 1e-8
+    scale = np.abs(res.D).max()
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = h
+        plus = contact_response(r + e, wall, params, anchors, derivatives=False, offset=offset, compiled=compiled)
+        minus = contact_response(r - e, wall, params, anchors, derivatives=False, offset=offset, compiled=compiled)
+        assert np.abs(res.D[:, :, i] - (plus.force - minus.force) / (2 * h)).max() <= 1e-6 * scale, i
+        assert np.abs(res.dgap[near, i] - (plus.gap - minus.gap)[near] / (2 * h)).max() <= 1e-6, i
+    # where the Taubin gap differs from the ray's, so does its slope: the derivative is not the Taubin one
+    assert np.abs(res.dgap[near] - ref.dgap[near]).max() > 1e-3
+
+
+def test_distance_is_a_checked_choice_and_excludes_the_closest_point_search():
+    with pytest.raises(ValueError, match="contact.distance: must be one of taubin, ray"):
+        ContactParams(distance="exact")
+    with pytest.raises(ValueError, match="contact.closest_point: needs distance: taubin"):
+        ContactParams(grid="fixed", closest_point=True, distance="ray")
+    data = copy.deepcopy(BASE)
+    data["contact"].update(surface="catheter", distance="ray")
+    assert Simulation.from_dict(data).scene.contact.distance == "ray"
+    data["contact"]["distance"] = "nearest"
+    with pytest.raises(ValueError, match="contact.distance"):
+        Simulation.from_dict(data)

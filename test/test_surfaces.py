@@ -217,3 +217,41 @@ def test_ray_distance_is_the_depth_several_blob_widths_from_a_thin_wall():
     got = ray_distance(tube, axis)
     s = tube.evaluate(axis, hessian=False)
     assert got[0] == s.zeta[0] / max(s.grad_norm[0], 1e-300)
+
+
+def test_ray_landing_kernel_equals_the_numpy_loop_and_the_reach_cache_does_not_show(rng):
+    """The compiled ray march (contact.distance: ray) lands where the NumPy loop does, stops below a floor and
+    outside its reach as that does, and pairs from the reach cache after a small move give the field of a fresh
+    search bit for bit."""
+    from catheter_sim_ros.surfaces import ray_landing, select_pairs, straight_tube
+    tube = straight_tube((-0.05, 0.0, 0.0), (1.0, 0.0, 0.0), 0.1, radius=0.5e-3)
+    assert not tube.dense                      # a neighbour search, not all pairs
+    M = 40
+    angle = rng.uniform(0, 2 * np.pi, M)
+    radial = rng.uniform(0.1e-3, 0.65e-3, M)
+    pts = np.column_stack([rng.uniform(-2e-3, 2e-3, M), radial * np.cos(angle), radial * np.sin(angle)])
+    sample = tube.evaluate(pts, hessian=False)
+    floor = np.full(M, -0.3e-3)
+    reach = 0.4e-3
+    pairs = tube.ray_pairs(pts, reach)
+    fast = ray_landing(tube, pts, sample, pairs=pairs, floor=floor, reach=reach, compiled=True)
+    ref = ray_landing(tube, pts, sample, pairs=pairs, floor=floor, reach=reach, compiled=False)
+    assert np.array_equal(fast.landed, ref.landed) and np.array_equal(fast.below, ref.below)
+    assert fast.landed.sum() > 10 and fast.below.sum() > 3
+    # a ray that leaves a smaller reach stops, not landed, in both
+    short = [ray_landing(tube, pts, sample, pairs=pairs, reach=0.1e-3, compiled=c) for c in (True, False)]
+    assert np.array_equal(short[0].landed, short[1].landed) and 3 <= short[0].landed.sum() <= M - 3
+    np.testing.assert_allclose(fast.offset[fast.landed], ref.offset[ref.landed], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(fast.gradient[fast.landed], ref.gradient[ref.landed], rtol=1e-12, atol=0)
+    # landed on the tube: |r + o w| is the radius
+    w = sample.normal
+    np.testing.assert_allclose(np.linalg.norm((pts + fast.offset[:, None] * w)[fast.landed, 1:], axis=1), 0.5e-3,
+                               rtol=2e-3)
+    moved = pts + rng.normal(size=pts.shape) * 1e-5
+    cached = tube.ray_pairs(moved, reach)
+    assert cached is pairs                     # the move is well inside the margin
+    fresh = tube.pairs_near(moved, reach)
+    rows = np.arange(M)
+    a = tube.evaluate(moved, hessian=False, pairs=select_pairs(cached, rows))
+    b = tube.evaluate(moved, hessian=False, pairs=fresh)
+    assert np.array_equal(a.zeta, b.zeta) and np.array_equal(a.gradient, b.gradient)
