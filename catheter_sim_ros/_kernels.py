@@ -698,9 +698,9 @@ def ray_march(points, w, offset0, ptr, bj, centers, widths, taper2, cutoff2, thr
               converged):
     """Newton on the offset o of (4.33), ``zeta(r + o w) = 0``, point by point from ``offset0`` (k,) over the blobs
     ``bj[ptr[i]:ptr[i+1]]`` of each point (:func:`surfaces.ray_landing`, whose NumPy loop is its reference):
-    returns the offsets (k,), zeta (k,) and grad zeta (k, 3) at the last point tried, and where a point stopped
-    below its ``floor`` (k,) (zeta NaN there, as where |o| left ``reach``). Stops a point once
-    |zeta| <= ``converged`` S or after ``iterations`` steps."""
+    returns the offsets (k,), zeta (k,) and grad zeta (k, 3) at the last point tried, and where a point in the lumen
+    stopped below its ``floor`` (k,) with its ray still in the lumen (zeta NaN there, as where |o| left
+    ``reach``). Stops a point once |zeta| <= ``converged`` S or after ``iterations`` steps."""
     k = points.shape[0]
     o = offset0.copy()
     end = np.empty(k)
@@ -710,11 +710,8 @@ def ray_march(points, w, offset0, ptr, bj, centers, widths, taper2, cutoff2, thr
     g = np.empty(3)
     for i in range(k):
         oi = o[i]
+        inside = offset0[i] < 0.0                      # the start, the Taubin estimate, has zeta's sign
         for it in range(iterations + 1):
-            if oi < floor[i]:
-                below[i] = True
-                end[i] = np.nan
-                break
             if abs(oi) > reach:
                 end[i] = np.nan
                 break
@@ -743,6 +740,10 @@ def ray_march(points, w, offset0, ptr, bj, centers, widths, taper2, cutoff2, thr
                 break
             slope = g[0] * w[i, 0] + g[1] * w[i, 1] + g[2] * w[i, 2]                 # (4.34)
             if not (abs(slope) > 1e-300 and abs(zeta) > converged * threshold):
+                break
+            if inside and oi < floor[i] and zeta < 0.0:  # still in the lumen below the floor
+                below[i] = True
+                end[i] = np.nan
                 break
             oi -= zeta / slope
         o[i] = oi

@@ -121,9 +121,9 @@ def ray_landing(wall: "BlobSurface", points: np.ndarray, sample: WallSample, pai
     with the field ``sample`` there: until every point has landed (|zeta| <= ``DISTANCE_CONVERGED`` S) or
     ``DISTANCE_ITERATIONS``. ``pairs``: (point, blob) candidates for balls of radius ``reach`` (m) round
     ``points`` (:meth:`BlobSurface.pairs_near`; the cached neighbour list of the caller's points is not touched
-    then): a ray whose offset leaves the ball stops and has not landed. ``floor`` (k,) or scalar, m: a point whose
-    offset falls below it stops there (``below``): the contact law needs no more of a point that far inside the
-    lumen. ``compiled`` (with ``pairs``): the numba kernel :func:`._kernels.ray_march` (None: where numba is
+    then): a ray whose offset leaves the ball stops and has not landed. ``floor`` (k,) or scalar, m: a point in the
+    lumen whose ray is still in the lumen below it stops there (``below``): the contact law needs no more of a
+    point that far from the wall. ``compiled`` (with ``pairs``): the numba kernel :func:`._kernels.ray_march` (None: where numba is
     installed), or the NumPy loop below, its tested reference."""
     norm = np.maximum(sample.grad_norm, 1e-300)
     w = -sample.gradient / norm[:, None]
@@ -147,12 +147,10 @@ def ray_landing(wall: "BlobSurface", points: np.ndarray, sample: WallSample, pai
     low = None if floor is None else np.broadcast_to(np.asarray(floor, dtype=float), (k_points,))
     active = np.arange(k_points)            # the points still moving (a ray that misses does not cost the rest)
     for k in range(DISTANCE_ITERATIONS + 1):                      # R_phi(o) = zeta(r + o w) (4.33)
-        if low is not None or reach < np.inf:
-            deep = o[active] < low[active] if low is not None else np.zeros(active.size, dtype=bool)
-            below[active[deep]] = True
+        if reach < np.inf:
             away = np.abs(o[active]) > reach
-            end[active[away & ~deep]] = np.nan
-            active = active[~(deep | away)]
+            end[active[away]] = np.nan
+            active = active[~away]
             if active.size == 0:
                 break
         moved = wall.evaluate(points[active] + o[active, None] * w[active], hessian=False,
@@ -163,6 +161,12 @@ def ray_landing(wall: "BlobSurface", points: np.ndarray, sample: WallSample, pai
             break
         slope = np.einsum("ki,ki->k", moved.gradient, w[active])                              # (4.34)
         step = (np.abs(slope) > 1e-300) & (np.abs(moved.zeta) > DISTANCE_CONVERGED * wall.threshold)
+        if low is not None:
+            # below the floor and still in the lumen, from a start in the lumen: the landing is farther still.
+            # (From a start in the wall Newton's iterates may cross the floor on their way: no verdict there.)
+            deep = step & (o[active] < low[active]) & (moved.zeta < 0.0) & (sample.zeta[active] < 0.0)
+            below[active[deep]] = True
+            step &= ~deep
         o[active[step]] -= moved.zeta[step] / slope[step]
         active = active[step]
         if active.size == 0:

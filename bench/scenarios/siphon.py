@@ -29,6 +29,9 @@ LOOK_AHEAD = 0.006
 PENETRATION_EVERY = 10
 #: A run stops after this many consecutive failed ticks (the catheter is jammed) or this much wall time (s).
 JAM_TICKS, RUN_WALL_LIMIT = 100, 240.0
+#: ... or once the catheter has gained less than this insertion (m) over this many ticks: relaxing ticks hold
+#: the device where the catheter is, so a catheter that finds no equilibrium further in stays put (stalled).
+STALL_ADVANCE, STALL_TICKS = 1e-3, 500
 
 
 def _scene(preset: str, tortuosity: float) -> dict:
@@ -75,6 +78,7 @@ def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) ->
     length it buckled into, so "reached" alone does not say the tip got there), the largest and the last."""
     tree = cKDTree(route)
     times, conv, relaxing, streak, start = [], [], 0, 0, time.perf_counter()
+    inserted = []
     ahead_of_catheter, route_lead, route_lag = 0.0, -np.inf, -np.inf
     deepest = {"taubin": -np.inf, "thesis": -np.inf, "tube": -np.inf}
     tube = None if route_radii is None else VesselGraph([Branch("route", route, route_radii)])
@@ -88,6 +92,7 @@ def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) ->
         st = sim.step(DT)
         times.append(st.wall_time)
         conv.append(st.converged)
+        inserted.append(st.inserted_length)
         relaxing += st.relaxing
         streak = 0 if st.converged or st.relaxing else streak + 1
         ahead_of_catheter = max(ahead_of_catheter, abs(sim._device[0] - st.inserted_length))
@@ -106,6 +111,9 @@ def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) ->
             break
         if streak >= JAM_TICKS:
             why = f"jammed ({JAM_TICKS} failed ticks in a row)"
+            break
+        if len(inserted) > STALL_TICKS and inserted[-1] - inserted[-1 - STALL_TICKS] < STALL_ADVANCE:
+            why = f"stalled (< {STALL_ADVANCE * 1e3:g} mm in {STALL_TICKS} ticks)"
             break
         if time.perf_counter() - start > RUN_WALL_LIMIT:
             why = f"stopped after {RUN_WALL_LIMIT:g} s of wall time"
