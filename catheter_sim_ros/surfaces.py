@@ -123,8 +123,8 @@ def ray_landing(wall: "BlobSurface", points: np.ndarray, sample: WallSample, pai
     ``points`` (:meth:`BlobSurface.pairs_near`; the cached neighbour list of the caller's points is not touched
     then): a ray whose offset leaves the ball stops and has not landed. ``floor`` (k,) or scalar, m: a point in the
     lumen whose ray is still in the lumen below it stops there (``below``): the contact law needs no more of a
-    point that far from the wall. ``compiled`` (with ``pairs``): the numba kernel :func:`._kernels.ray_march` (None: where numba is
-    installed), or the NumPy loop below, its tested reference."""
+    point that far from the wall. ``compiled`` (with ``pairs``): the numba kernel :func:`._kernels.ray_march`
+    (None: where numba is installed), or the NumPy loop below, its tested reference."""
     norm = np.maximum(sample.grad_norm, 1e-300)
     w = -sample.gradient / norm[:, None]
     o = sample.zeta / norm
