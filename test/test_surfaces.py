@@ -238,6 +238,13 @@ def test_ray_landing_kernel_equals_the_numpy_loop_and_the_reach_cache_does_not_s
     ref = ray_landing(tube, pts, sample, pairs=pairs, floor=floor, reach=reach, compiled=False)
     assert np.array_equal(fast.landed, ref.landed) and np.array_equal(fast.below, ref.below)
     assert fast.landed.sum() > 10 and fast.below.sum() > 3
+    # a point in the wall is never called below its floor, whatever its Newton iterates cross on the way (a
+    # floor above every offset: the points in the lumen stop there, those in the wall land)
+    for compiled in (True, False):
+        high = ray_landing(tube, pts, sample, pairs=pairs, floor=1.0, reach=reach, compiled=compiled)
+        wall_side = sample.zeta > 0
+        assert wall_side.sum() >= 3 and np.all(high.landed[wall_side]) and not np.any(high.below[wall_side])
+        assert np.all(high.below[~wall_side])
     # a ray that leaves a smaller reach stops, not landed, in both
     short = [ray_landing(tube, pts, sample, pairs=pairs, reach=0.1e-3, compiled=c) for c in (True, False)]
     assert np.array_equal(short[0].landed, short[1].landed) and 3 <= short[0].landed.sum() <= M - 3
