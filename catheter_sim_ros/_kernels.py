@@ -699,8 +699,8 @@ def ray_march(points, w, offset0, ptr, bj, centers, widths, taper2, cutoff2, thr
     """Newton on the offset o of (4.33), ``zeta(r + o w) = 0``, point by point from ``offset0`` (k,) over the blobs
     ``bj[ptr[i]:ptr[i+1]]`` of each point (:func:`surfaces.ray_landing`, whose NumPy loop is its reference):
     returns the offsets (k,), zeta (k,) and grad zeta (k, 3) at the last point tried, and where a point in the lumen
-    stopped below its ``floor`` (k,) with its ray still in the lumen (zeta NaN there, as where |o| left
-    ``reach``). Stops a point once |zeta| <= ``converged`` S or after ``iterations`` steps."""
+    stopped below its ``floor`` (k,) with its ray still in the lumen, or left ``reach`` on the lumen side (zeta NaN
+    there, as wherever |o| left ``reach``). Stops a point once |zeta| <= ``converged`` S or after ``iterations`` steps."""
     k = points.shape[0]
     o = offset0.copy()
     end = np.empty(k)
@@ -714,6 +714,7 @@ def ray_march(points, w, offset0, ptr, bj, centers, widths, taper2, cutoff2, thr
         for it in range(iterations + 1):
             if abs(oi) > reach:
                 end[i] = np.nan
+                below[i] = inside and oi < 0.0 and floor[i] > -np.inf
                 break
             for c in range(3):
                 p[c] = points[i, c] + oi * w[i, c]
@@ -745,7 +746,10 @@ def ray_march(points, w, offset0, ptr, bj, centers, widths, taper2, cutoff2, thr
                 below[i] = True
                 end[i] = np.nan
                 break
-            oi -= zeta / slope
+            delta = -zeta / slope
+            if (delta > 0.0) != (zeta > 0.0):            # one-sided: a Taubin step from the projection instead
+                delta = zeta / max(math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2]), 1e-300)
+            oi += delta
         o[i] = oi
     return o, end, grad, below
 

@@ -121,9 +121,9 @@ def ray_landing(wall: "BlobSurface", points: np.ndarray, sample: WallSample, pai
     with the field ``sample`` there: until every point has landed (|zeta| <= ``DISTANCE_CONVERGED`` S) or
     ``DISTANCE_ITERATIONS``. ``pairs``: (point, blob) candidates for balls of radius ``reach`` (m) round
     ``points`` (:meth:`BlobSurface.pairs_near`; the cached neighbour list of the caller's points is not touched
-    then): a ray whose offset leaves the ball stops and has not landed. ``floor`` (k,) or scalar, m: a point in the
-    lumen whose ray is still in the lumen below it stops there (``below``): the contact law needs no more of a
-    point that far from the wall. ``compiled`` (with ``pairs``): the numba kernel :func:`._kernels.ray_march`
+    then): a ray whose offset leaves the ball stops and has not landed. ``floor`` (k,) or scalar, m, above
+    ``-reach``: a point in the lumen whose ray is still in the lumen below it, or leaves the ball on the lumen
+    side, stops there (``below``): the contact law needs no more of a point that far from the wall. ``compiled`` (with ``pairs``): the numba kernel :func:`._kernels.ray_march`
     (None: where numba is installed), or the NumPy loop below, its tested reference."""
     norm = np.maximum(sample.grad_norm, 1e-300)
     w = -sample.gradient / norm[:, None]
@@ -150,6 +150,9 @@ def ray_landing(wall: "BlobSurface", points: np.ndarray, sample: WallSample, pai
         if reach < np.inf:
             away = np.abs(o[active]) > reach
             end[active[away]] = np.nan
+            # a lumen point whose Newton step leaves the ball on the lumen side: the field is flat out there, the
+            # wall farther still (as below the floor, which the ball holds)
+            below[active[away & (o[active] < 0.0) & (sample.zeta[active] < 0.0) & (low is not None)]] = True
             active = active[~away]
             if active.size == 0:
                 break
@@ -161,13 +164,21 @@ def ray_landing(wall: "BlobSurface", points: np.ndarray, sample: WallSample, pai
             break
         slope = np.einsum("ki,ki->k", moved.gradient, w[active])                              # (4.34)
         step = (np.abs(slope) > 1e-300) & (np.abs(moved.zeta) > DISTANCE_CONVERGED * wall.threshold)
+        delta = -moved.zeta / np.where(step, slope, 1.0)
+        # one-sided: a ray from the lumen only moves towards the wall (o falls) while it is in the lumen, one
+        # from the wall only towards the lumen; where Newton's step points the other way (past a dip of the
+        # field, across the lumen's axis) a Taubin step from the projection is taken instead
+        wrong = step & (np.sign(delta) != np.sign(moved.zeta))
+        if wrong.any():
+            gn = np.maximum(np.sqrt(np.einsum("ki,ki->k", moved.gradient, moved.gradient)), 1e-300)
+            delta[wrong] = (moved.zeta / gn)[wrong]
         if low is not None:
             # below the floor and still in the lumen, from a start in the lumen: the landing is farther still.
             # (From a start in the wall Newton's iterates may cross the floor on their way: no verdict there.)
             deep = step & (o[active] < low[active]) & (moved.zeta < 0.0) & (sample.zeta[active] < 0.0)
             below[active[deep]] = True
             step &= ~deep
-        o[active[step]] -= moved.zeta[step] / slope[step]
+        o[active[step]] += delta[step]
         active = active[step]
         if active.size == 0:
             break
