@@ -700,7 +700,8 @@ def ray_march(points, w, offset0, ptr, bj, centers, widths, taper2, cutoff2, thr
     ``bj[ptr[i]:ptr[i+1]]`` of each point (:func:`surfaces.ray_landing`, whose NumPy loop is its reference):
     returns the offsets (k,), zeta (k,) and grad zeta (k, 3) at the last point tried, and where a point in the lumen
     stopped below its ``floor`` (k,) with its ray still in the lumen, or left ``reach`` on the lumen side (zeta NaN
-    there, as wherever |o| left ``reach``). Stops a point once |zeta| <= ``converged`` S or after ``iterations`` steps."""
+    there, as wherever |o| left ``reach``). Stops a point once |zeta| <= ``converged`` S or after ``iterations``
+    steps. One-sided, as the reference: a step that points away from the root's side is a Taubin step instead."""
     k = points.shape[0]
     o = offset0.copy()
     end = np.empty(k)
