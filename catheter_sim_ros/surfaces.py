@@ -123,8 +123,10 @@ def ray_landing(wall: "BlobSurface", points: np.ndarray, sample: WallSample, pai
     ``points`` (:meth:`BlobSurface.pairs_near`; the cached neighbour list of the caller's points is not touched
     then): a ray whose offset leaves the ball stops and has not landed. ``floor`` (k,) or scalar, m, above
     ``-reach``: a point in the lumen whose ray is still in the lumen below it, or leaves the ball on the lumen
-    side, stops there (``below``): the contact law needs no more of a point that far from the wall. ``compiled`` (with ``pairs``): the numba kernel :func:`._kernels.ray_march`
-    (None: where numba is installed), or the NumPy loop below, its tested reference."""
+    side, stops there (``below``): the contact law needs no more of a point that far from the wall. The march is
+    one-sided: a Newton step away from the side the root is on (past a dip of the field) is replaced by a Taubin
+    step from the projection. ``compiled`` (with ``pairs``): the numba kernel :func:`._kernels.ray_march` (None:
+    where numba is installed), or the NumPy loop below, its tested reference."""
     norm = np.maximum(sample.grad_norm, 1e-300)
     w = -sample.gradient / norm[:, None]
     o = sample.zeta / norm
