@@ -86,7 +86,9 @@ DISTANCES = ("taubin", "ray")
 #: With ``distance: ray``, nodes whose Taubin gap is below -(this / z) are not ray-marched, and a ray stops once
 #: its gap falls below it: the activation there is below 1e-17 of its contact value (the wall Hessian's own cut).
 #: Inside the lumen the Taubin estimate reads the wall nearer than the ray does (module docstring), so the nodes
-#: it leaves out are farther still.
+#: it leaves out are farther still; except within a few % of the radius from a tube's axis, where the field's
+#: gradient vanishes and it reads the wall farther (-1.45 mm at 10 um off the axis of a 0.5 mm tube): a device
+#: filling more than about 95 % of a lumen's radius could be screened out there.
 RAY_SCREEN_ACTIVATIONS = 40.0
 #: The ball (m) round each ray-marched node in which its ray's blobs are gathered, beyond the deepest offset it
 #: may need (the floor above, or its Taubin depth in the wall) times ``RAY_REACH``: a ray that leaves it stops,

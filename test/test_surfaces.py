@@ -212,6 +212,9 @@ def test_ray_distance_is_the_depth_several_blob_widths_from_a_thin_wall():
     np.testing.assert_allclose(ray_distance(tube, pts), depth, atol=1e-8)
     sample = tube.evaluate(pts, hessian=False)
     assert sample.distance[0] > 0.5 * depth[0]                      # Taubin: the wall at less than half the distance
+    # near the axis, where the field has its dip, the one-sided march still lands on the near wall
+    near_axis = np.array([[0.0, 0.03e-3, 0.0], [0.0, 0.0, 0.06e-3], [0.0, -0.1e-3, 0.0]])
+    np.testing.assert_allclose(ray_distance(tube, near_axis), [-0.47e-3, -0.44e-3, -0.40e-3], atol=1e-7)
     # on the axis the normal is undefined (zero gradient) and along it there is no wall: the estimate is kept
     axis = np.array([[0.0, 0.0, 0.0]])
     got = ray_distance(tube, axis)
