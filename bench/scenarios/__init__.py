@@ -22,6 +22,7 @@ SCENARIOS = {
     "lumen": lumen.run,
     "siphon": siphon.run,
     "real_anatomy": real_anatomy.run,
+    "real_anatomy_ray": real_anatomy.run_ray,
     "arch_navigation": arch_navigation.run,
     "sawtooth": sawtooth.run,
     "ch3_circle": ch3_circle.run,

@@ -37,7 +37,32 @@ def _route_end(radii, arc, device_radius: float) -> tuple[float, str]:
     return float(end), why
 
 
-def run(quick: bool = False) -> dict:
+#: ``real_anatomy_ray``: the contact settings it changes in the real-case scenes: the thesis' distance in the gap
+#: and each device's own scaled stiffness (``scene.default_contact_stiffness``; the scenes' 1,000 N/m per node is
+#: the thesis catheter's and lets a 5 Fr through the wall once the gap is the true distance).
+RAY_CONTACT = {"distance": "ray", "stiffness": None}
+
+
+def run_ray(quick: bool = False) -> dict:
+    """As ``real_anatomy``, with the thesis' signed distance (4.32)-(4.34) in the contact gap
+    (``contact.distance: ray``) and each device's scaled contact stiffness, for the comparison with the Taubin
+    gap the real-case scenes keep."""
+    out = run(quick, contact=RAY_CONTACT)
+    out["scenario"] = "real_anatomy_ray"
+    return out
+
+
+def _scene(case: str, preset: str, wall_file, contact: dict | None) -> dict:
+    data = real_case_scene(case, preset, tip=J_TIP, wall_file=wall_file)
+    for key, value in (contact or {}).items():
+        if value is None:
+            data["contact"].pop(key, None)       # the scene default (the device-scaled stiffness)
+        else:
+            data["contact"][key] = value
+    return data
+
+
+def run(quick: bool = False, contact: dict | None = None) -> dict:
     """The thesis catheter and the 5 Fr preset, with the default scene's J tip, advanced at 10 mm/s from the
     inlet of every real case (AneuRisk65 internal carotids, loaded from the VMTK centreline files as published,
     fitted at load) until 80 mm inserted, the end of the vessel, or where the lumen becomes too narrow for the
@@ -59,14 +84,14 @@ def run(quick: bool = False) -> dict:
             for label, preset in DEVICES.items():
                 end, why = _route_end(radii, arc, _device_radius(preset))
                 ends[f"{case}_{label}"] = (end, why)
-                sim = Simulation.from_dict(real_case_scene(case, preset, tip=J_TIP, wall_file=wall_file))
+                sim = Simulation.from_dict(_scene(case, preset, wall_file, contact))
                 for steered in (False, True):
                     sim.reset()
                     r = advance(sim, points, arc, end, steered, radii)
                     ok = record(metrics, f"{case}_{label}", f"{case:6} {label:18} {end * 1e3:5.1f}mm {why:>21}",
                                 steered, r) and ok
     return {"scenario": "real_anatomy", "solver": "newton",
-            "params": {"speed_m_s": SPEED, "target_m": TARGET, "tip": J_TIP, "cases": names,
+            "params": {"speed_m_s": SPEED, "target_m": TARGET, "tip": J_TIP, "cases": names, "contact": contact or {},
                        "lumen_margin": LUMEN_MARGIN, "inlet_offset_m": INLET_OFFSET,
                        "route_ends": {k: {"end_m": e, "why": w} for k, (e, w) in ends.items()}},
             "sim_time_s": sum(v for k, v in metrics.items() if k.endswith("_inserted_m")) / SPEED,
