@@ -83,12 +83,11 @@ LAWS = ("silu", "softplus")
 #: ``contact.distance`` values, the wall distance in the gap: the Taubin estimate (5.14) or the thesis' signed
 #: distance along the normal (4.32)-(4.34).
 DISTANCES = ("taubin", "ray")
-#: With ``distance: ray``, nodes whose Taubin gap is below -(this / z) are not ray-marched, and a ray stops once
-#: its gap falls below it: the activation there is below 1e-17 of its contact value (the wall Hessian's own cut).
-#: Inside the lumen the Taubin estimate reads the wall nearer than the ray does (module docstring), so the nodes
-#: it leaves out are farther still; except within a few % of the radius from a tube's axis, where the field's
-#: gradient vanishes and it reads the wall farther (-1.45 mm at 10 um off the axis of a 0.5 mm tube): a device
-#: filling more than about 95 % of a lumen's radius could be screened out there.
+#: With ``distance: ray``, a ray from the lumen stops once its gap falls below -(this / z): the activation there is
+#: below 1e-17 of its contact value (the wall Hessian's own cut). Every node is marched: the Taubin estimate is no
+#: screen, as near a lumen's axis or a fork's saddle, where the field's gradient vanishes, it reads the wall
+#: farther than it is (-1.45 mm at 10 um off the axis of a 0.5 mm tube; a 5 Fr crossing the carotid scene's fork
+#: sank 10 % of the radius into the carina with a Taubin screen).
 RAY_SCREEN_ACTIVATIONS = 40.0
 #: The ball (m) round each ray-marched node in which its ray's blobs are gathered, beyond the deepest offset it
 #: may need (the floor above, or its Taubin depth in the wall) times ``RAY_REACH``: a ray that leaves it stops,
@@ -359,7 +358,10 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
         return close
 
     if sample is None:
-        sample = wall.evaluate(r, hessian=near if derivatives else False, compiled=compiled)
+        # the thesis' distance can put a node in contact where the Taubin screen does not: every Hessian then
+        # (the compiled field computes them all anyway)
+        want = (True if params.distance == "ray" else near) if derivatives else False
+        sample = wall.evaluate(r, hessian=want, compiled=compiled)
     M = r.shape[0]
     if params.distance == "ray":
         ray_gap, ray_grad, ray_use = _ray_gaps(wall, r, sample, off, z, compiled)
@@ -427,24 +429,25 @@ def contact_response(r: np.ndarray, wall: BlobSurface, params: ContactParams,
 
 def _ray_gaps(wall: BlobSurface, r: np.ndarray, sample: WallSample, offset: np.ndarray, z: float,
               compiled: bool | None = None):
-    """``distance: ray``: the thesis' distance (4.32)-(4.34) of the nodes at ``r`` (M, 3) that can touch the wall
-    (Taubin gap + ``offset`` above -RAY_SCREEN_ACTIVATIONS / z): (gap (M,) m, grad zeta at the landing (M, 3),
-    where it applies (M,) bool). Elsewhere, and where a ray does not land, the Taubin estimate stays."""
+    """``distance: ray``: the thesis' distance (4.32)-(4.34) of the nodes at ``r`` (M, 3): (gap (M,) m, grad zeta
+    at the landing (M, 3), where it applies (M,) bool). Every node is marched, the ones in the lumen from the
+    Taubin estimate or from the floor ``-(offset + RAY_SCREEN_ACTIVATIONS / z)`` if that is nearer, and stop once
+    below the floor (out of contact); where a ray does not land the Taubin estimate stays."""
     M = r.shape[0]
     gap, grad, use = np.zeros(M), np.zeros((M, 3)), np.zeros(M, dtype=bool)
-    taubin = sample.zeta / np.maximum(sample.grad_norm, 1e-300)
-    cut = RAY_SCREEN_ACTIVATIONS / z
-    sel = np.flatnonzero(taubin + offset > -cut)
-    if sel.size == 0:
+    if M == 0:
         return gap, grad, use
-    floor = -offset[sel] - cut
-    reach = RAY_REACH * max(float(np.max(-floor)), float(np.max(taubin[sel]))) + RAY_REACH_MARGIN
-    part = WallSample(sample.zeta[sel], sample.gradient[sel], None)
-    landing = ray_landing(wall, r[sel], part, pairs=select_pairs(wall.ray_pairs(r, reach), sel), floor=floor,
-                          reach=reach, compiled=compiled)
+    taubin = sample.zeta / np.maximum(sample.grad_norm, 1e-300)
+    floor = -offset - RAY_SCREEN_ACTIVATIONS / z
+    # near a lumen's axis or a fork's saddle |grad zeta| is small and the Taubin estimate reads the wall much
+    # farther than it is: a ray starting there would pass the floor at once and miss a wall within reach
+    start = np.where(sample.zeta < 0.0, np.maximum(taubin, floor), taubin)
+    reach = RAY_REACH * max(float(np.max(-floor)), float(np.max(taubin))) + RAY_REACH_MARGIN
+    landing = ray_landing(wall, r, sample, pairs=wall.ray_pairs(r, reach), floor=floor, reach=reach,
+                          compiled=compiled, start=start)
     # a ray stopped below the floor has a gap out of contact (the activation < 1e-17): exact enough there
-    ok = landing.landed | landing.below
-    gap[sel[ok]], grad[sel[ok]], use[sel[ok]] = landing.offset[ok], landing.gradient[ok], True
+    use = landing.landed | landing.below
+    gap[use], grad[use] = landing.offset[use], landing.gradient[use]
     return gap, grad, use
 
 

@@ -116,7 +116,7 @@ class RayLanding:
 
 def ray_landing(wall: "BlobSurface", points: np.ndarray, sample: WallSample, pairs: tuple | None = None,
                 floor: np.ndarray | float | None = None, reach: float = np.inf,
-                compiled: bool | None = None) -> RayLanding:
+                compiled: bool | None = None, start: np.ndarray | None = None) -> RayLanding:
     """Newton on the offset o of (4.33), ``zeta(r + o w) = 0``, from the Taubin estimate, for ``points`` (k, 3)
     with the field ``sample`` there: until every point has landed (|zeta| <= ``DISTANCE_CONVERGED`` S) or
     ``DISTANCE_ITERATIONS``. ``pairs``: (point, blob) candidates for balls of radius ``reach`` (m) round
@@ -126,10 +126,11 @@ def ray_landing(wall: "BlobSurface", points: np.ndarray, sample: WallSample, pai
     side, stops there (``below``): the contact law needs no more of a point that far from the wall. The march is
     one-sided: a Newton step away from the side the root is on (past a dip of the field) is replaced by a Taubin
     step from the projection. ``compiled`` (with ``pairs``): the numba kernel :func:`._kernels.ray_march` (None:
-    where numba is installed), or the NumPy loop below, its tested reference."""
+    where numba is installed), or the NumPy loop below, its tested reference. ``start`` (k,) m: the offsets to
+    start from (None: the Taubin estimate), on the side of the wall each point is on."""
     norm = np.maximum(sample.grad_norm, 1e-300)
     w = -sample.gradient / norm[:, None]
-    o = sample.zeta / norm
+    o = sample.zeta / norm if start is None else np.array(start, dtype=float)
     k_points = o.shape[0]
     if pairs is not None and (compiled or (compiled is None and _kernels.AVAILABLE)):
         pi, bj = pairs

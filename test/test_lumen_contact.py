@@ -141,13 +141,13 @@ def test_ray_distance_gap_is_the_thesis_distance_and_its_derivatives_are_exact(c
     near = res.gap > -40.0 / params.activation
     assert near.sum() >= 4 and np.any(res.gap > 0)
     assert np.allclose(res.gap[near], ray_distance(wall, r[near]) + offset[near], rtol=0, atol=1e-12)
-    # at the nodes ray-marched (those the Taubin gap puts near the wall) with the centreline in the lumen, the
-    # Taubin estimate reads the wall nearer; the others keep it (their activation is < 1e-17)
-    marched = ref.gap > -40.0 / params.activation
-    inside = marched & (wall.evaluate(r, hessian=False).zeta < 0)
+    # with the centreline in the lumen near the wall the Taubin estimate reads the wall nearer; a node farther
+    # from it than the activation's reach reads out of contact (its ray stopped there, the activation < 1e-17)
+    candidates = ref.gap > -40.0 / params.activation
+    inside = candidates & (wall.evaluate(r, hessian=False).zeta < 0)
     assert inside.sum() >= 4 and np.all(res.gap[inside] <= ref.gap[inside])
     assert np.max(ref.gap[inside] - res.gap[inside]) > 1e-6
-    assert np.array_equal(res.gap[~marched], ref.gap[~marched])
+    assert np.all(res.gap[~near] <= -40.0 / params.activation)
     h = 1e-8
     scale = np.abs(res.D).max()
     for i in range(3):
