@@ -709,6 +709,8 @@ def ray_march(points, w, offset0, ptr, bj, centers, widths, taper2, cutoff2, thr
     below = np.zeros(k, dtype=np.bool_)
     p = np.empty(3)
     g = np.empty(3)
+    H = np.empty((3, 3))            # scratch: the Hessian _field3 also sums (the march needs zeta and its gradient)
+    T = np.empty((3, 3, 3))
     for i in range(k):
         oi = o[i]
         inside = offset0[i] < 0.0                      # the start, the Taubin estimate, has zeta's sign
@@ -719,22 +721,7 @@ def ray_march(points, w, offset0, ptr, bj, centers, widths, taper2, cutoff2, thr
                 break
             for c in range(3):
                 p[c] = points[i, c] + oi * w[i, c]
-            zeta = threshold
-            g[:] = 0.0
-            for t in range(ptr[i], ptr[i + 1]):
-                j = bj[t]
-                d0 = p[0] - centers[j, 0]
-                d1 = p[1] - centers[j, 1]
-                d2 = p[2] - centers[j, 2]
-                r2 = d0 * d0 + d1 * d1 + d2 * d2
-                if not (r2 < cutoff2[j]):
-                    continue
-                f, g1, _, _ = _blob_term(r2, widths[j], taper2[j], cutoff2[j])
-                c1 = 2.0 * g1
-                zeta -= f
-                g[0] -= c1 * d0
-                g[1] -= c1 * d1
-                g[2] -= c1 * d2
+            zeta = _field3(p, ptr[i], ptr[i + 1], bj, centers, widths, taper2, cutoff2, threshold, g, H, T, False)
             end[i] = zeta
             for c in range(3):
                 grad[i, c] = g[c]

@@ -223,6 +223,6 @@ def test_every_benchmark_scenario_imports_and_lists():
                          timeout=120)
     assert res.returncode == 0, res.stderr
     listed = {line.split()[0] for line in res.stdout.splitlines() if line.strip()}
-    registered = set(re.findall(r'^    "(\w+)": \w+\.run,$', (ROOT / "bench" / "scenarios" / "__init__.py").read_text(),
-                                flags=re.M))
+    registry = (ROOT / "bench" / "scenarios" / "__init__.py").read_text()
+    registered = set(re.findall(r'^    "(\w+)": \w+\.run\w*,$', registry, flags=re.M))
     assert listed == registered and {"realtime_step", "lumen", "node_latency"} <= listed
