@@ -41,6 +41,13 @@ outer surface, ``gap = phi + r_outer(X)`` (lumen contact: a catheter of radius r
 centreline is r away from it). The offset is a constant of each contact node's material point, so the exact
 derivatives are those of the centreline law evaluated at the shifted gap.
 
+Which distance (``distance``). The thesis' quasi-static law uses the Taubin estimate zeta / |grad zeta| (5.14). Inside
+a lumen it reads the wall nearer than it is (13-58 % short at 0.28-0.83 mm from it), so with ``surface: catheter`` a
+thick device feels the wall early. ``distance: ray`` uses the thesis' signed distance (4.32)-(4.34) instead: the
+offset o with ``zeta(r + o w(r)) = 0``, found by a one-sided Newton march along w, and its exact slope by the
+implicit function theorem (:func:`ray_gradient`). The friction and the force's direction are unchanged (w at the
+node).
+
 Contact between the nodes (``closest_point``, beyond the thesis). A rod wrapping a wall feature narrower than the
 node spacing touches it between two nodes; at the nodes the gap is then negative, and the contact is carried by
 whichever node comes nearest, with that node's normal: on the default demo the fork's edge turns the wall normal
