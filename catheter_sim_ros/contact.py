@@ -95,10 +95,10 @@ DISTANCES = ("taubin", "ray")
 #: screen, as near a lumen's axis or a fork's saddle, where the field's gradient vanishes, it reads the wall
 #: farther than it is (-1.45 mm at 10 um off the axis of a 0.5 mm tube; a 5 Fr crossing the carotid scene's fork
 #: sank 10 % of the radius into the carina with a Taubin screen).
-RAY_SCREEN_ACTIVATIONS = 40.0
-#: The ball (m) round each ray-marched node in which its ray's blobs are gathered, beyond the deepest offset it
-#: may need (the floor above, or its Taubin depth in the wall) times ``RAY_REACH``: a ray that leaves it stops,
-#: not landed, and keeps the Taubin estimate.
+RAY_FLOOR_ACTIVATIONS = 40.0
+#: The ball (m) round each node in which its ray's blobs are gathered: the deepest offset a ray may need (the floor
+#: above, or the Taubin depth in the wall) times ``RAY_REACH``, plus the margin. A ray that leaves it on the lumen
+#: side is out of contact, as below the floor; one that leaves it on the wall side keeps the Taubin estimate.
 RAY_REACH, RAY_REACH_MARGIN = 1.5, 1e-4
 #: The kernel's integer code of each law.
 _LAW_CODES = {"silu": 0, "softplus": 1}
@@ -131,7 +131,7 @@ class ContactParams:
             estimate (5.14), zeta / |grad zeta|) or ``ray`` (the thesis' signed distance (4.32)-(4.34), the node
             moved along its normal until zeta vanishes; module docstring). Inside a lumen the Taubin estimate
             reads the wall nearer than it is (13-58 % short at 0.28-0.83 mm from it), so a thick catheter's
-            surface gap engages early; ``ray`` does not, at a few field evaluations of the nodes near the wall.
+            surface gap engages early; ``ray`` does not, at a few field evaluations per node (compiled).
     """
 
     nodes: int = 50
@@ -438,14 +438,14 @@ def _ray_gaps(wall: BlobSurface, r: np.ndarray, sample: WallSample, offset: np.n
               compiled: bool | None = None):
     """``distance: ray``: the thesis' distance (4.32)-(4.34) of the nodes at ``r`` (M, 3): (gap (M,) m, grad zeta
     at the landing (M, 3), where it applies (M,) bool). Every node is marched, the ones in the lumen from the
-    Taubin estimate or from the floor ``-(offset + RAY_SCREEN_ACTIVATIONS / z)`` if that is nearer, and stop once
+    Taubin estimate or from the floor ``-(offset + RAY_FLOOR_ACTIVATIONS / z)`` if that is nearer, and stop once
     below the floor (out of contact); where a ray does not land the Taubin estimate stays."""
     M = r.shape[0]
     gap, grad, use = np.zeros(M), np.zeros((M, 3)), np.zeros(M, dtype=bool)
     if M == 0:
         return gap, grad, use
     taubin = sample.zeta / np.maximum(sample.grad_norm, 1e-300)
-    floor = -offset - RAY_SCREEN_ACTIVATIONS / z
+    floor = -offset - RAY_FLOOR_ACTIVATIONS / z
     # near a lumen's axis or a fork's saddle |grad zeta| is small and the Taubin estimate reads the wall much
     # farther than it is: a ray starting there would pass the floor at once and miss a wall within reach
     start = np.where(sample.zeta < 0.0, np.maximum(taubin, floor), taubin)
