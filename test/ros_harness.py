@@ -186,8 +186,21 @@ class Observer:
             self.twist(insertion_rate)
             time.sleep(period)
 
-    def close(self):
+    def close(self, timeout=30.0):
+        """Stop the spin thread, shut the executor down, then destroy the node.
+
+        rclpy does not support destroying a node that another thread is spinning (ros2/rclpy#663): one CI
+        run segfaulted in ``destroy_node`` here, when the join had a 5 s limit and nothing checked that the
+        thread had ended. The executor is shut down first too, so that its suspended wait generator is
+        dropped before the entities it refers to.
+        """
+        if self.node is None:
+            return
         self._stop = True
-        self._thread.join(timeout=5)
+        self._thread.join(timeout=timeout)
+        if self._thread.is_alive():
+            raise AssertionError(f"the observer's spin thread did not stop within {timeout} s")
         self.executor.remove_node(self.node)
+        self.executor.shutdown(timeout_sec=timeout)
         self.node.destroy_node()
+        self.node = None
