@@ -701,7 +701,8 @@ def ray_march(points, w, offset0, ptr, bj, centers, widths, taper2, cutoff2, thr
     returns the offsets (k,), zeta (k,) and grad zeta (k, 3) at the last point tried, and where a point in the lumen
     stopped below its ``floor`` (k,) with its ray still in the lumen, or left ``reach`` on the lumen side (zeta NaN
     there, as wherever |o| left ``reach``). Stops a point once |zeta| <= ``converged`` S or after ``iterations``
-    steps. One-sided, as the reference: a step that points away from the root's side is a Taubin step instead."""
+    steps. One-sided, as the reference: a step that points away from the root's side is a Taubin step instead, and
+    once the ray has crossed the wall a step that leaves the bracket is a bisection."""
     k = points.shape[0]
     o = offset0.copy()
     end = np.empty(k)
@@ -714,6 +715,7 @@ def ray_march(points, w, offset0, ptr, bj, centers, widths, taper2, cutoff2, thr
     for i in range(k):
         oi = o[i]
         inside = offset0[i] < 0.0                      # the start, the Taubin estimate, has zeta's sign
+        near, far = 0.0, np.nan                        # the bracket, as in the reference
         for it in range(iterations + 1):
             if abs(oi) > reach:
                 end[i] = np.nan
@@ -725,19 +727,27 @@ def ray_march(points, w, offset0, ptr, bj, centers, widths, taper2, cutoff2, thr
             end[i] = zeta
             for c in range(3):
                 grad[i, c] = g[c]
+            if (zeta < 0.0) == inside:
+                near = oi
+            else:
+                far = oi
             if it == iterations:
                 break
             slope = g[0] * w[i, 0] + g[1] * w[i, 1] + g[2] * w[i, 2]                 # (4.34)
-            if not (abs(slope) > 1e-300 and abs(zeta) > converged * threshold):
+            newton = abs(slope) > 1e-300
+            if not (abs(zeta) > converged * threshold and (newton or not math.isnan(far))):
                 break
             if inside and oi < floor[i] and zeta < 0.0:  # still in the lumen below the floor
                 below[i] = True
                 end[i] = np.nan
                 break
-            delta = -zeta / slope
+            delta = -zeta / slope if newton else np.inf   # flat: the bracket below bisects
             if (delta > 0.0) != (zeta > 0.0):            # one-sided: a Taubin step from the projection instead
                 delta = zeta / max(math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2]), 1e-300)
-            oi += delta
+            proposed = oi + delta
+            if not math.isnan(far) and not (min(near, far) < proposed < max(near, far)):
+                proposed = 0.5 * (near + far)        # the ray has crossed the wall: bisect the bracket
+            oi = proposed
         o[i] = oi
     return o, end, grad, below
 

@@ -79,6 +79,10 @@ DISTANCE_ITERATIONS = 16
 DISTANCE_LANDED = 1e-6
 #: ... and the iterations stop once every point is below this one (rounding: Newton's last step is quadratic).
 DISTANCE_CONVERGED = 1e-12
+#: :func:`ray_distance` lets a ray go this many times the farthest a landing can be (the wall's padded box): the
+#: overshoot of one Newton step where the field is flat along the ray (10 cm in a 2 mm carotid) must be
+#: evaluated for the bracket to form; the field at 10^150 m, where an unbounded march went, overflows.
+RAY_DISTANCE_REACH = 10.0
 #: :meth:`BlobSurface.ray_pairs` gathers the blobs this many times the reach asked for, so that the Newton
 #: evaluations of one tick, whose nodes move by far less than that, reuse one neighbour search.
 RAY_PAIRS_MARGIN = 1.5
@@ -97,7 +101,13 @@ def ray_distance(wall: "BlobSurface", points: np.ndarray, sample: WallSample | N
     the Taubin estimate reads more than the depth (5 / 13 / 27 % at 0.1 / 0.25 / 0.5 mm outside the carotid
     scene's 3.4 mm common carotid); this one reads the depth to a micrometre there."""
     sample = sample if sample is not None else wall.evaluate(points, hessian=False)
-    landing = ray_landing(wall, points, sample)
+    # every landing lies within the wall's padded box; a Newton step may overshoot it before the bracket turns
+    # the ray back, so the ray may go RAY_DISTANCE_REACH times as far: one that leaves that ball (Taubin steps
+    # growing where the field is flat, far from every blob) has missed, instead of marching on to overflow
+    lo, hi = wall.bounds()
+    centre = 0.5 * (lo + hi)
+    box = 0.5 * float(np.linalg.norm(hi - lo)) + float(np.max(np.linalg.norm(points - centre, axis=1), initial=0.0))
+    landing = ray_landing(wall, points, sample, reach=RAY_DISTANCE_REACH * box)
     return np.where(landing.landed, landing.offset, sample.zeta / np.maximum(sample.grad_norm, 1e-300))
 
 
@@ -125,7 +135,8 @@ def ray_landing(wall: "BlobSurface", points: np.ndarray, sample: WallSample, pai
     ``-reach``: a point in the lumen whose ray is still in the lumen below it, or leaves the ball on the lumen
     side, stops there (``below``): the contact law needs no more of a point that far from the wall. The march is
     one-sided: a Newton step away from the side the root is on (past a dip of the field) is replaced by a Taubin
-    step from the projection. ``compiled`` (with ``pairs``): the numba kernel :func:`._kernels.ray_march` (None:
+    step from the projection, and once a ray has crossed the wall it is bracketed: a step that leaves the bracket
+    is a bisection instead. ``compiled`` (with ``pairs``): the numba kernel :func:`._kernels.ray_march` (None:
     where numba is installed), or the NumPy loop below, its tested reference. ``start`` (k,) m: the offsets to
     start from (None: the Taubin estimate), on the side of the wall each point is on."""
     norm = np.maximum(sample.grad_norm, 1e-300)
@@ -147,6 +158,12 @@ def ray_landing(wall: "BlobSurface", points: np.ndarray, sample: WallSample, pai
     end = sample.zeta.copy()                # zeta where each point's projection is now
     grad = sample.gradient.copy()
     below = np.zeros(k_points, dtype=bool)
+    # the bracket: the last offset found on the point's own side of the wall (the point itself to begin with) and
+    # the last one found on the other side (NaN until one is): once the ray has crossed the wall, a step that
+    # leaves the bracket is a bisection instead (where the field is nearly flat along the ray a Newton step from
+    # the near side overshoots by centimetres, and the next, from the far side, went on to overflow)
+    near = np.zeros(k_points)
+    far = np.full(k_points, np.nan)
     low = None if floor is None else np.broadcast_to(np.asarray(floor, dtype=float), (k_points,))
     active = np.arange(k_points)            # the points still moving (a ray that misses does not cost the rest)
     for k in range(DISTANCE_ITERATIONS + 1):                      # R_phi(o) = zeta(r + o w) (4.33)
@@ -163,11 +180,17 @@ def ray_landing(wall: "BlobSurface", points: np.ndarray, sample: WallSample, pai
                               pairs=None if pairs is None else select_pairs(pairs, active))
         end[active] = moved.zeta
         grad[active] = moved.gradient
+        own_side = (moved.zeta < 0.0) == (sample.zeta[active] < 0.0)
+        near[active[own_side]] = o[active[own_side]]
+        far[active[~own_side]] = o[active[~own_side]]
         if k == DISTANCE_ITERATIONS:
             break
         slope = np.einsum("ki,ki->k", moved.gradient, w[active])                              # (4.34)
-        step = (np.abs(slope) > 1e-300) & (np.abs(moved.zeta) > DISTANCE_CONVERGED * wall.threshold)
-        delta = -moved.zeta / np.where(step, slope, 1.0)
+        # a flat field along the ray (beyond every blob's cut-off) ends a ray that has not crossed the wall, and
+        # bisects the bracket of one that has
+        newton = np.abs(slope) > 1e-300
+        step = (np.abs(moved.zeta) > DISTANCE_CONVERGED * wall.threshold) & (newton | ~np.isnan(far[active]))
+        delta = np.where(newton, -moved.zeta / np.where(newton, slope, 1.0), np.inf)
         # one-sided: a ray from the lumen only moves towards the wall (o falls) while it is in the lumen, one
         # from the wall only towards the lumen; where Newton's step points the other way (past a dip of the
         # field, across the lumen's axis) a Taubin step from the projection is taken instead
@@ -181,7 +204,11 @@ def ray_landing(wall: "BlobSurface", points: np.ndarray, sample: WallSample, pai
             deep = step & (o[active] < low[active]) & (moved.zeta < 0.0) & (sample.zeta[active] < 0.0)
             below[active[deep]] = True
             step &= ~deep
-        o[active[step]] += delta[step]
+        proposed = o[active] + delta
+        lo, hi = np.fmin(near[active], far[active]), np.fmax(near[active], far[active])
+        outside = ~np.isnan(far[active]) & ~((proposed > lo) & (proposed < hi))
+        proposed[outside] = 0.5 * (near[active] + far[active])[outside]
+        o[active[step]] = proposed[step]
         active = active[step]
         if active.size == 0:
             break

@@ -222,6 +222,40 @@ def test_ray_distance_is_the_depth_several_blob_widths_from_a_thin_wall():
     assert got[0] == s.zeta[0] / max(s.grad_norm[0], 1e-300)
 
 
+def test_ray_distance_brackets_a_ray_that_crosses_the_wall_where_the_field_is_flat():
+    """A lumen point near the axis of the AneuRisk65 C0007 internal carotid (fitted from its published
+    centreline), where the field is nearly flat along the normal: Newton's second step overshoots the wall by
+    10 cm, and from there the march went on to overflow ("overflow encountered in divide" in one real-anatomy
+    bench run). Bracketed once it has crossed, the ray lands, the NumPy loop and the kernel alike, on a root of
+    zeta between the point and the overshoot; a point far from every blob still misses and keeps the Taubin
+    estimate, with no overflow."""
+    import warnings
+    from catheter_sim_ros.real_anatomy import fit_real_case
+    from catheter_sim_ros.surfaces import ray_distance, ray_landing, straight_tube
+    wall = fit_real_case("C0007")[0]
+    point = np.array([[0.050753307, 0.006436933, 0.046757287]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sample = wall.evaluate(point, hessian=False)
+        assert sample.zeta[0] < 0.0                                   # in the lumen
+        got = ray_distance(wall, point, sample)
+        w = -sample.gradient / sample.grad_norm[:, None]
+        # the contact law's march (the kernel, over the blobs within their cut-offs; this small wall's NumPy
+        # evaluation sums every blob in full): the landing moves by the cut-offs' truncation, < 1 um
+        marched = [ray_landing(wall, point, sample, pairs=wall.pairs_near(point, 0.2), reach=0.2, compiled=compiled)
+                   for compiled in (False, True)]
+    assert all(m.landed[0] and m.offset[0] == pytest.approx(got[0], abs=1e-6) for m in marched)
+    assert -0.11 < got[0] < 0.0 and got[0] != sample.zeta[0] / sample.grad_norm[0]
+    assert abs(wall.evaluate(point + got[0] * w, hessian=False).zeta[0]) <= 1e-9 * wall.threshold
+    tube = straight_tube((-0.01, 0.0, 0.0), (1.0, 0.0, 0.0), 0.02, radius=0.5e-3)
+    far = np.array([[0.0, 0.3, 0.0], [0.5, 0.0, 0.2]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        got = ray_distance(tube, far)
+    s = tube.evaluate(far, hessian=False)
+    np.testing.assert_array_equal(got, s.zeta / np.maximum(s.grad_norm, 1e-300))
+
+
 def test_ray_landing_kernel_equals_the_numpy_loop_and_the_reach_cache_does_not_show(rng):
     """The compiled ray march (contact.distance: ray) lands where the NumPy loop does, stops below a floor and
     outside its reach as that does, and pairs from the reach cache after a small move give the field of a fresh
