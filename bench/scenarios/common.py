@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from catheter_sim_ros.contact import surface_penetration
+
 
 def mirror_error(t: np.ndarray, y: np.ndarray, T: float) -> float:
     """max_t |y(t) - y(T - t)| for samples y(t) (n, d) on t in [0, T], by linear interpolation."""
@@ -10,6 +12,21 @@ def mirror_error(t: np.ndarray, y: np.ndarray, T: float) -> float:
     y = np.asarray(y).reshape(len(t), -1)
     back = np.stack([np.interp(T - t, t, y[:, i]) for i in range(y.shape[1])], axis=1)
     return float(np.max(np.linalg.norm(y - back, axis=1)))
+
+
+def surface_depths(wall, rod, state, local_radius: np.ndarray, tubes) -> dict:
+    """The deepest the catheter's surface lies past the wall at ``state``'s nodes, as a share of
+    ``local_radius`` (N,) m there, by three measures: ``thesis``, the thesis' distance (4.32)-(4.34) to the
+    simulated (blob) ``wall``; ``taubin``, Taubin's estimate (5.14), the contact's own gap; ``tube``, the design's
+    tubes (``tubes``: a :class:`~catheter_sim_ros.vessel_graph.VesselGraph`, ``wall_depth``)."""
+    depths = {}
+    for estimate in ("thesis", "taubin"):
+        _, gap = surface_penetration(wall, rod, state.arc_length, state.positions, state.inserted_length,
+                                     estimate=estimate)
+        depths[estimate] = float(np.max(gap / local_radius))
+    outer = rod.contact_radius_at(rod.length - state.inserted_length + state.arc_length)
+    depths["tube"] = float(np.max((tubes.wall_depth(state.positions) + outer) / local_radius))
+    return depths
 
 
 def fmt_time(s: float) -> str:

@@ -7,11 +7,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from catheter_sim_ros import Simulation
-from catheter_sim_ros.contact import surface_penetration
 from catheter_sim_ros.devices import DEVICE_PRESETS
 from catheter_sim_ros.scene import find_scene, scene_data
 from catheter_sim_ros.vessel_graph import VesselGraph
 from catheter_sim_ros.vessels import named_branches
+
+from .common import surface_depths
 
 ANATOMIES = {"carotid": "carotid_bifurcation", "y_bifurcation": "y_bifurcation",
              "aortic_arch_I": "aortic_arch_I", "aortic_arch_II": "aortic_arch_II", "aortic_arch_III": "aortic_arch_III"}
@@ -51,13 +52,8 @@ def _run(scene_name: str, preset: str, surface: str, advance: float, radius_of, 
         push = max(push, sim.push_force())
         times.append(st.wall_time)
         # penetration of the catheter's surface at every node, whichever gap the contact law used
-        local = radius_of(st.positions)
-        for estimate in ("thesis", "taubin"):
-            _, surface_gap = surface_penetration(wall, rod, st.arc_length, st.positions, st.inserted_length,
-                                                 estimate=estimate)
-            worst[estimate] = max(worst[estimate], float(np.max(surface_gap / local)))
-        outer = rod.contact_radius_at(rod.length - st.inserted_length + st.arc_length)
-        worst["tube"] = max(worst["tube"], float(np.max((tubes.wall_depth(st.positions) + outer) / local)))
+        for measure, depth in surface_depths(wall, rod, st, radius_of(st.positions), tubes).items():
+            worst[measure] = max(worst[measure], depth)
     return dict(worst=worst, converged=conv, ticks=n, median_ms=float(np.median(times) * 1e3),
                 p99_ms=float(np.percentile(times, 99) * 1e3), inserted=float(st.inserted_length),
                 slipping=slipping, push=push, stiffness=sim.scene.contact.stiffness)

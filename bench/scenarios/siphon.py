@@ -7,10 +7,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from catheter_sim_ros import Simulation
-from catheter_sim_ros.contact import surface_penetration
 from catheter_sim_ros.real_anatomy import TICK_WORK
 from catheter_sim_ros.vessel_graph import CentrelinePath, VesselGraph
 from catheter_sim_ros.vessels import Branch, carotid_siphon
+
+from .common import surface_depths
 
 SPEED = 0.01           # m/s
 DT = 0.01              # s, one 100 Hz tick
@@ -98,12 +99,8 @@ def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) ->
         ahead_of_catheter = max(ahead_of_catheter, abs(sim._device[0] - st.inserted_length))
         if route_radii is not None and len(times) % PENETRATION_EVERY == 0:
             local = route_radii[tree.query(st.positions)[1]]
-            for estimate in ("taubin", "thesis"):
-                _, surface_gap = surface_penetration(wall, rod, st.arc_length, st.positions, st.inserted_length,
-                                                     estimate=estimate)
-                deepest[estimate] = max(deepest[estimate], float(np.max(surface_gap / local)))
-            outer = rod.contact_radius_at(rod.length - st.inserted_length + st.arc_length)
-            deepest["tube"] = max(deepest["tube"], float(np.max((tube.wall_depth(st.positions) + outer) / local)))
+            for measure, depth in surface_depths(wall, rod, st, local, tube).items():
+                deepest[measure] = max(deepest[measure], depth)
             lead = path.project(st.positions[-1])[0] - entry - st.inserted_length
             route_lead, route_lag = max(route_lead, lead), max(route_lag, -lead)
         if st.inserted_length >= end - 1e-9:
