@@ -14,6 +14,10 @@ def mirror_error(t: np.ndarray, y: np.ndarray, T: float) -> float:
     return float(np.max(np.linalg.norm(y - back, axis=1)))
 
 
+#: The measures of :func:`surface_depths`, by the names of its keys.
+DEPTH_MEASURES = ("thesis", "taubin", "tube")
+
+
 def surface_depths(wall, rod, state, local_radius: np.ndarray, tubes) -> dict:
     """The deepest the catheter's surface lies past the wall at ``state``'s nodes, as a share of
     ``local_radius`` (N,) m there, by three measures: ``thesis``, the thesis' distance (4.32)-(4.34) to the

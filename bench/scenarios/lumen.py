@@ -12,7 +12,7 @@ from catheter_sim_ros.scene import find_scene, scene_data
 from catheter_sim_ros.vessel_graph import VesselGraph
 from catheter_sim_ros.vessels import named_branches
 
-from .common import surface_depths
+from .common import DEPTH_MEASURES, surface_depths
 
 ANATOMIES = {"carotid": "carotid_bifurcation", "y_bifurcation": "y_bifurcation",
              "aortic_arch_I": "aortic_arch_I", "aortic_arch_II": "aortic_arch_II", "aortic_arch_III": "aortic_arch_III"}
@@ -21,8 +21,6 @@ ANATOMIES = {"carotid": "carotid_bifurcation", "y_bifurcation": "y_bifurcation",
 #: contact's own gap, reads walls that are not there at a fork's plateau (8 % where the tubes say the 5 Fr's
 #: surface is 1.47 mm clear); the design's tubes add the blob fit's own error (~1 %). Both are reported.
 PENETRATION_BOUND = 0.02
-#: The measures reported, by the name of their column: the one the bound judges first.
-MEASURES = ("thesis", "taubin", "tube")
 SPEED = 0.01          # m/s
 DT = 0.01             # s, one 100 Hz tick
 
@@ -43,7 +41,7 @@ def _run(scene_name: str, preset: str, surface: str, advance: float, radius_of, 
     sim = Simulation.from_dict(data, base_dir=find_scene(scene_name).parent)
     n = int(round(advance / SPEED / DT))
     rod, wall = sim.scene.rod, sim.scene.wall
-    worst, conv, times, slipping, push = dict.fromkeys(MEASURES, -np.inf), 0, [], 0, 0.0
+    worst, conv, times, slipping, push = dict.fromkeys(DEPTH_MEASURES, -np.inf), 0, [], 0, 0.0
     for _ in range(n):
         sim.command(insertion_rate=SPEED)
         st = sim.step(DT)

@@ -11,7 +11,7 @@ from catheter_sim_ros.real_anatomy import TICK_WORK
 from catheter_sim_ros.vessel_graph import CentrelinePath, VesselGraph
 from catheter_sim_ros.vessels import Branch, carotid_siphon
 
-from .common import surface_depths
+from .common import DEPTH_MEASURES, surface_depths
 
 SPEED = 0.01           # m/s
 DT = 0.01              # s, one 100 Hz tick
@@ -81,7 +81,7 @@ def advance(sim, route, s_route, end: float, steered: bool, route_radii=None) ->
     times, conv, relaxing, streak, start = [], [], 0, 0, time.perf_counter()
     inserted = []
     ahead_of_catheter, route_lead, route_lag = 0.0, -np.inf, -np.inf
-    deepest = {"taubin": -np.inf, "thesis": -np.inf, "tube": -np.inf}
+    deepest = dict.fromkeys(DEPTH_MEASURES, -np.inf)
     tube = None if route_radii is None else VesselGraph([Branch("route", route, route_radii)])
     path = CentrelinePath(route, np.zeros(len(route)) if route_radii is None else route_radii, ())
     entry = path.project(sim.scene.insertion.point)[0]
