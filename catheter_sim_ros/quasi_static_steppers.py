@@ -42,8 +42,13 @@ __all__ = ["NewtonStepper", "FlowStepper", "QuasiStaticSettings", "parse_setting
 RELAX_EVALUATIONS = 2500
 RELAX_DURATION = 1.0e5
 #: Tolerances of the relaxation's BDF: the flow only has to bring the rod into the new branch's Newton basin
-#: (the polish makes it an equilibrium), so scipy's defaults, which the thesis integrates with.
-RELAX_RTOL, RELAX_ATOL = 1e-3, 1e-6
+#: (the polish makes it an equilibrium), so its local error need not be scipy's default (1e-3, which the thesis
+#: integrates with): at 1e-2 its steps grow sooner, and in the real_anatomy bench (2026-12-24) the ticks spent
+#: relaxing fell by 12 % for the thesis catheter (7,447 -> 6,547, fewer in 9 of its 10 runs) and 19 % for the
+#: 5 Fr (3,340 -> 2,719, fewer in all 10), every run still reaching its end. Looser is not safe: at 3e-2 the
+#: thesis catheter stalled in C0009 at 67 mm, at 1e-1 at 44 mm (the flow's coarse steps land in a branch from
+#: which no later tick advances).
+RELAX_RTOL, RELAX_ATOL = 1e-2, 1e-6
 #: Newton iterations of the polish tried after a tick of relaxation whose state has a relative residual below
 #: RELAX_POLISH_BELOW (or when the flow has run its course): from a settled flow Newton converges in one to
 #: three; tried earlier it would only spend the tick's budget on a flow still far from equilibrium.

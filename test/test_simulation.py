@@ -343,8 +343,11 @@ def test_a_flow_step_the_budget_stops_is_taken_again_whole():
 
     whole, path = flow(), []
     for _ in range(60):                 # steps of 2-11 units: those that refactor are stopped half-way below
+        if whole.status != "running":   # the flow has settled and run its course
+            break
         whole.step()
         path.append((whole.t, whole.y.copy()))
+    assert len(path) >= 20, len(path)   # enough steps, refactoring ones among them, to stop some
     # a stopped step is retried without a limit, as the next tick's first step is; a step stopped after a
     # rejected Newton attempt (8 units) has already halved its step in BDF's difference table, in place
     for room in (2, 5, 8):
