@@ -47,7 +47,8 @@ RELAX_DURATION = 1.0e5
 #: relaxing fell by 12 % for the thesis catheter (7,447 -> 6,547, fewer in 9 of its 10 runs) and 19 % for the
 #: 5 Fr (3,340 -> 2,719, fewer in all 10), every run still reaching its end. Looser is not safe: at 3e-2 the
 #: thesis catheter stalled in C0009 at 67 mm, at 1e-1 at 44 mm (20,000 ticks without reaching the vessel's end;
-#: why was not traced).
+#: at 3e-2 the coarse flow ran its course without ending in a Newton basin, the polish failed and the relaxation
+#: began again from the last equilibrium, 99 times).
 RELAX_RTOL, RELAX_ATOL = 1e-2, 1e-6
 #: Newton iterations of the polish tried after a tick of relaxation whose state has a relative residual below
 #: RELAX_POLISH_BELOW (or when the flow has run its course): from a settled flow Newton converges in one to
