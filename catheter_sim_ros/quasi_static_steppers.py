@@ -25,7 +25,8 @@ from .steppers import DevicePose, StepOutcome
 __all__ = ["NewtonStepper", "FlowStepper", "QuasiStaticSettings", "parse_settings", "RELAX_EVALUATIONS",
            "RELAX_DURATION", "RELAX_RTOL", "RELAX_ATOL", "RELAX_POLISH_ITERATIONS", "RELAX_POLISH_BELOW",
            "SUBSTEP_NODE_FRACTION", "SUBSTEP_ROTATION", "MIN_SUBSTEP_FRACTION", "DEFAULT_TICK_WORK",
-           "NEWTON_ITERATION_WORK", "MAX_CARRIED_TICKS", "RELAX_STEP_WORK", "RELAX_POLISH_TRIES"]
+           "NEWTON_ITERATION_WORK", "MAX_CARRIED_TICKS", "RELAX_STEP_WORK", "RELAX_POLISH_TRIES",
+           "RELAX_RETRY_RTOL"]
 
 #: Budget of the fold relaxation in residual evaluations plus Jacobians (the units of ``solver.tick_work``). A
 #: count, not a wall-clock limit, so that the same commands give the same states on any machine and under any
@@ -50,6 +51,12 @@ RELAX_DURATION = 1.0e5
 #: at 3e-2 the coarse flow ran its course without ending in a Newton basin, the polish failed and the relaxation
 #: began again from the last equilibrium, 99 times).
 RELAX_RTOL, RELAX_ATOL = 1e-2, 1e-6
+#: A relaxation that ends without an equilibrium (its polish fails, or a BDF step does) begins again once, from
+#: the same last equilibrium at the same pose, with this local error (scipy's default, the thesis' setting):
+#: deterministic, a coarse flow that ended outside a Newton basin would otherwise end there again at every
+#: later tick, and the catheter would stay held for ever. The stall that RELAX_RTOL's note records at 3e-2
+#: (C0009, 67.2 mm) is such a loop; with this retry that run reaches the vessel's end.
+RELAX_RETRY_RTOL = 1e-3
 #: Newton iterations of the polish tried after a tick of relaxation whose state has a relative residual below
 #: RELAX_POLISH_BELOW (or when the flow has run its course): from a settled flow Newton converges in one to
 #: three; tried earlier it would only spend the tick's budget on a flow still far from equilibrium.
@@ -148,10 +155,12 @@ class _Relaxation:
     """A fold relaxation under way: the resumable flow integrator, its device pose and friction anchors, and why
     Newton gave up."""
 
-    __slots__ = ("flow", "L", "theta", "anchors", "reason", "step_work", "wasted", "polish_tries", "polish_due")
+    __slots__ = ("flow", "L", "theta", "anchors", "reason", "step_work", "wasted", "polish_tries", "polish_due",
+                 "rtol")
 
-    def __init__(self, flow, L, theta, anchors, reason):
+    def __init__(self, flow, L, theta, anchors, reason, rtol=RELAX_RTOL):
         self.flow, self.L, self.theta, self.anchors, self.reason = flow, float(L), float(theta), anchors, reason
+        self.rtol = float(rtol)                # the flow's local error (RELAX_RTOL, or RELAX_RETRY_RTOL)
         self.step_work = RELAX_STEP_WORK       # the last BDF step's cost, in work units
         self.wasted = 0                        # work of the steps a tick's budget stopped half-way
         self.polish_tries = 0
@@ -409,10 +418,14 @@ class NewtonStepper(_QuasiStaticStepper):
                           budget: int) -> _Equilibrium:
         """Begin a fold relaxation at the device pose (L, theta) from the last good equilibrium, with the rest
         of this tick's work."""
-        flow = self.rod.flow(self._good.q, RELAX_DURATION, L, self.pose(theta), 1.0, anchors, rtol=RELAX_RTOL,
-                             atol=RELAX_ATOL)
-        self._relaxation = _Relaxation(flow, L, theta, anchors, reason)
+        self._relaxation = self._new_relaxation(L, theta, anchors, reason, RELAX_RTOL)
         return self._relax(min(budget - (self._work() - work0), self.settings.tick_work))
+
+    def _new_relaxation(self, L: float, theta: float, anchors, reason: str, rtol: float) -> _Relaxation:
+        """The damped flow (5.21) at the device pose (L, theta) from the last good equilibrium, not yet stepped."""
+        flow = self.rod.flow(self._good.q, RELAX_DURATION, L, self.pose(theta), 1.0, anchors, rtol=rtol,
+                             atol=RELAX_ATOL)
+        return _Relaxation(flow, L, theta, anchors, reason, rtol)
 
     def _work(self) -> int:
         """Work done by the rod solver so far: residual evaluations plus Jacobians."""
@@ -488,8 +501,16 @@ class NewtonStepper(_QuasiStaticStepper):
                                     f"relaxation times ({relax.reason})", relax.L, relax.theta, relax.anchors,
                                     relaxing=True)
             message = f"relaxation did not reach equilibrium: {res.message}"
-        self._relaxation = None
         failed = self._good
+        if relax.rtol > RELAX_RETRY_RTOL:
+            # once more, as finely as the thesis integrates, from the last equilibrium (the state this tick shows,
+            # at its own pose); the next tick steps the new flow
+            self._relaxation = self._new_relaxation(relax.L, relax.theta, relax.anchors, relax.reason,
+                                                    RELAX_RETRY_RTOL)
+            return _Equilibrium(failed.q, failed.ev, False, spent, math.inf,
+                                f"relaxing toward equilibrium: begun again at rtol {RELAX_RETRY_RTOL:g} ({message})",
+                                failed.L, failed.theta, failed.anchors, relaxing=True)
+        self._relaxation = None
         return _Equilibrium(failed.q, failed.ev, False, spent, math.inf, message, failed.L, failed.theta,
                             failed.anchors)
 

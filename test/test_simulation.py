@@ -368,6 +368,81 @@ def test_a_flow_step_the_budget_stops_is_taken_again_whole():
         assert cut.work[0] > whole.work[0]      # and the stopped steps' work counts
 
 
+def _failing_flows(monkeypatch, sim, fail):
+    """Make the rod's relaxation flows whose BDF ``rtol`` passes ``fail(rtol)`` end failed after their first step
+    (as a flow that leaves the rod outside every Newton basin ends); returns the rtol of every flow begun."""
+    rod, begun = sim.stepper.rod, []
+    real = rod.flow
+
+    def flow(*args, **kwargs):
+        integrator = real(*args, **kwargs)
+        begun.append(kwargs["rtol"])
+        if fail(kwargs["rtol"]):
+            step = integrator.step
+
+            def failing():
+                step()
+                integrator.status = "failed"
+                return "injected failure"
+            integrator.step = failing
+        return integrator
+
+    monkeypatch.setattr(rod, "flow", flow)
+    return begun
+
+
+def _fold_scene():
+    data = copy.deepcopy(BASE)
+    data["contact"]["surface"] = "catheter"
+    data["contact"]["law"] = "silu"
+    data["solver"]["tick_work"] = 24
+    sim = Simulation.from_dict(data)
+    sim.move_to(insertion=0.027)
+    return sim
+
+
+def test_a_relaxation_that_fails_begins_again_once_at_the_thesis_tolerance(monkeypatch):
+    """A fold relaxation that ends without an equilibrium begins again, once, from the last equilibrium with the
+    thesis' BDF tolerance (RELAX_RETRY_RTOL), the tick held and flagged relaxing, not failed: relaxations are
+    deterministic, so the same coarse flow would end the same way at every later tick and the catheter would
+    stay held for ever (C0009 at rtol 3e-2). The retry reaches the equilibrium the coarse flow reaches."""
+    from catheter_sim_ros.quasi_static_steppers import RELAX_RETRY_RTOL, RELAX_RTOL
+
+    reference = [st for st, _ in _fold_run(40)]
+    sim = _fold_scene()
+    begun = _failing_flows(monkeypatch, sim, lambda rtol: rtol > RELAX_RETRY_RTOL)
+    states = []
+    for _ in range(40):
+        sim.command(insertion_rate=0.01)
+        states.append(sim.step(0.01))
+    assert begun[:2] == [RELAX_RTOL, RELAX_RETRY_RTOL], begun
+    assert all(st.converged or st.relaxing for st in states), [st.message for st in states]   # nothing failed
+    again = [k for k, st in enumerate(states) if "begun again" in st.message]
+    assert len(again) == 1 and "injected failure" in states[again[0]].message
+    # the relaxation ends where the unbroken run's does, then the catheter advances
+    settled = next(st for st in states[again[0]:] if st.converged)
+    same = next(st for st in reference if st.converged and st.inserted_length == settled.inserted_length)
+    np.testing.assert_allclose(settled.positions, same.positions, atol=1e-6)
+    assert states[-1].converged and states[-1].inserted_length > settled.inserted_length + 1e-3
+
+
+def test_a_retried_relaxation_that_fails_again_is_reported_and_the_next_begins_coarse(monkeypatch):
+    """Once only: where the retry fails too, the tick fails with the reason (the last equilibrium stands) and
+    the next tick's relaxation is the coarse one again."""
+    from catheter_sim_ros.quasi_static_steppers import RELAX_RETRY_RTOL, RELAX_RTOL
+
+    sim = _fold_scene()
+    begun = _failing_flows(monkeypatch, sim, lambda rtol: True)
+    states = []
+    for _ in range(15):
+        sim.command(insertion_rate=0.01)
+        states.append(sim.step(0.01))
+    failed = [k for k, st in enumerate(states) if not st.converged and not st.relaxing]
+    assert failed, [st.message for st in states]
+    assert "relaxation failed: injected failure" in states[failed[0]].message
+    assert begun[:3] == [RELAX_RTOL, RELAX_RETRY_RTOL, RELAX_RTOL], begun
+
+
 def test_a_relaxation_is_deterministic():
     """verify re-simulates a log from its commands: the relaxation must take the same path every time."""
     first, second = _fold_run(30), _fold_run(30)
