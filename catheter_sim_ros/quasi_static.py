@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -42,7 +42,8 @@ from .rod import RodModel
 from .surfaces import BlobSurface
 
 __all__ = ["Loads", "QuasiStaticRod", "Evaluation", "EquilibriumResult", "SolverSettings", "FlowInterrupted",
-           "interruptible_step"]
+           "interruptible_step", "Watchdog", "WATCHDOG_STEPS", "WATCHDOG_BELOW", "STABILITY_TOLERANCE",
+           "WATCHDOG_MAX_MOVE"]
 
 #: Newton uses the convexified contact tangent (see ``QuasiStaticRod._attraction_convexification``)
 #: while the relative residual is above this, and the exact tangent below it, where it converges
@@ -53,6 +54,30 @@ CONVEXIFY_ABOVE = 1e-2
 #: cut of the pseudo-time step). On the carotid demo a failed full-tick step went on for 12 iterations of 8
 #: trials each (95 ms) and failed all the same; the caller's bisection converges from the half step.
 LINE_SEARCH_FAILURES = 2
+#: Non-monotone Newton steps (a watchdog, Chamberlain et al. 1982), tried once per solve where the line search on
+#: ``|G|_{K^-1}`` stalls or fails: each full Newton step (exact tangent, contact-limited) is accepted whatever the
+#: residual, and after this many without convergence the solve goes on from the best iterate seen. The contact
+#: force along the Taubin normal is not a gradient (the tangent of a real carotid state is 13 % unsymmetric) and a
+#: rod lying in a vessel has nearly free modes (condition number 2e5), so the residual norm can have a valley
+#: between the iterate and a root that Newton's own steps cross: in C0009 (AneuRisk65) the J-tip thesis catheter,
+#: advanced straight from 65.4 to 65.5 mm, stalled at a relative residual of 0.0167 with its steps cut to 1/32 and
+#: was relaxed over 14 ticks, to the equilibrium that full steps reach in one solve (the residual rising to 0.7
+#: on the way), 0.08 mm from where the solve began.
+WATCHDOG_STEPS = 12
+#: ... only below this relative residual: a solve that stalls further from a root is nearer a real fold, where
+#: full steps jump between distant branches (at 0.2 the real_anatomy bench relaxed 8 % more ticks than at 0.05).
+WATCHDOG_BELOW = 0.05
+#: An equilibrium found by watchdog steps is kept only if it is stable under the damped flow (5.21), the real
+#: parts of the eigenvalues of K^-1 dG/dq (from the last step's tangent) all above -this times their largest
+#: modulus (a rod's nearly free modes in a vessel have eigenvalues ~1e-6 of the largest, of either sign within
+#: rounding): unguarded, Newton can converge to a saddle that the flow, and the rod, would leave.
+STABILITY_TOLERANCE = 1e-9
+#: ... and only if no node is further than this (m) from where the solve began: the watchdog is for the
+#: equilibrium nearby that the line search cannot reach; which of two distant branches the rod snaps to is the
+#: damped flow's choice (the fold relaxation), not that of Newton's basins. A guard that seldom binds: on the
+#: real_anatomy bench (2026-12-24, ticks relaxing with the device held over its 20 runs, 9,266 without the
+#: watchdog) 0.2 mm gave 8,054, 0.5 mm 7,591, 1 mm 7,093 and no bound 7,087, every run reaching its end.
+WATCHDOG_MAX_MOVE = 1e-3
 #: Central-difference step (m) of the device stiffness' smooth insertion parts: it moves the nodes by ~1e-6 m
 #: at fixed q and fixed node forces, where the rod bends over millimetres, so the truncation is ~(1e-6 /
 #: 1e-3)^2 and the rounding ~1e-16 / 1e-6 of the residual's terms. The contact law, which bends over
@@ -179,6 +204,25 @@ class EquilibriumResult:
     message: str = ""
     exhausted: bool = False
     out_of_work: bool = False
+    #: the non-monotone steps under way when the work budget stopped the solve: ``equilibrium(resume=...)``
+    #: goes on with them (``q`` above is the best iterate so far, the one to show)
+    resume: "Watchdog | None" = None
+
+
+@dataclass
+class Watchdog:
+    """Non-monotone Newton steps under way (``WATCHDOG_STEPS``): the current iterate and its evaluation, the
+    best one seen (where the solve goes on if the steps do not converge), its norm ``|G|_{K^-1}`` and relative
+    residual, and the steps left."""
+
+    q: np.ndarray
+    evaluation: Evaluation
+    best_q: np.ndarray
+    best_evaluation: Evaluation
+    best_norm: float
+    best_residual: float
+    steps_left: int
+    start_positions: np.ndarray      # (N, 3) m, the nodes where the solve started
 
 
 class QuasiStaticRod:
@@ -804,19 +848,30 @@ class QuasiStaticRod:
 
     def equilibrium(self, q0: np.ndarray, inserted_length: float, g0: np.ndarray,
                     anchors: np.ndarray | None = None,
-                    settings: SolverSettings | None = None, max_work: int | None = None) -> EquilibriumResult:
+                    settings: SolverSettings | None = None, max_work: int | None = None,
+                    resume: Watchdog | None = None) -> EquilibriumResult:
         """Solve G(q) = 0 from ``q0`` by pseudo-transient continuation (implicit Euler in pseudo-time
         with the K-scaled mass ``K/tau``, tau grown as the residual falls; tau -> inf is Newton)
-        with a backtracking line search on ``|G|_{K^-1}``. ``max_work`` bounds the residual evaluations plus
-        Jacobians of the call (None: only ``settings.max_iterations`` does); a solve it stops is ``exhausted``,
-        with the last accepted iterate. Never raises for a failed solve: the result says ``converged=False``."""
+        with a backtracking line search on ``|G|_{K^-1}``; where that search stalls or fails, once per solve,
+        ``WATCHDOG_STEPS`` full Newton steps accepted whatever the residual (a root they reach is kept only if
+        it is stable under the flow (5.21)), then the search again from the best iterate. ``max_work`` bounds
+        the residual evaluations plus Jacobians of the call (None: only ``settings.max_iterations`` does); a
+        solve it stops is ``exhausted``, with the best accepted iterate, and with watchdog steps under way
+        their state in ``resume``, which a call with the same pose and anchors continues. Never raises for a
+        failed solve: the result says ``converged=False``."""
         settings = settings or SolverSettings()
         _, K, _, _, _ = self.prepare(inserted_length)
-        q = np.array(q0, dtype=float)
-        tau = settings.pseudo_step
         work0 = self.nfev + self.njev
-        ev = self.evaluate(q, inserted_length, g0, anchors, jacobian=False, keep_contact_derivatives=True)
         norm_of = lambda e: self.residual_norms(e, inserted_length)  # noqa: E731
+        watchdog = resume
+        watched = resume is not None          # the watchdog is tried once per solve (and its resumptions)
+        if watchdog is None:
+            q = np.array(q0, dtype=float)
+            ev = self.evaluate(q, inserted_length, g0, anchors, jacobian=False, keep_contact_derivatives=True)
+        else:
+            q, ev = watchdog.q, watchdog.evaluation
+        start_positions = ev.kin.positions if watchdog is None else watchdog.start_positions
+        tau = settings.pseudo_step
 
         def work_left():
             return math.inf if max_work is None else max_work - (self.nfev + self.njev - work0)
@@ -826,6 +881,7 @@ class QuasiStaticRod:
         failures = 0
         message = ""
         out_of_work = False
+        last_jacobian = None
         while rel > settings.tolerance and it < settings.max_iterations:
             if work_left() < (1 if ev.jacobian is not None else 2):    # a Jacobian and at least one trial
                 out_of_work = True
@@ -835,6 +891,10 @@ class QuasiStaticRod:
             if not np.all(np.isfinite(ev.jacobian)):
                 message = "non-finite Jacobian"
                 break
+            last_jacobian = ev.jacobian
+            if watchdog is not None:
+                q, ev, gn, rel, watchdog = self._watchdog_step(watchdog, ev, inserted_length, g0, anchors)
+                continue
             A = ev.jacobian + K / tau
             if rel > CONVEXIFY_ABOVE:
                 A = A + self._attraction_convexification(ev)
@@ -860,6 +920,10 @@ class QuasiStaticRod:
             if out_of_work:
                 break
             if not accepted:
+                if not watched and WATCHDOG_STEPS > 0 and rel < WATCHDOG_BELOW:
+                    watched = True
+                    watchdog = Watchdog(q, ev, q, ev, gn, rel, WATCHDOG_STEPS, start_positions)
+                    continue
                 tau *= 0.1          # more pseudo-time damping: closer to a gradient step
                 failures += 1
                 if tau < 1e-8 or failures >= LINE_SEARCH_FAILURES:
@@ -868,7 +932,11 @@ class QuasiStaticRod:
                 continue
             failures = 0
             q = trial.q
-            if tgn > 0.5 * gn and step < 0.5:
+            stalled = tgn > 0.5 * gn and step < 0.5
+            if stalled and not watched and WATCHDOG_STEPS > 0 and settings.tolerance < trel < WATCHDOG_BELOW:
+                watched = True
+                watchdog = Watchdog(q, trial, q, trial, tgn, trel, WATCHDOG_STEPS, start_positions)
+            elif stalled:
                 # stagnation (typically a fold: the branch ends as contact moves between nodes):
                 # follow the damped flow of (5.21) instead of Newton until a new branch is reached
                 tau = max(tau * 0.05, 1e-9)
@@ -877,12 +945,69 @@ class QuasiStaticRod:
             ev = trial
             gn, rel = tgn, trel
         converged = bool(rel <= settings.tolerance and np.all(np.isfinite(q)))
+        if converged and watched:
+            moved = float(np.max(np.linalg.norm(ev.kin.positions - start_positions, axis=1)))
+            if moved > WATCHDOG_MAX_MOVE:
+                converged = False
+                message = (f"the watchdog's Newton steps reached an equilibrium {moved * 1e3:.3g} mm away, further "
+                           f"than {WATCHDOG_MAX_MOVE * 1e3:g} mm: the damped flow chooses the branch")
+            elif not self._stable(last_jacobian, K):
+                converged = False
+                message = (f"the watchdog's Newton steps reached an equilibrium that is unstable under the damped "
+                           f"flow (residual {rel:.3g})")
+        resume_state = None
+        if watchdog is not None and not converged and not message:
+            # stopped by the work or iteration budget with watchdog steps under way: show the best iterate,
+            # carry the steps
+            resume_state = watchdog
+            q, ev = watchdog.best_q, watchdog.best_evaluation
+            gn, rel = watchdog.best_norm, watchdog.best_residual
         exhausted = not converged and not message
         if exhausted:
             message = (f"work budget of {max_work} evaluations spent after {it} iterations (residual {rel:.3g})"
                        if out_of_work else
                        f"no convergence in {settings.max_iterations} iterations (residual {rel:.3g})")
-        return EquilibriumResult(q, ev, converged, it, rel, message, exhausted, exhausted and out_of_work)
+        return EquilibriumResult(q, ev, converged, it, rel, message, exhausted, exhausted and out_of_work,
+                                 resume_state)
+
+    def _watchdog_step(self, watchdog: Watchdog, ev: Evaluation, inserted_length: float, g0: np.ndarray,
+                       anchors):
+        """One non-monotone Newton step (exact tangent, contact-limited, accepted whatever the residual) from
+        the watchdog's iterate ``ev`` (its Jacobian computed). Returns (q, evaluation, |G|_{K^-1}, relative
+        residual, watchdog): the new iterate and the steps under way, or, once they are spent (or a step
+        gives a singular tangent or a non-finite residual), the best iterate seen and None."""
+        try:
+            dq = -lu_solve(lu_factor(ev.jacobian, check_finite=False), ev.residual, check_finite=False)
+            ok = bool(np.all(np.isfinite(dq)))
+        except (ValueError, np.linalg.LinAlgError):
+            ok = False
+        trial = None
+        if ok:
+            step = _contact_step_limit(ev, dq, self.contact.activation)
+            trial = self.evaluate(ev.q + step * dq, inserted_length, g0, anchors, jacobian=False,
+                                  keep_contact_derivatives=True)
+            ok = bool(np.all(np.isfinite(trial.residual)))
+        if ok:
+            gn, rel = self.residual_norms(trial, inserted_length)
+            best = gn < watchdog.best_norm
+            watchdog = replace(watchdog, q=trial.q, evaluation=trial, steps_left=watchdog.steps_left - 1,
+                               **({"best_q": trial.q, "best_evaluation": trial, "best_norm": gn,
+                                   "best_residual": rel} if best else {}))
+            if watchdog.steps_left > 0:
+                return trial.q, trial, gn, rel, watchdog
+        return (watchdog.best_q, watchdog.best_evaluation, watchdog.best_norm, watchdog.best_residual, None)
+
+    @staticmethod
+    def _stable(jacobian: np.ndarray | None, K: np.ndarray) -> bool:
+        """Whether an equilibrium with (nearly) this tangent dG/dq is stable under the damped flow (5.21)
+        ``mu K qdot = -G``: every eigenvalue of K^-1 dG/dq has a real part above ``-STABILITY_TOLERANCE`` times
+        their largest modulus. True without a tangent (no Newton step was taken)."""
+        if jacobian is None:
+            return True
+        eig = np.linalg.eigvals(np.linalg.solve(K, jacobian))
+        if not np.all(np.isfinite(eig)):
+            return False
+        return bool(eig.real.min() >= -STABILITY_TOLERANCE * np.abs(eig).max())
 
 
 class FlowInterrupted(Exception):

@@ -141,14 +141,15 @@ class _Equilibrium:
     """One solved (or attempted) equilibrium of the quasi-static rod."""
 
     __slots__ = ("q", "ev", "converged", "iterations", "residual", "message", "L", "theta", "anchors", "relaxing",
-                 "exhausted", "out_of_work")
+                 "exhausted", "out_of_work", "resume")
 
     def __init__(self, q, ev, converged, iterations, residual, message, L, theta, anchors, relaxing=False,
-                 exhausted=False, out_of_work=False):
+                 exhausted=False, out_of_work=False, resume=None):
         self.q, self.ev, self.converged = q, ev, bool(converged)
         self.iterations, self.residual, self.message = int(iterations), float(residual), message
         self.L, self.theta, self.anchors = float(L), float(theta), anchors
         self.relaxing, self.exhausted, self.out_of_work = bool(relaxing), bool(exhausted), bool(out_of_work)
+        self.resume = resume           # the solve's watchdog steps under way (QuasiStaticRod.equilibrium)
 
 
 class _Relaxation:
@@ -257,12 +258,13 @@ class _QuasiStaticStepper:
         return stiffness
 
     # -- equilibria ------------------------------------------------------------------------------------------
-    def _solve(self, L: float, theta: float, q0: np.ndarray, anchors, max_work: int | None = None
-               ) -> _Equilibrium:
+    def _solve(self, L: float, theta: float, q0: np.ndarray, anchors, max_work: int | None = None,
+               resume=None) -> _Equilibrium:
         res = self.rod.equilibrium(q0, L, self.pose(theta), anchors, self.settings.equilibrium,
-                                   max_work=None if max_work is None else max(int(max_work), 1))
+                                   max_work=None if max_work is None else max(int(max_work), 1), resume=resume)
         return _Equilibrium(res.q, res.evaluation, res.converged, res.iterations, res.residual, res.message,
-                            L, theta, anchors, exhausted=res.exhausted, out_of_work=res.out_of_work)
+                            L, theta, anchors, exhausted=res.exhausted, out_of_work=res.out_of_work,
+                            resume=res.resume)
 
     def _commit(self, result: _Equilibrium) -> None:
         good = self._good
@@ -362,7 +364,8 @@ class NewtonStepper(_QuasiStaticStepper):
         if self._carried is not None:
             carried, ticks = self._carried
             self._carried = None
-            result = self._solve(carried.L, carried.theta, carried.q, carried.anchors, self._work_left(work0, budget))
+            result = self._solve(carried.L, carried.theta, carried.q, carried.anchors, self._work_left(work0, budget),
+                                 resume=carried.resume)
             if not result.converged:
                 return self._carry_or_relax(result, ticks + 1, work0, budget)
             self._commit(result)

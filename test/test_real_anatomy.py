@@ -117,3 +117,59 @@ def test_thesis_catheter_passes_the_first_siphon_bend(tmp_path, tick_work):
     assert not failed, failed[:3]
     assert st.inserted_length >= 0.052 - 1e-9, (st.inserted_length, st.message)
     assert relaxing > 0               # the fold was met (else this test no longer tests the relaxation)
+
+
+def test_newton_steps_cross_the_residual_valley_to_the_equilibrium_the_flow_reaches(tmp_path, monkeypatch):
+    """Why Newton failed where no fold was (issue 15): in C0009, the thesis catheter with the J tip advanced
+    straight to 65.4 mm meets at 65.5 mm an equilibrium that the line search on |G| cannot reach (40 iterations
+    end at a relative residual of ~1e-3; the Taubin contact force is not a gradient and the rod has nearly free
+    modes), so the tick was relaxed over 14 ticks. The watchdog's full Newton steps reach it in one solve; it is
+    stable, 0.08 mm from the start, and the very equilibrium the fold relaxation, the damped flow (5.21), reaches.
+    A solve that the tick's work cuts short in the middle of those steps resumes them to the same equilibrium,
+    and a root further than WATCHDOG_MAX_MOVE is left to the flow."""
+    from catheter_sim_ros import quasi_static
+    from catheter_sim_ros.quasi_static import SolverSettings
+
+    monkeypatch.setattr(quasi_static, "WATCHDOG_STEPS", 0)          # the path the old solver took to 65.4 mm
+    sim = Simulation.from_dict(_scene_with_fitted_wall("C0009", tmp_path, preset="thesis_catheter", tip=J_TIP))
+    for _ in range(2000):
+        if sim.state.inserted_length >= 0.0654 - 1e-9 and sim.state.converged:
+            break
+        sim.command(insertion_rate=0.01)
+        sim.step(0.01)
+    assert sim.state.inserted_length == pytest.approx(0.0654, abs=1e-9) and sim.state.converged
+    stepper = sim.stepper
+    rod, good = stepper.rod, stepper._good
+    L, g0, settings = good.L + 1e-4, stepper.pose(good.theta), SolverSettings(max_iterations=40)
+
+    def solve(**kw):
+        return rod.equilibrium(good.q, L, g0, None, settings, **kw)
+
+    assert not solve().converged                                     # the line search alone stalls
+    monkeypatch.setattr(quasi_static, "WATCHDOG_STEPS", 12)
+    root = solve()
+    assert root.converged and root.residual <= 1e-8, root.message
+    start = rod.evaluate(good.q, L, g0, None, jacobian=False).kin.positions
+    moved = np.linalg.norm(root.evaluation.kin.positions - start, axis=1).max()
+    assert 1e-5 < moved < quasi_static.WATCHDOG_MAX_MOVE
+    # cut into 16-unit pieces, as a real-case tick is: the watchdog's state is carried from call to call
+    res, calls, carried = solve(max_work=16), 1, 0
+    while res.exhausted and calls < 20:
+        carried += res.resume is not None
+        res = rod.equilibrium(res.q, L, g0, None, settings, max_work=16, resume=res.resume)
+        calls += 1
+    assert res.converged and carried > 0, (calls, res.message)
+    np.testing.assert_allclose(res.evaluation.kin.positions, root.evaluation.kin.positions, atol=1e-9)
+    # a root further away than the watchdog may go: left to the flow (the stepper relaxes)
+    monkeypatch.setattr(quasi_static, "WATCHDOG_MAX_MOVE", 0.5 * moved)
+    far = solve()
+    assert not far.converged and "the damped flow chooses the branch" in far.message
+    # the second solver: the fold relaxation without the watchdog ends at the same equilibrium
+    monkeypatch.setattr(quasi_static, "WATCHDOG_STEPS", 0)
+    for ticks in range(1, 200):
+        sim.command(insertion_rate=0.01)
+        st = sim.step(0.01)
+        if st.converged:
+            break
+    assert ticks > 3 and st.inserted_length == pytest.approx(L, abs=1e-12)
+    np.testing.assert_allclose(st.positions, root.evaluation.kin.positions, atol=1e-9)

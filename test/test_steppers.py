@@ -147,3 +147,23 @@ def test_a_hard_tick_costs_tens_of_evaluations_not_hundreds(carotid_centerline):
         assert st.converged or st.relaxing, st.message
         worst = max(worst, rod.nfev - before)
     assert 10 < worst <= 50, worst
+
+
+@pytest.mark.parametrize("eigenvalues, stable", [((1.0, 2.0), True), ((1.0, -0.5), False), ((1.0, -1e-12), True),
+                                                 ((1.0, -1e-6), False)])
+def test_stability_under_the_damped_flow_is_judged_by_the_eigenvalues_of_k_inverse_j(eigenvalues, stable):
+    """An equilibrium the watchdog's Newton steps reach is kept only if the flow (5.21) K qdot = -G would stay
+    there: every eigenvalue of K^-1 dG/dq with a positive real part (within STABILITY_TOLERANCE of the largest,
+    for the nearly free modes of a rod in a vessel); K is any SPD matrix, J need not be symmetric."""
+    from catheter_sim_ros.quasi_static import QuasiStaticRod
+
+    rng = np.random.default_rng(3)
+    B = rng.normal(size=(2, 2))
+    K = B @ B.T + 2.0 * np.eye(2)
+    V = rng.normal(size=(2, 2))
+    J = K @ V @ np.diag(eigenvalues) @ np.linalg.inv(V)          # K^-1 J has exactly these eigenvalues
+    assert QuasiStaticRod._stable(J, K) is stable
+    spiral = K @ np.array([[1.0, -5.0], [5.0, 1.0]])              # the complex pair 1 +- 5i: a damped spiral
+    assert QuasiStaticRod._stable(spiral, K)
+    assert not QuasiStaticRod._stable(-spiral, K)
+    assert QuasiStaticRod._stable(None, K)
