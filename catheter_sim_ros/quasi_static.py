@@ -882,7 +882,9 @@ class QuasiStaticRod:
         message = ""
         out_of_work = False
         last_jacobian = None
-        while rel > settings.tolerance and it < settings.max_iterations:
+        # the watchdog's steps come on top of settings.max_iterations (the work budget bounds them): begun late in
+        # a solve they would otherwise be cut short, and their work lost
+        while rel > settings.tolerance and (it < settings.max_iterations or watchdog is not None):
             if work_left() < (1 if ev.jacobian is not None else 2):    # a Jacobian and at least one trial
                 out_of_work = True
                 break
