@@ -69,8 +69,9 @@ WATCHDOG_STEPS = 12
 WATCHDOG_BELOW = 0.05
 #: An equilibrium found by watchdog steps is kept only if it is stable under the damped flow (5.21), the real
 #: parts of the eigenvalues of K^-1 dG/dq (from the last step's tangent) all above -this times their largest
-#: modulus (a rod's nearly free modes in a vessel have eigenvalues ~1e-6 of the largest, of either sign within
-#: rounding): unguarded, Newton can converge to a saddle that the flow, and the rod, would leave.
+#: modulus (a rod's nearly free modes in a vessel have eigenvalues ~1e-6 of the largest: +1.2e-6 at the least
+#: among the roots kept in a run of C0009 steered, whose one saddle had -0.045): unguarded, Newton can
+#: converge to a saddle that the flow, and the rod, would leave.
 STABILITY_TOLERANCE = 1e-9
 #: ... and only if no node is further than this (m) from where the solve began: the watchdog is for the
 #: equilibrium nearby that the line search cannot reach; which of two distant branches the rod snaps to is the
@@ -854,7 +855,8 @@ class QuasiStaticRod:
         with the K-scaled mass ``K/tau``, tau grown as the residual falls; tau -> inf is Newton)
         with a backtracking line search on ``|G|_{K^-1}``; where that search stalls or fails, once per solve,
         ``WATCHDOG_STEPS`` full Newton steps accepted whatever the residual (a root they reach is kept only if
-        it is stable under the flow (5.21)), then the search again from the best iterate. ``max_work`` bounds
+        it is stable under the flow (5.21) and within ``WATCHDOG_MAX_MOVE``), then the search again from the
+        best iterate. ``max_work`` bounds
         the residual evaluations plus Jacobians of the call (None: only ``settings.max_iterations`` does); a
         solve it stops is ``exhausted``, with the best accepted iterate, and with watchdog steps under way
         their state in ``resume``, which a call with the same pose and anchors continues. Never raises for a
