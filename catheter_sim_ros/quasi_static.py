@@ -212,13 +212,11 @@ class EquilibriumResult:
 
 @dataclass
 class Watchdog:
-    """Non-monotone Newton steps under way (``WATCHDOG_STEPS``): the current iterate and its evaluation, the
-    best one seen (where the solve goes on if the steps do not converge), its norm ``|G|_{K^-1}`` and relative
-    residual, and the steps left."""
+    """Non-monotone Newton steps under way (``WATCHDOG_STEPS``): the current iterate's evaluation, the best one
+    seen (where the solve goes on if the steps do not converge), its norm ``|G|_{K^-1}`` and relative residual,
+    and the steps left."""
 
-    q: np.ndarray
     evaluation: Evaluation
-    best_q: np.ndarray
     best_evaluation: Evaluation
     best_norm: float
     best_residual: float
@@ -871,7 +869,7 @@ class QuasiStaticRod:
             q = np.array(q0, dtype=float)
             ev = self.evaluate(q, inserted_length, g0, anchors, jacobian=False, keep_contact_derivatives=True)
         else:
-            q, ev = watchdog.q, watchdog.evaluation
+            q, ev = watchdog.evaluation.q, watchdog.evaluation
         start_positions = ev.kin.positions if watchdog is None else watchdog.start_positions
         tau = settings.pseudo_step
 
@@ -926,7 +924,7 @@ class QuasiStaticRod:
             if not accepted:
                 if not watched and WATCHDOG_STEPS > 0 and rel < WATCHDOG_BELOW:
                     watched = True
-                    watchdog = Watchdog(q, ev, q, ev, gn, rel, WATCHDOG_STEPS, start_positions)
+                    watchdog = Watchdog(ev, ev, gn, rel, WATCHDOG_STEPS, start_positions)
                     continue
                 tau *= 0.1          # more pseudo-time damping: closer to a gradient step
                 failures += 1
@@ -939,7 +937,7 @@ class QuasiStaticRod:
             stalled = tgn > 0.5 * gn and step < 0.5
             if stalled and not watched and WATCHDOG_STEPS > 0 and settings.tolerance < trel < WATCHDOG_BELOW:
                 watched = True
-                watchdog = Watchdog(q, trial, q, trial, tgn, trel, WATCHDOG_STEPS, start_positions)
+                watchdog = Watchdog(trial, trial, tgn, trel, WATCHDOG_STEPS, start_positions)
             elif stalled:
                 # stagnation (typically a fold: the branch ends as contact moves between nodes):
                 # follow the damped flow of (5.21) instead of Newton until a new branch is reached
@@ -964,7 +962,7 @@ class QuasiStaticRod:
             # stopped by the work or iteration budget with watchdog steps under way: show the best iterate,
             # carry the steps
             resume_state = watchdog
-            q, ev = watchdog.best_q, watchdog.best_evaluation
+            q, ev = watchdog.best_evaluation.q, watchdog.best_evaluation
             gn, rel = watchdog.best_norm, watchdog.best_residual
         exhausted = not converged and not message
         if exhausted:
@@ -994,12 +992,12 @@ class QuasiStaticRod:
         if ok:
             gn, rel = self.residual_norms(trial, inserted_length)
             best = gn < watchdog.best_norm
-            watchdog = replace(watchdog, q=trial.q, evaluation=trial, steps_left=watchdog.steps_left - 1,
-                               **({"best_q": trial.q, "best_evaluation": trial, "best_norm": gn,
-                                   "best_residual": rel} if best else {}))
+            watchdog = replace(watchdog, evaluation=trial, steps_left=watchdog.steps_left - 1,
+                               **({"best_evaluation": trial, "best_norm": gn, "best_residual": rel} if best else {}))
             if watchdog.steps_left > 0:
                 return trial.q, trial, gn, rel, watchdog
-        return (watchdog.best_q, watchdog.best_evaluation, watchdog.best_norm, watchdog.best_residual, None)
+        best = watchdog.best_evaluation
+        return best.q, best, watchdog.best_norm, watchdog.best_residual, None
 
     @staticmethod
     def _stable(jacobian: np.ndarray | None, K: np.ndarray) -> bool:

@@ -271,18 +271,24 @@ def test_runs_are_bit_for_bit_reproducible_whatever_the_wall_query_history():
     assert np.array_equal(runs[0], runs[1])
 
 
-def _fold_run(ticks=40, tick_work=24):
-    """The thesis catheter in the curved tube with lumen contact and SiLU, advanced at 10 mm/s from 27 mm: at 28.1 mm
-    Newton meets a fold (the tip snaps along the wall). Per tick: the state and the rod solver's work."""
-    from catheter_sim_ros.quasi_static_steppers import NewtonStepper
-
+def _fold_scene(tick_work=24):
+    """The curved tube with lumen contact and SiLU, the catheter moved to 27 mm, just before the fold."""
     data = copy.deepcopy(BASE)
     data["contact"]["surface"] = "catheter"
     data["contact"]["law"] = "silu"         # the fold is the SiLU's: the scene's softplus advances through it
     data["solver"]["tick_work"] = tick_work
     sim = Simulation.from_dict(data)
-    assert isinstance(sim.stepper, NewtonStepper)
     sim.move_to(insertion=0.027)
+    return sim
+
+
+def _fold_run(ticks=40, tick_work=24):
+    """The thesis catheter in the curved tube with lumen contact and SiLU, advanced at 10 mm/s from 27 mm: at 28.1 mm
+    Newton meets a fold (the tip snaps along the wall). Per tick: the state and the rod solver's work."""
+    from catheter_sim_ros.quasi_static_steppers import NewtonStepper
+
+    sim = _fold_scene(tick_work)
+    assert isinstance(sim.stepper, NewtonStepper)
     rod, rows = sim.stepper.rod, []
     for _ in range(ticks):
         work = rod.nfev + rod.njev
@@ -389,16 +395,6 @@ def _failing_flows(monkeypatch, sim, fail):
 
     monkeypatch.setattr(rod, "flow", flow)
     return begun
-
-
-def _fold_scene():
-    data = copy.deepcopy(BASE)
-    data["contact"]["surface"] = "catheter"
-    data["contact"]["law"] = "silu"
-    data["solver"]["tick_work"] = 24
-    sim = Simulation.from_dict(data)
-    sim.move_to(insertion=0.027)
-    return sim
 
 
 def test_a_relaxation_that_fails_begins_again_once_at_the_thesis_tolerance(monkeypatch):
